@@ -1,0 +1,52 @@
+"""ehakit: precise motion control of electro-hydrostatic actuators.
+
+The public API is imported lazily, so ``ehakit --help`` answers without loading numba::
+
+    import ehakit as ek
+    result = ek.simulate(ek.make_controller("esmobc"), "slow-light")
+    print(result.metrics())
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+_EXPORTS = {
+    "CONTROLLERS": "ehakit.control",
+    "ESMOBC": "ehakit.control",
+    "PID": "ehakit.control",
+    "PIDVFF": "ehakit.control",
+    "STW": "ehakit.control",
+    "Controller": "ehakit.control",
+    "make_controller": "ehakit.control",
+    "ESMO": "ehakit.observers",
+    "INDEXES": "ehakit.metrics",
+    "all_indexes": "ehakit.metrics",
+    "ModelParams": "ehakit.params",
+    "ParameterError": "ehakit.params",
+    "PlantParams": "ehakit.params",
+    "Rig": "ehakit.params",
+    "SensorParams": "ehakit.params",
+    "TimingParams": "ehakit.params",
+    "load_rig": "ehakit.params",
+    "Scenario": "ehakit.scenario",
+    "load_scenario": "ehakit.scenario",
+    "scenario_names": "ehakit.scenario",
+    "RunResult": "ehakit.result",
+    "SimulationError": "ehakit.sim",
+    "simulate": "ehakit.sim",
+}
+
+__all__ = [*sorted(_EXPORTS), "__version__"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'ehakit' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return __all__

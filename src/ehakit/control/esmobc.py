@@ -1,0 +1,68 @@
+"""ESMO-based backstepping controller with dynamic surface filters (ESMOBC), eqs. (22)-(26).
+
+    e1 = x1 - x1d,  e2 = x^2 - a1f,  e3 = x^3 - a2f,   Ti a'if + aif = ai
+    a1 = -k1 e1 + x1d' - v
+    a2 = -k2 e2 - e1 - f1(x^2) + a'1f - 3 w v
+    u  = (-k3 e3 - e2 - f2(y, x^2, x^3) - x^e - 3 w² v + a'2f) / g2(y)
+
+The printed eq. (25) omits +a'2f although eq. (26) needs it; ``printed_law=True`` drops it
+so the difference can be shown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from ehakit._jit import njit
+from ehakit.control.base import GAINS, ULIM, Controller
+from ehakit.model import f1, f2, g2
+from ehakit.observers.esmo import OMEGA
+from ehakit.params.spec import spec
+
+K1, K2, K3, T1, T2, PRINTED = (GAINS + i for i in range(6))
+A1F, A2F, STARTED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ESMOBC(Controller):
+    """The paper's controller with its published gains (Sec. 4.1)."""
+
+    kind: ClassVar[int] = 0
+    name: ClassVar[str] = "esmobc"
+
+    k1: float = spec(80.0, 0, 1e6, "1/s", "angle error gain", lo_open=True)
+    k2: float = spec(505.0, 0, 1e6, "1/s", "velocity error gain", lo_open=True)
+    k3: float = spec(30.0, 0, 1e6, "1/s", "pressure-term error gain", lo_open=True)
+    T1: float = spec(0.01, 0, 10, "s", "first DSC filter time constant", lo_open=True)
+    T2: float = spec(0.01, 0, 10, "s", "second DSC filter time constant", lo_open=True)
+    printed_law: bool = False
+
+    def _gains(self) -> list[float]:
+        return [self.k1, self.k2, self.k3, self.T1, self.T2, float(self.printed_law)]
+
+
+@njit
+def esmobc_output(c, m, o, cs, xh, v, y, r, rd, ts):
+    """Pump command [rad/s] from the estimate ``xh`` and injection ``v``; updates filters."""
+    w = o[OMEGA]
+    e1 = y - r
+    a1 = -c[K1] * e1 + rd - v
+    if cs[STARTED] < 0.5:
+        cs[A1F] = a1
+    da1f = (a1 - cs[A1F]) / c[T1]
+    e2 = xh[1] - cs[A1F]
+    a2 = -c[K2] * e2 - e1 - f1(m, xh[1]) + da1f - 3.0 * w * v
+    if cs[STARTED] < 0.5:
+        cs[A2F] = a2
+        cs[STARTED] = 1.0
+    da2f = (a2 - cs[A2F]) / c[T2]
+    e3 = xh[2] - cs[A2F]
+    numerator = -c[K3] * e3 - e2 - f2(m, y, xh[1], xh[2]) - xh[3] - 3.0 * w * w * v
+    if c[PRINTED] < 0.5:
+        numerator += da2f
+    u = numerator / g2(m, y)
+    cs[A1F] += ts * da1f
+    cs[A2F] += ts * da2f
+    lim = c[ULIM]
+    return min(max(u, -lim), lim)

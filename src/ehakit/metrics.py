@@ -1,0 +1,42 @@
+"""Tracking indexes of Section 4 (equations.md §7) and effort/chattering measures.
+
+All functions reduce along the last axis, so one call serves a single run (1-D) and a
+batch (2-D, one run per row). Angles come in radians and the indexes go out in degrees.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+INDEXES = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv", "sat_frac")
+
+
+def tracking_indexes(e1: np.ndarray) -> dict[str, np.ndarray]:
+    """Me = max|e1|, mu = mean|e1|, sigma = RMS of (|e1| - mu), RMSE of e1; all in degrees."""
+    e = np.degrees(np.asarray(e1, dtype=float))
+    a = np.abs(e)
+    mu = a.mean(axis=-1)
+    return {
+        "Me_deg": a.max(axis=-1),
+        "mu_deg": mu,
+        "sigma_deg": np.sqrt(((a - mu[..., None]) ** 2).mean(axis=-1)),
+        "rmse_deg": np.sqrt((e**2).mean(axis=-1)),
+    }
+
+
+def effort_indexes(u: np.ndarray, u_drive: np.ndarray, u_limit: float) -> dict[str, np.ndarray]:
+    """max|u| [rad/s], total variation sum|Δu| [rad/s] and the share of samples at the limit."""
+    u = np.asarray(u, dtype=float)
+    at_limit = np.abs(np.asarray(u_drive, dtype=float)) >= u_limit * (1 - 1e-9)
+    return {
+        "u_max": np.abs(u).max(axis=-1),
+        "u_tv": np.abs(np.diff(u, axis=-1)).sum(axis=-1),
+        "sat_frac": at_limit.mean(axis=-1),
+    }
+
+
+def all_indexes(
+    e1: np.ndarray, u: np.ndarray, u_drive: np.ndarray, u_limit: float
+) -> dict[str, np.ndarray]:
+    """Every index of :data:`INDEXES` over the given (window of) samples."""
+    return {**tracking_indexes(e1), **effort_indexes(u, u_drive, u_limit)}

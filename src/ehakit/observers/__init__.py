@@ -1,0 +1,5 @@
+"""State and disturbance observers."""
+
+from ehakit.observers.esmo import ESMO
+
+__all__ = ["ESMO"]
