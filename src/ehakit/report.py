@@ -1,0 +1,423 @@
+"""Tables and figures of the paper's comparison: Tables 2–4 and Figures 4–11 from simulated runs.
+
+The simulated values are computed here from :class:`~ehakit.result.RunResult` objects; the
+paper's measured values (``Scenario.paper``) are only ever printed *beside* them.
+Figures are drawn on :class:`matplotlib.figure.Figure` objects with the Agg canvas, so
+nothing here touches pyplot's global state or needs a display.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ehakit import __version__
+from ehakit.params.rig import Rig
+from ehakit.result import RunResult
+from ehakit.scenario import Scenario
+from ehakit.sim.run import SimulationError
+
+#: The indexes written per run, in table order, with their units.
+INDEX_UNITS = {
+    "Me_deg": "deg",
+    "mu_deg": "deg",
+    "sigma_deg": "deg",
+    "rmse_deg": "deg",
+    "u_max": "rad/s",
+    "u_tv": "rad/s",
+    "sat_frac": "-",
+}
+#: Scenario TOML ``[paper]`` keys -> index names.
+PAPER_KEYS = {"Me": "Me_deg", "mu": "mu_deg", "sigma": "sigma_deg"}
+PAPER_SOURCE = "Nguyen & Ahn 2023, Tables 2-4: measured on the real rig, not simulated"
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One run of the comparison: its result, or the divergence that stopped it."""
+
+    scenario: Scenario
+    controller: str
+    result: RunResult | None = None
+    failure: SimulationError | None = None
+
+    @property
+    def diverged(self) -> bool:
+        """True if the run stopped with a :class:`~ehakit.SimulationError`."""
+        return self.failure is not None
+
+    def metrics(self) -> dict[str, float | None]:
+        """The indexes of :data:`INDEX_UNITS` (``None`` for a diverged run)."""
+        if self.result is None:
+            return dict.fromkeys(INDEX_UNITS)
+        values = self.result.metrics()
+        return {k: values[k] for k in INDEX_UNITS}
+
+
+def json_safe(obj: Any) -> Any:
+    """Plain JSON data: numpy scalars to Python, non-finite floats (NaN, ±inf) to ``None``."""
+    if isinstance(obj, Mapping):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def dump_json(data: Any, path: Path | None = None) -> str:
+    """Serialise ``data`` with :func:`json_safe` and ``allow_nan=False``; write it if ``path``."""
+    text = json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n"
+    if path is not None:
+        Path(path).write_text(text)
+    return text
+
+
+def paper_values(scenario: Scenario, controller: str) -> dict[str, float] | None:
+    """The paper's measured {Me_deg, mu_deg, sigma_deg} for this case, or ``None``."""
+    row = scenario.paper.get(controller)
+    if not row:
+        return None
+    return {PAPER_KEYS[k]: float(v) for k, v in row.items() if k in PAPER_KEYS}
+
+
+def run_entry(outcome: Outcome) -> dict[str, Any]:
+    """The ``results.json`` entry of one run: indexes, divergence and the paper's values."""
+    entry: dict[str, Any] = dict(outcome.metrics())
+    entry["diverged"] = outcome.diverged
+    if outcome.failure is not None:
+        entry["diverged_at_s"] = float(outcome.failure.time)
+        entry["divergence"] = str(outcome.failure)
+    entry["paper"] = paper_values(outcome.scenario, outcome.controller)
+    return entry
+
+
+def results_document(outcomes: Iterable[Outcome], rig: Rig, seed: int | None) -> dict[str, Any]:
+    """``{"plant": rig, "version", "scenarios": {scenario: {controller: entry}}, ...}``."""
+    scenarios: dict[str, dict[str, Any]] = {}
+    controllers: dict[str, Any] = {}
+    for oc in outcomes:
+        scenarios.setdefault(oc.scenario.name, {})[oc.controller] = run_entry(oc)
+        if oc.result is not None and oc.controller not in controllers:
+            controllers[oc.controller] = oc.result.controller.to_dict()
+    return {
+        "plant": rig.to_dict(),
+        "version": __version__,
+        "seed": seed,
+        "units": INDEX_UNITS,
+        "paper_source": PAPER_SOURCE,
+        "controllers": controllers,
+        "scenarios": scenarios,
+    }
+
+
+# ---------------------------------------------------------------------------------------
+# Tables
+# ---------------------------------------------------------------------------------------
+
+
+def _fmt(value: float | None, digits: int = 4) -> str:
+    """Compact number: ``digits`` significant figures, ``1.09e6`` style above 1e5."""
+    if value is None:
+        return "-"
+    text = f"{value:.{digits}g}"
+    if "e" in text:
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}e{int(exponent)}"
+    return text
+
+
+def _paper(value: float | None) -> str:
+    """A paper value with the four decimals the paper prints."""
+    return "-" if value is None else f"{value:.4f}"
+
+
+def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: str = ""):
+    """A :class:`rich.table.Table`: one row per controller, simulated beside the paper.
+
+    Me, mu and sigma in degrees (``sim`` and ``paper`` columns), RMSE [deg], max|u| and
+    total variation of u [rad/s]; a diverged run shows the time it diverged. Fits 80 columns.
+    """
+    from rich import box
+    from rich.table import Table
+
+    number = scenario.paper_table
+    title = f"Table {number} · {scenario.name}" if number else scenario.name
+    on = f" on rig {rig_name}" if rig_name else ""
+    table = Table(
+        title=f"{title}: {scenario.description}",
+        caption=f"sim = this simulation{on}; paper = measured on the real rig. Me, mu, sigma, "
+        f"RMSE in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
+        box=box.SIMPLE_HEAD,
+        collapse_padding=True,
+        pad_edge=False,
+    )
+    table.add_column("", no_wrap=True)
+    for name in ("Me", "mu", "sigma"):
+        table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
+        table.add_column(f"{name}\npaper", justify="right", no_wrap=True, style="dim")
+    for name in ("RMSE", "u_max", "u_tv"):
+        table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
+    for oc in outcomes:
+        paper = paper_values(scenario, oc.controller) or {}
+        cells = []
+        if oc.failure is not None:
+            sim = {"Me_deg": "diverged", "mu_deg": f"t={oc.failure.time:.3g}s"}
+            for key in ("Me_deg", "mu_deg", "sigma_deg"):
+                cells += [sim.get(key, ""), _paper(paper.get(key))]
+            table.add_row(oc.controller, *cells, "", "", "", style="red")
+            continue
+        m = oc.metrics()
+        for key in ("Me_deg", "mu_deg", "sigma_deg"):
+            cells += [_fmt(m[key]), _paper(paper.get(key))]
+        cells += [_fmt(m["rmse_deg"]), _fmt(m["u_max"]), _fmt(m["u_tv"], 3)]
+        table.add_row(oc.controller, *cells)
+    return table
+
+
+def metrics_table(result: RunResult, rig_name: str = ""):
+    """A two-column :class:`rich.table.Table` of one run's indexes, with the paper's beside."""
+    from rich import box
+    from rich.table import Table
+
+    paper = paper_values(result.scenario, result.controller.name) or {}
+    on = f" on rig {rig_name}" if rig_name else ""
+    table = Table(
+        title=f"{result.controller.name} · {result.scenario.name}{on}",
+        caption=f"indexes over the last {result.scenario.eval_window:g} s; "
+        "paper = measured on the real rig",
+        box=box.SIMPLE_HEAD,
+    )
+    table.add_column("index")
+    table.add_column("sim", justify="right")
+    table.add_column("paper", justify="right", style="dim")
+    table.add_column("unit")
+    for key, value in result.metrics().items():
+        table.add_row(key, _fmt(value, 6), _paper(paper.get(key)), INDEX_UNITS.get(key, ""))
+    return table
+
+
+# ---------------------------------------------------------------------------------------
+# Figures 4-11
+# ---------------------------------------------------------------------------------------
+
+Grid = dict[tuple[str, str], Outcome]
+
+
+def _new_figure(rows: int = 1, height: float = 3.2, sharex: bool = True):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, height * rows if rows > 1 else height), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
+    return fig, axes
+
+
+def _shade_window(ax, result: RunResult) -> None:
+    t = result.time
+    ax.axvspan(t[result.eval_start], t[-1], color="0.92", zorder=0, lw=0)
+
+
+def _missing(ax, outcome: Outcome | None, what: str) -> None:
+    if outcome is None:
+        text = f"{what}: not run"
+    else:
+        text = f"{what}: diverged at t = {outcome.failure.time:.3f} s"
+    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="red")
+
+
+def fig_tracking(grid: Grid, scenario: str, controllers: list[str]):
+    """Figure 4: reference and the angle of every controller [deg] over time."""
+    fig, (ax,) = _new_figure(height=4.0)
+    drawn = False
+    for name in controllers:
+        oc = grid.get((scenario, name))
+        if oc is None or oc.result is None:
+            if oc is not None:
+                ax.plot([], [], " ", label=f"{name}: diverged at t = {oc.failure.time:.3f} s")
+            continue
+        r = oc.result
+        if not drawn:
+            ax.plot(r.time, np.degrees(r["ref"]), "k--", lw=1.2, label="reference", zorder=3)
+            drawn = True
+        ax.plot(r.time, np.degrees(r["theta"]), lw=1.0, label=name)
+    if drawn:
+        ax.legend(loc="best", fontsize="small")
+    else:
+        ax.text(0.5, 0.5, "no run finished", ha="center", transform=ax.transAxes, color="red")
+    ax.set(xlabel="time [s]", ylabel="angle [deg]", title=f"Tracking, {scenario} (cf. Fig. 4)")
+    return fig
+
+
+def fig_errors(grid: Grid, scenario: str, controllers: list[str], number: int):
+    """Figures 5-7: tracking error e1 = theta - x1d [deg] of each controller, one panel each.
+
+    The grey band is the evaluation window of the indexes.
+    """
+    fig, axes = _new_figure(rows=len(controllers), height=1.7)
+    for ax, name in zip(axes, controllers, strict=True):
+        oc = grid.get((scenario, name))
+        if oc is None or oc.result is None:
+            _missing(ax, oc, name)
+        else:
+            r = oc.result
+            _shade_window(ax, r)
+            ax.plot(r.time, np.degrees(r.error), lw=0.8)
+            ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_ylabel(f"{name}\ne1 [deg]")
+    axes[0].set_title(f"Tracking errors, {scenario} (cf. Fig. {number}); grey: index window")
+    axes[-1].set_xlabel("time [s]")
+    return fig
+
+
+def fig_velocity(oc: Outcome | None):
+    """Figure 8: ESMO velocity estimate x^2 against the true velocity [rad/s]."""
+    fig, axes = _new_figure(rows=2, height=2.4)
+    if oc is None or oc.result is None:
+        _missing(axes[0], oc, "esmobc")
+    else:
+        r = oc.result
+        axes[0].plot(r.time, r["omega"], "k", lw=1.2, label="true velocity x2")
+        axes[0].plot(r.time, r["xh2"], "C1--", lw=0.9, label="ESMO estimate x̂2")
+        axes[0].legend(loc="best", fontsize="small")
+        axes[1].plot(r.time, r["xh2"] - r["omega"], "C3", lw=0.8)
+    axes[0].set(
+        ylabel="velocity [rad/s]", title="Velocity estimate, fast-light, ESMOBC (cf. Fig. 8)"
+    )
+    axes[1].set(ylabel="x̂2 - x2 [rad/s]", xlabel="time [s]")
+    return fig
+
+
+def fig_pressure_term(oc: Outcome | None):
+    """Figure 9: x^3 against x3 + d1 (what it converges to) and the true x3 = Da·PL/Ja.
+
+    The ESMO has no state for the mismatched disturbance d1, so in sliding mode x^3 settles
+    on x3 + d1 (equations.md §4), not on x3.
+    """
+    fig, axes = _new_figure(rows=2, height=2.4)
+    if oc is None or oc.result is None:
+        _missing(axes[0], oc, "esmobc")
+    else:
+        r = oc.result
+        target = r["x3"] + r["d1"]
+        axes[0].plot(r.time, r["x3"], color="0.6", lw=1.2, label="true x3 = Da·PL/Ja")
+        axes[0].plot(r.time, target, "k", lw=1.2, label="x3 + d1 (what x̂3 estimates)")
+        axes[0].plot(r.time, r["xh3"], "C1--", lw=0.9, label="ESMO estimate x̂3")
+        axes[0].legend(loc="best", fontsize="small")
+        axes[1].plot(r.time, r["xh3"] - target, "C3", lw=0.8)
+    axes[0].set(ylabel="[rad/s²]", title="Pressure-term estimate, fast-light, ESMOBC (cf. Fig. 9)")
+    axes[1].set(ylabel="x̂3 - (x3 + d1)", xlabel="time [s]")
+    return fig
+
+
+def xhe_target(result: RunResult) -> np.ndarray:
+    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + f2(x3) - f2(x3 + d1) [rad/s³].
+
+    From x^3' = f2(x1, x^2, x^3) + g2 u + x^e and (x3 + d1)' = f2(x1, x2, x3) + g2 u + d2 + ḋ1
+    with x^2 = x2; ḋ1 by central differences of the logged d1.
+    """
+    from ehakit.model import f2, pack_model
+
+    m = pack_model(result.controller.model)
+    x1, x2, x3, d1 = result["theta"], result["omega"], result["x3"], result["d1"]
+    d1_rate = np.gradient(d1, result.time) if len(d1) > 1 else np.zeros_like(d1)
+    offset_cost = np.array(
+        [f2(m, a, b, c) - f2(m, a, b, c + d) for a, b, c, d in zip(x1, x2, x3, d1, strict=True)]
+    )
+    return result["d2"] + d1_rate + offset_cost
+
+
+def fig_disturbance(oc: Outcome | None):
+    """Figure 10: ESMO disturbance estimate x^e against the true matched disturbance d2.
+
+    Because x^3 carries d1, x^e settles on d2 + ḋ1 + f2(x3) - f2(x3 + d1) (see
+    :func:`xhe_target`), drawn too.
+    """
+    fig, (ax,) = _new_figure(height=3.6)
+    if oc is None or oc.result is None:
+        _missing(ax, oc, "esmobc")
+    else:
+        r = oc.result
+        ax.plot(r.time, r["d2"], color="0.6", lw=1.2, label="true d2 (matched disturbance)")
+        ax.plot(r.time, xhe_target(r), "k", lw=1.0, label="d2 + ḋ1 + Kb·Ct·d1 (what x̂e estimates)")
+        ax.plot(r.time, r["xhe"], "C1--", lw=0.9, label="ESMO estimate x̂e")
+        ax.legend(loc="best", fontsize="small")
+    ax.set(
+        xlabel="time [s]",
+        ylabel="[rad/s³]",
+        title="Disturbance estimate, fast-light, ESMOBC (cf. Fig. 10)",
+    )
+    return fig
+
+
+def fig_control_input(oc: Outcome | None):
+    """Figure 11: the ESMOBC pump-speed command u [rad/s] (and [rpm] on the right axis)."""
+    fig, (ax,) = _new_figure(height=3.6)
+    if oc is None or oc.result is None:
+        _missing(ax, oc, "esmobc")
+    else:
+        r = oc.result
+        ax.plot(r.time, r["u"], lw=0.8, label="command u")
+        ax.axhline(r.u_limit, color="r", lw=0.6, ls=":", label="pump limit")
+        ax.axhline(-r.u_limit, color="r", lw=0.6, ls=":")
+        ax.legend(loc="best", fontsize="small")
+        rpm = 60.0 / (2.0 * math.pi)
+        ax.secondary_yaxis("right", functions=(lambda u: u * rpm, lambda n: n / rpm)).set_ylabel(
+            "[rpm]"
+        )
+    ax.set(
+        xlabel="time [s]",
+        ylabel="u [rad/s]",
+        title="Control input, fast-light, ESMOBC (cf. Fig. 11)",
+    )
+    return fig
+
+
+FIGURES: dict[str, Callable[[Grid, list[str]], Any]] = {
+    "fig4_tracking_slow-light": lambda g, c: fig_tracking(g, "slow-light", c),
+    "fig5_errors_slow-light": lambda g, c: fig_errors(g, "slow-light", c, 5),
+    "fig6_errors_slow-heavy": lambda g, c: fig_errors(g, "slow-heavy", c, 6),
+    "fig7_errors_fast-light": lambda g, c: fig_errors(g, "fast-light", c, 7),
+    "fig8_velocity_fast-light": lambda g, c: fig_velocity(g.get(("fast-light", "esmobc"))),
+    "fig9_pressure_term_fast-light": lambda g, c: fig_pressure_term(
+        g.get(("fast-light", "esmobc"))
+    ),
+    "fig10_disturbance_fast-light": lambda g, c: fig_disturbance(g.get(("fast-light", "esmobc"))),
+    "fig11_control_input_fast-light": lambda g, c: fig_control_input(
+        g.get(("fast-light", "esmobc"))
+    ),
+}
+"""The paper's Figures 4-11, by file stem."""
+
+
+def write_figures(
+    outcomes: Iterable[Outcome], out_dir: Path, on_figure: Callable[[str], None] | None = None
+) -> list[Path]:
+    """Draw :data:`FIGURES` from the runs and save them as ``out_dir/<stem>.png``.
+
+    A figure whose run diverged (or is missing) is still written, with a note saying so.
+    ``on_figure(stem)`` is called after each file (for progress). Returns the paths.
+    """
+    outcomes = list(outcomes)
+    grid: Grid = {(oc.scenario.name, oc.controller): oc for oc in outcomes}
+    controllers = list(dict.fromkeys(oc.controller for oc in outcomes))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for stem, draw in FIGURES.items():
+        fig = draw(grid, controllers)
+        path = out_dir / f"{stem}.png"
+        fig.savefig(path, dpi=120)
+        paths.append(path)
+        if on_figure is not None:
+            on_figure(stem)
+    return paths

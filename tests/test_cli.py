@@ -1,0 +1,377 @@
+"""The ``ehakit`` command line: outputs, refusals and error handling.
+
+One full ``reproduce`` (about 8 s) is shared by the tests that read its outputs; every other
+run is shortened with ``--set scenario.duration=...`` so the file stays well under a minute.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import ehakit as ek
+from ehakit import report
+from ehakit.cli import app
+from ehakit.params.presets import DEFAULT_RIG
+
+runner = CliRunner()
+SHORT = ["--set", "scenario.duration=1.0", "--set", "scenario.eval_window=0.5"]
+INDEX_KEYS = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv")
+FIGURES = [f"{stem}.png" for stem in report.FIGURES]
+# A rig too coarse to integrate: RK4 with one 20 ms step per sample diverges at once.
+COARSE_RIG = 'name = "coarse"\n[timing]\nsample_time = 0.02\nsubsteps = 1\n'
+
+
+def invoke(*args: str):
+    """Run the CLI in-process; an exception that escaped the command is a test failure."""
+    result = runner.invoke(app, list(args))
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise AssertionError(f"uncaught {result.exception!r}") from result.exception
+    return result
+
+
+def strict_json(text: str):
+    """Parse JSON, rejecting NaN and ±Infinity (which ``json.loads`` accepts by default)."""
+
+    def reject(token: str):
+        raise AssertionError(f"non-finite number {token} in JSON")
+
+    return json.loads(text, parse_constant=reject)
+
+
+def digest(folder: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce") / "results"
+    result = invoke("reproduce", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    return out, result
+
+
+# ---------------------------------------------------------------------------------------
+# reproduce
+# ---------------------------------------------------------------------------------------
+
+
+def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduced):
+    out, _ = reproduced
+    doc = strict_json((out / "results.json").read_text())
+    assert doc["version"] == ek.__version__
+    assert doc["plant"] == ek.load_rig(DEFAULT_RIG).to_dict()
+    assert list(doc["scenarios"]) == ek.scenario_names()
+    for scenario, runs in doc["scenarios"].items():
+        assert list(runs) == list(ek.CONTROLLERS), scenario
+        for controller, entry in runs.items():
+            assert entry["diverged"] is False, (scenario, controller)
+            for key in INDEX_KEYS:
+                value = entry[key]
+                assert isinstance(value, float) and math.isfinite(value), (scenario, key)
+                assert value >= 0
+            # Me is the largest |e1|, so it bounds the mean and the RMSE.
+            assert entry["Me_deg"] >= entry["rmse_deg"] >= entry["mu_deg"] > 0
+            # The paper's values sit beside, copied from the scenario file, never merged in.
+            paper = ek.load_scenario(scenario).paper[controller]
+            assert entry["paper"] == {
+                "Me_deg": paper["Me"],
+                "mu_deg": paper["mu"],
+                "sigma_deg": paper["sigma"],
+            }
+
+
+def test_reproduce_indexes_agree_with_the_written_logs(reproduced):
+    """The JSON numbers are recomputed from the CSV log, so neither can be made up."""
+    out, _ = reproduced
+    doc = strict_json((out / "results.json").read_text())
+    scen = ek.load_scenario("fast-light")
+    log = pd.read_csv(out / "logs" / "fast-light_esmobc.csv")
+    theta, ref = log["theta [rad]"].to_numpy(), log["ref [rad]"].to_numpy()
+    window = slice(scen.eval_start(ek.load_rig(DEFAULT_RIG).timing.sample_time), None)
+    e_deg = np.degrees(theta[window] - ref[window])
+    entry = doc["scenarios"]["fast-light"]["esmobc"]
+    # The CSV keeps 9 significant digits of angles near 0.5 rad: ~1e-9 rad = 6e-8 deg.
+    assert np.abs(e_deg).max() == pytest.approx(entry["Me_deg"], abs=1e-6)
+    assert np.abs(e_deg).mean() == pytest.approx(entry["mu_deg"], abs=1e-6)
+
+
+def test_reproduce_writes_a_finite_csv_per_run_and_the_eight_figures(reproduced):
+    out, _ = reproduced
+    for scenario in ek.scenario_names():
+        n_rows = ek.load_scenario(scenario).n_steps(1e-3)
+        for controller in ek.CONTROLLERS:
+            frame = pd.read_csv(out / "logs" / f"{scenario}_{controller}.csv")
+            assert len(frame) == n_rows
+            assert "theta [rad]" in frame.columns and "u [rad/s]" in frame.columns
+            assert np.isfinite(frame.to_numpy()).all(), (scenario, controller)
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == sorted(FIGURES)
+    for name in figures:
+        data = (out / "figures" / name).read_bytes()
+        assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 10_000, name
+
+
+def test_reproduce_prints_tables_2_to_4_with_the_paper_beside(reproduced):
+    out, result = reproduced
+    doc = strict_json((out / "results.json").read_text())
+    for number in (2, 3, 4):
+        assert f"Table {number}" in result.stdout
+    for controller in ek.CONTROLLERS:
+        assert controller in result.stdout
+    assert "0.4426" in result.stdout  # the paper's ESMOBC Me, slow-light (Table 2)
+    me = doc["scenarios"]["slow-light"]["esmobc"]["Me_deg"]
+    assert f"{me:.4g}" in result.stdout  # the simulated value, beside it
+
+
+def test_reproduce_refuses_a_non_empty_dir_without_force_and_leaves_it_untouched(reproduced):
+    out, _ = reproduced
+    before = digest(out)
+    result = invoke("reproduce", "--out", str(out))
+    assert result.exit_code == 2
+    assert "--force" in result.stderr and str(out) in result.stderr
+    assert "Traceback" not in result.output
+    assert digest(out) == before
+
+
+def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
+    rig = tmp_path / "coarse.toml"
+    rig.write_text(COARSE_RIG)
+    out = tmp_path / "out"
+    result = invoke("reproduce", "--out", str(out), "--rig", str(rig))
+    assert result.exit_code == 0, result.output
+    assert "diverged" in result.stdout
+    doc = strict_json((out / "results.json").read_text())
+    assert doc["plant"]["name"] == "coarse"
+    for runs in doc["scenarios"].values():
+        assert len(runs) == len(ek.CONTROLLERS)
+        for entry in runs.values():
+            assert entry["diverged"] is True
+            assert entry["Me_deg"] is None and entry["u_tv"] is None
+            assert entry["diverged_at_s"] > 0
+    # Figures are still written (with a note), so the output set does not depend on luck.
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(FIGURES)
+
+    # --force writes into the non-empty directory; a user's own file there survives.
+    mine = out / "notes.txt"
+    mine.write_text("mine")
+    again = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--force")
+    assert again.exit_code == 0, again.output
+    assert mine.read_text() == "mine"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--rig", "no-such-preset"], "no-such-preset"),
+        (["--rig", "/nonexistent/rig.toml"], "/nonexistent/rig.toml"),
+        (["--bogus"], "--bogus"),
+    ],
+)
+def test_reproduce_bad_input_exits_non_zero_with_a_message(tmp_path, args, needle):
+    result = invoke("reproduce", "--out", str(tmp_path / "out"), *args)
+    assert result.exit_code == 2
+    assert needle in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def test_reproduce_out_that_is_a_file_is_refused(tmp_path):
+    target = tmp_path / "file.txt"
+    target.write_text("keep")
+    result = invoke("reproduce", "--out", str(target))
+    assert result.exit_code == 2 and "not a directory" in result.stderr
+    assert target.read_text() == "keep"
+
+
+def test_rig_with_an_unknown_key_names_it(tmp_path):
+    rig = tmp_path / "typo.toml"
+    rig.write_text("[plant]\nAff = 12\n")
+    result = invoke("reproduce", "--out", str(tmp_path / "out"), "--rig", str(rig))
+    assert result.exit_code == 2 and "plant.Aff" in result.stderr
+
+
+# ---------------------------------------------------------------------------------------
+# simulate
+# ---------------------------------------------------------------------------------------
+
+
+def test_simulate_prints_the_indexes_beside_the_paper():
+    result = invoke("simulate", "-c", "esmobc", "-s", "fast-light", *SHORT)
+    assert result.exit_code == 0, result.output
+    for key in ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv"):
+        assert key in result.stdout
+    assert "1.5766" in result.stdout  # Table 4, ESMOBC Me
+
+
+def test_simulate_json_parses_and_applies_every_kind_of_override():
+    sets = {
+        "controller.Kp": "3000",
+        "plant.Af": "11",
+        "sensor.counts_per_rev": "40000",
+        "scenario.reference.amplitude_deg": "15",
+        "scenario.duration": "1.5",
+        "scenario.eval_window": "0.5",
+    }
+    args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
+    result = invoke("simulate", "-c", "pid", "-s", "fast-light", "--json", *args)
+    assert result.exit_code == 0, result.output
+    doc = strict_json(result.stdout)
+    assert doc["controller"] == "pid" and doc["diverged"] is False
+    assert doc["paper"]["Me_deg"] == 3.4388
+    assert doc["metadata"]["controller"]["Kp"] == 3000
+    assert doc["metadata"]["rig"]["plant"]["Af"] == 11
+    # The same run through the library gives the same numbers: the overrides reached it.
+    scen = ek.load_scenario("fast-light").with_overrides(
+        {"reference.amplitude_deg": 15, "duration": 1.5, "eval_window": 0.5}
+    )
+    rig = ek.load_rig().with_overrides({"plant.Af": 11, "sensor.counts_per_rev": 40000})
+    direct = ek.simulate(ek.make_controller("pid", Kp=3000), scen, rig).metrics()
+    for key in INDEX_KEYS:
+        assert doc["metrics"][key] == pytest.approx(direct[key], rel=1e-12)
+    default = strict_json(
+        invoke("simulate", "-c", "pid", "-s", "fast-light", "--json", *SHORT).stdout
+    )
+    assert default["metrics"]["Me_deg"] != doc["metrics"]["Me_deg"]
+
+
+def test_simulate_csv_refuses_to_overwrite_without_force(tmp_path):
+    csv = tmp_path / "run.csv"
+    first = invoke("simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv))
+    assert first.exit_code == 0, first.output
+    frame = pd.read_csv(csv)
+    assert len(frame) == 1000 and np.isfinite(frame.to_numpy()).all()
+
+    csv.write_text("my own data\n")
+    refused = invoke("simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv))
+    assert refused.exit_code == 2 and "--force" in refused.stderr
+    assert csv.read_text() == "my own data\n"
+
+    forced = invoke(
+        "simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force"
+    )
+    assert forced.exit_code == 0
+    assert csv.read_text().startswith("t [s],")
+
+
+def test_simulate_divergence_exits_1_with_time_and_json(tmp_path):
+    rig = tmp_path / "coarse.toml"
+    rig.write_text(COARSE_RIG)
+    result = invoke("simulate", "-c", "esmobc", "-s", "fast-light", "--plant", str(rig), "--json")
+    assert result.exit_code == 1
+    assert "diverged at t =" in result.stderr
+    assert "Traceback" not in result.output
+    doc = strict_json(result.stdout)
+    assert doc["diverged"] is True and doc["diverged_at_s"] > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["-c", "lqr", "-s", "fast-light"], "lqr"),
+        (["-c", "pid", "-s", "medium-light"], "medium-light"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant.Afx=1"], "plant.Afx"),
+        (["-c", "pid", "-s", "fast-light", "--set", "controller.kp=1"], "controller.kp"),
+        (["-c", "pid", "-s", "fast-light", "--set", "controller.observer.et=1"], "observer.et"),
+        (["-c", "pid", "-s", "fast-light", "--set", "scenario.lenght=1"], "scenario.lenght"),
+        (["-c", "pid", "-s", "fast-light", "--set", "motor.tau=1"], "motor.tau"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant.V01=-1"], "plant.V01"),
+        (["-c", "pid", "-s", "fast-light", "--set", "timing.sample_time=0"], "sample_time"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant.Af=abc"], "plant.Af"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant.Af=nan"], "plant.Af"),
+        (["-c", "pid", "-s", "fast-light", "--set", "foo"], "foo"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant.Af="], "plant.Af"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant=1"], "plant"),
+        (["-c", "pid", "-s", "fast-light", "--set", "plant.mass=3"], "scenario.load_mass"),
+        (["-c", "pid", "-s", "fast-light", "--set", "controller.observer=3"], "group"),
+        (["-c", "esmobc", "-s", "fast-light", "--set", "controller.printed_law=2"], "true or"),
+        (["-c", "pid", "-s", "fast-light", "--set", "controller.gain_units=volts"], "volts"),
+        (["-c", "pid", "-s", "fast-light", "--set", "scenario.eval_window=99"], "eval_window"),
+        (["-c", "pid", "-s", "fast-light", "--plant", "/nonexistent/plant.toml"], "nonexistent"),
+        (["-c", "pid", "-s", "fast-light", "--seed", "x"], "--seed"),
+        (["-s", "fast-light"], "--controller"),
+    ],
+)
+def test_simulate_bad_input_exits_2_naming_the_problem(args, needle):
+    result = invoke("simulate", *args)
+    assert result.exit_code == 2, result.output
+    assert needle in result.output
+    assert "Traceback" not in result.output
+
+
+def test_simulate_errors_go_to_stderr_prefixed_error():
+    result = invoke("simulate", "-c", "pid", "-s", "fast-light", "--set", "plant.V01=-1")
+    assert result.stdout == ""
+    assert result.stderr.startswith("error: plant.V01 = -1 is out of range")
+
+
+# ---------------------------------------------------------------------------------------
+# list, help, report helpers
+# ---------------------------------------------------------------------------------------
+
+
+def test_list_shows_controllers_with_gains_scenarios_and_presets():
+    result = invoke("list")
+    assert result.exit_code == 0, result.output
+    for name in [*ek.CONTROLLERS, *ek.scenario_names(), *ek.params.presets.preset_names()]:
+        assert name in result.stdout
+    assert "k1=80" in result.stdout and "Kp=2250" in result.stdout
+    assert f"{DEFAULT_RIG} (default)" in result.stdout
+
+
+def test_list_params_prints_every_settable_group():
+    result = invoke("list", "--params")
+    assert result.exit_code == 0, result.output
+    for title in ("plant.NAME", "sensor.NAME", "timing.NAME", "controller.observer.NAME"):
+        assert title in result.stdout
+    assert "pump_speed_max" in result.stdout and "(0, 1] m³" in result.stdout
+
+
+def test_list_bad_option_exits_non_zero():
+    result = invoke("list", "--nope")
+    assert result.exit_code == 2 and "--nope" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_help_does_not_import_numba():
+    code = (
+        "import sys\n"
+        "sys.argv = ['ehakit', '--help']\n"
+        "from ehakit.cli import main\n"
+        "try:\n"
+        "    main()\n"
+        "except SystemExit as exc:\n"
+        "    assert exc.code in (0, None), exc.code\n"
+        "heavy = [m for m in ('numba', 'matplotlib', 'pandas') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    for command in ("reproduce", "simulate", "list"):
+        assert command in done.stdout
+
+
+@pytest.mark.parametrize("command", ["reproduce", "simulate", "list"])
+def test_every_command_has_help(command):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0
+    assert "Usage" in result.stdout and "--" in result.stdout
+
+
+def test_json_safe_turns_non_finite_numbers_into_null():
+    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": np.int64(3)}
+    assert report.json_safe(data) == {"a": None, "b": [None, 1.5], "c": 3}
+    assert strict_json(report.dump_json(data)) == {"a": None, "b": [None, 1.5], "c": 3}
