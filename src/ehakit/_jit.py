@@ -1,16 +1,54 @@
-"""The one place ehakit imports numba: compiled kernels are cached on disk."""
+"""The one place ehakit imports numba: compiled kernels are cached on disk.
+
+numba's cache only notices a change in the file that holds a function, not in the
+functions it calls from other files. So the cache lives in a folder named after a hash of
+every ehakit source file with compiled code: any edit there starts a fresh cache instead
+of silently running stale machine code. ``NUMBA_CACHE_DIR`` set by the user wins.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
+from pathlib import Path
 
 import numba
 import numpy as np
 
 
-def njit(func):
-    """Compile ``func`` in nopython mode with an on-disk cache (first run pays once)."""
-    return numba.njit(cache=True, fastmath=False, error_model="numpy")(func)
+def _kernel_source_digest() -> str:
+    root = Path(__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_bytes()
+        if b"njit" in text:
+            digest.update(path.relative_to(root).as_posix().encode())
+            digest.update(text)
+    return digest.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Where compiled kernels are cached for this exact kernel source."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "ehakit" / f"numba-{numba.__version__}-{_kernel_source_digest()}"
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    numba.config.CACHE_DIR = str(cache_dir())
+
+
+def njit(func=None, *, inline: str = "never"):
+    """Compile ``func`` in nopython mode with an on-disk cache (first run pays once).
+
+    ``@njit(inline="always")`` inlines the function into its callers at numba-IR level, so
+    the loops that call it see straight-line arithmetic and can vectorise.
+    """
+
+    def compile_(f):
+        return numba.njit(cache=True, fastmath=False, error_model="numpy", inline=inline)(f)
+
+    return compile_ if func is None else compile_(func)
 
 
 def index_of(cls: type) -> dict[str, int]:

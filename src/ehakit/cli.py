@@ -487,6 +487,16 @@ def _print_params(con) -> None:
         con.print(table)
 
 
+def _register_subsystems() -> None:
+    """Commands that live with their subsystem; each module imports its heavy parts lazily."""
+    from ehakit.analysis.cli import analyze_command
+
+    app.command("analyze")(analyze_command)
+
+
+_register_subsystems()
+
+
 def main() -> None:
     """Entry point of the ``ehakit`` console script."""
     app()

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from ehakit._jit import index_of, njit, pack
-from ehakit.model import stribeck_shape
+from ehakit._vmath import tanh as vtanh
 from ehakit.params.rig import PlantParams
 
 N_STATE = 5
@@ -58,22 +58,68 @@ DEADBAND = _I["driver_deadband"]
 
 # Width of the band above vapour pressure in which outflow from a chamber fades out [Pa].
 FLOOR_BAND = 1.0e4
+INV_FLOOR_BAND = 1.0 / FLOOR_BAND
 # Smallest chamber volume, as a share of its dead volume, before a run counts as broken.
 MIN_VOLUME_SHARE = 0.02
 
+# Derived constants appended to the packed vector by pack_plant, so the right-hand side
+# multiplies where it would otherwise divide by a per-run constant.
+N_PLANT = len(_I)
+(
+    GATE_INV,  # 1/(pocv_speed_open - pocv_speed_crack) [s/rad]
+    CP,  # pump-side leakage Ct·share [m³/(s·Pa)]
+    CA,  # actuator-side leakage Ct - Cp [m³/(s·Pa)]
+    KOR,  # orifice constant Cd sqrt(2/rho) [m^1.5/kg^0.5]
+    PC2,  # p_critical² [Pa²]
+    RV_INV,  # 1/relief_override [1/Pa]
+    MU_INV,  # 1/makeup_open [1/Pa]
+    INV_INERTIA,  # 1/(Ja + m r²) [1/(kg·m²)]
+    LOAD_TORQUE,  # m g r [N·m]
+    AIR1,  # 1 - air_fraction [-]
+    AIR_PT,  # air_fraction·p_tank [Pa]
+    AIR_PT_BETA,  # air_fraction·p_tank·beta [Pa²]
+    MOTOR_INV,  # 1/(motor_time_constant·pump_accel_max) [s/rad], 0 for an ideal motor
+) = range(N_PLANT, N_PLANT + 13)
+N_PACKED = N_PLANT + 13
+
 
 def pack_plant(plant: PlantParams) -> np.ndarray:
-    """Pack the truth plant into the float64 vector the kernels read."""
-    return pack(plant)
+    """Pack the truth plant into the float64 vector the kernels read.
+
+    The first :data:`N_PLANT` entries are the fields in order; derived constants follow.
+    """
+    raw = pack(plant)
+    cp = plant.Ct * plant.pump_leak_share
+    taum, slew = plant.motor_time_constant, plant.pump_accel_max
+    derived = [
+        1.0 / (plant.pocv_speed_open - plant.pocv_speed_crack),
+        cp,
+        plant.Ct - cp,
+        plant.Cd * math.sqrt(2.0 / plant.rho),
+        plant.p_critical * plant.p_critical,
+        1.0 / plant.relief_override,
+        1.0 / plant.makeup_open,
+        1.0 / (plant.Ja + plant.mass * plant.pulley_radius * plant.pulley_radius),
+        plant.mass * plant.gravity * plant.pulley_radius,
+        1.0 - plant.air_fraction,
+        plant.air_fraction * plant.p_tank,
+        plant.air_fraction * plant.p_tank * plant.beta,
+        1.0 / (taum * slew) if taum > 0.0 else 0.0,
+    ]
+    return np.concatenate([raw, np.array(derived, dtype=np.float64)])
 
 
-@njit
+# Parameter access: every core function reads parameter K of its run as p[at + K * step].
+# A packed vector (pack_plant) is (at, step) = (0, 1); the batch engine stores runs
+# interleaved, parameter-major, and passes (lane, lanes), so a loop over lanes reads
+# consecutive memory and vectorises.
+
+
+@njit(inline="always")
 def smoothstep(s):
-    """C¹ ramp from 0 (s <= 0) to 1 (s >= 1)."""
-    if s <= 0.0:
-        return 0.0
-    if s >= 1.0:
-        return 1.0
+    """C¹ ramp from 0 (s <= 0) to 1 (s >= 1), branch-free (clamp, then 3s² - 2s³)."""
+    s = 0.0 if s < 0.0 else s
+    s = 1.0 if s > 1.0 else s
     return s * s * (3.0 - 2.0 * s)
 
 
@@ -83,23 +129,42 @@ def orifice_flow(dp, area, cd, rho, p_crit):
     return cd * area * math.sqrt(2.0 / rho) * dp / math.sqrt(math.sqrt(dp * dp + p_crit * p_crit))
 
 
+@njit(inline="always")
+def _area(dp, crack, inv_range, area_max, p, at, step):
+    """Open area [m²] of a direct-acting valve at its own pressure drop ``dp`` [Pa]."""
+    leak = p[at + ALEAK * step]
+    return smoothstep((dp - crack) * inv_range) * (area_max - leak) + leak
+
+
 @njit
 def valve_flow(dp, crack, open_range, area_max, p):
     """Flow of a direct-acting valve opened by its own pressure drop ``dp`` [m³/s]."""
-    frac = smoothstep((dp - crack) / open_range)
-    area = frac * (area_max - p[ALEAK]) + p[ALEAK]
+    area = _area(dp, crack, 1.0 / open_range, area_max, p, 0, 1)
     return orifice_flow(dp, area, p[CD], p[RHO], p[PCRIT])
 
 
-@njit
-def bulk_modulus(pressure, p):
-    """Effective bulk modulus of oil with isothermal entrained air [Pa] at ``pressure`` [Pa abs]."""
-    air = p[AIR]
-    if air <= 0.0:
-        return p[BETA]
-    pr = max(pressure, p[PVAP])
-    ratio = p[PTANK] / pr
-    return ((1.0 - air) + air * ratio) / ((1.0 - air) / p[BETA] + air * ratio / pr)
+@njit(inline="always")
+def _valves(p1, p2, p, at, step):
+    """Relief and make-up flows ``(Qv3, Qv4, Qv5, Qv6)`` [m³/s] at chamber pressures [Pa abs].
+
+    The relief valve and the make-up valve of a chamber see opposite drops ``±dp``, so they
+    share the orifice factor 1/(dp² + p_crit²)^(1/4): two roots and one division per chamber.
+    """
+    pt = p[at + PTANK * step]
+    k = p[at + KOR * step]
+    pc2 = p[at + PC2 * step]
+    rv_set, rv_inv, rv_area = p[at + RV_SET * step], p[at + RV_INV * step], p[at + RV_AREA * step]
+    mu_crack, mu_inv = p[at + MU_CRACK * step], p[at + MU_INV * step]
+    mu_area = p[at + MU_AREA * step]
+    d1 = p1 - pt
+    d2 = p2 - pt
+    g1 = k / math.sqrt(math.sqrt(d1 * d1 + pc2))
+    g2 = k / math.sqrt(math.sqrt(d2 * d2 + pc2))
+    qv3 = g1 * _area(d1, rv_set, rv_inv, rv_area, p, at, step) * d1
+    qv4 = g2 * _area(d2, rv_set, rv_inv, rv_area, p, at, step) * d2
+    qv5 = g1 * _area(-d1, mu_crack, mu_inv, mu_area, p, at, step) * -d1
+    qv6 = g2 * _area(-d2, mu_crack, mu_inv, mu_area, p, at, step) * -d2
+    return qv3, qv4, qv5, qv6
 
 
 @njit
@@ -108,58 +173,87 @@ def valve_flows(x, p):
 
     Qv3/Qv4 leave chambers 1/2 to the tank; Qv5/Qv6 enter them from the tank.
     """
-    pt = p[PTANK]
-    qv3 = valve_flow(x[P1] - pt, p[RV_SET], p[RV_OVER], p[RV_AREA], p)
-    qv4 = valve_flow(x[P2] - pt, p[RV_SET], p[RV_OVER], p[RV_AREA], p)
-    qv5 = valve_flow(pt - x[P1], p[MU_CRACK], p[MU_OPEN], p[MU_AREA], p)
-    qv6 = valve_flow(pt - x[P2], p[MU_CRACK], p[MU_OPEN], p[MU_AREA], p)
-    return qv3, qv4, qv5, qv6
+    return _valves(x[P1], x[P2], p, 0, 1)
+
+
+@njit(inline="always")
+def _bulk_terms(pressure, p, at, step):
+    """``(num, den)`` with beta_eff = num/den [Pa]: the formula below times beta·P²."""
+    beta = p[at + BETA * step]
+    pv = p[at + PVAP * step]
+    air1 = p[at + AIR1 * step]
+    pr = pv if pressure < pv else pressure
+    num = beta * pr * (air1 * pr + p[at + AIR_PT * step])
+    den = air1 * pr * pr + p[at + AIR_PT_BETA * step]
+    air = p[at + AIR * step] > 0.0
+    return (num if air else beta), (den if air else 1.0)
 
 
 @njit
-def _floored(q, pressure, p):
-    """Fade a chamber's net outflow as its pressure nears vapour pressure (cavitation)."""
-    if q >= 0.0:
-        return q
-    return q * smoothstep((pressure - p[PVAP]) / FLOOR_BAND)
+def bulk_modulus(pressure, p):
+    """Effective bulk modulus of oil with isothermal entrained air [Pa] at ``pressure`` [Pa abs].
+
+    beta_eff = ((1 - a) + a pt/P) / ((1 - a)/beta + a pt/P²), P floored at vapour pressure.
+    """
+    num, den = _bulk_terms(pressure, p, 0, 1)
+    return num / den
+
+
+@njit(inline="always")
+def _chamber_rate(pressure, q, volume, p, at, step):
+    """dP/dt = beta_eff(P)/V · Q [Pa/s] for net inflow ``q`` [m³/s] into ``volume`` [m³].
+
+    Outflow fades as the pressure nears vapour pressure (cavitation floor).
+    """
+    num, den = _bulk_terms(pressure, p, at, step)
+    faded = q * smoothstep((pressure - p[at + PVAP * step]) * INV_FLOOR_BAND)
+    return num * (q if q >= 0.0 else faded) / (den * volume)
+
+
+@njit(inline="always")
+def rhs(theta, omega, p1, p2, n, u, p, at, step):
+    """dx/dt of the truth plant for the state scalars and held driver command ``u`` [rad/s].
+
+    Branch-free and call-free (selects, sqrt, :func:`ehakit._vmath.tanh`), so a loop over
+    runs that calls it vectorises. Returns the five derivatives in state order.
+    """
+    pl = p1 - p2
+    da = p[at + DA * step]
+    ca = p[at + CA * step]
+    # Pilot-operated check valves V1/V2 pass the pump flow once the pump builds pilot pressure.
+    gate = smoothstep((abs(n) - p[at + POCV_CRACK * step]) * p[at + GATE_INV * step])
+    q_pump = gate * (p[at + DP * step] * n - p[at + CP * step] * pl)
+    qv3, qv4, qv5, qv6 = _valves(p1, p2, p, at, step)
+    q1 = q_pump - da * omega - ca * pl + qv5 - qv3
+    q2 = -q_pump + da * omega + ca * pl + qv6 - qv4
+    v1 = p[at + V01 * step] + da * theta
+    v2 = p[at + V02 * step] - da * theta
+    friction = vtanh(p[at + TAU1 * step] * omega) - vtanh(p[at + TAU2 * step] * omega)
+    torque = (
+        da * pl
+        - p[at + BA * step] * omega
+        - p[at + AF * step] * friction
+        - p[at + LOAD_TORQUE * step]
+    )
+    motor = p[at + ACCMAX * step] * vtanh((u - n) * p[at + MOTOR_INV * step])
+    return (
+        omega,
+        torque * p[at + INV_INERTIA * step],
+        _chamber_rate(p1, q1, v1, p, at, step),
+        _chamber_rate(p2, q2, v2, p, at, step),
+        motor if p[at + TAUM * step] > 0.0 else 0.0,
+    )
 
 
 @njit
 def plant_rhs(x, u, p, dx):
     """Write dx/dt of the truth plant into ``dx`` for held driver command ``u`` [rad/s]."""
-    theta = x[THETA]
-    omega = x[OMEGA]
-    p1 = x[P1]
-    p2 = x[P2]
-    n = x[PUMP]
-    pl = p1 - p2
-    # Pilot-operated check valves V1/V2 pass the pump flow once the pump builds pilot pressure.
-    gate = smoothstep((abs(n) - p[POCV_CRACK]) / (p[POCV_OPEN] - p[POCV_CRACK]))
-    cp = p[CT] * p[PUMP_SHARE]
-    ca = p[CT] - cp
-    q_pump = gate * (p[DP] * n - cp * pl)
-    qv3, qv4, qv5, qv6 = valve_flows(x, p)
-    q1 = q_pump - p[DA] * omega - ca * pl + qv5 - qv3
-    q2 = -q_pump + p[DA] * omega + ca * pl + qv6 - qv4
-    v1 = p[V01] + p[DA] * theta
-    v2 = p[V02] - p[DA] * theta
-    r = p[RADIUS]
-    inertia = p[JA] + p[MASS] * r * r
-    torque = (
-        p[DA] * pl
-        - p[BA] * omega
-        - p[AF] * stribeck_shape(omega, p[TAU1], p[TAU2])
-        - p[MASS] * p[GRAV] * r
-    )
-    dx[THETA] = omega
-    dx[OMEGA] = torque / inertia
-    dx[P1] = bulk_modulus(p1, p) / v1 * _floored(q1, p1, p)
-    dx[P2] = bulk_modulus(p2, p) / v2 * _floored(q2, p2, p)
-    if p[TAUM] > 0.0:
-        slew = p[ACCMAX]
-        dx[PUMP] = slew * math.tanh((u - n) / (p[TAUM] * slew))
-    else:
-        dx[PUMP] = 0.0
+    d0, d1, d2, d3, d4 = rhs(x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], u, p, 0, 1)
+    dx[THETA] = d0
+    dx[OMEGA] = d1
+    dx[P1] = d2
+    dx[P2] = d3
+    dx[PUMP] = d4
 
 
 @njit
@@ -176,22 +270,39 @@ def driver_output(u_cmd, p):
     return min(max(u, -nmax), nmax)
 
 
+@njit(inline="always")
+def rk4(theta, omega, p1, p2, n, u, p, at, step, h):
+    """One classical RK4 step of ``h`` seconds on the state scalars; returns the new state."""
+    hh = 0.5 * h
+    a0, a1, a2, a3, a4 = rhs(theta, omega, p1, p2, n, u, p, at, step)
+    b0, b1, b2, b3, b4 = rhs(
+        theta + hh * a0, omega + hh * a1, p1 + hh * a2, p2 + hh * a3, n + hh * a4, u, p, at, step
+    )
+    c0, c1, c2, c3, c4 = rhs(
+        theta + hh * b0, omega + hh * b1, p1 + hh * b2, p2 + hh * b3, n + hh * b4, u, p, at, step
+    )
+    d0, d1, d2, d3, d4 = rhs(
+        theta + h * c0, omega + h * c1, p1 + h * c2, p2 + h * c3, n + h * c4, u, p, at, step
+    )
+    w = h / 6.0
+    return (
+        theta + w * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
+        omega + w * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+        p1 + w * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+        p2 + w * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+        n + w * (a4 + 2.0 * b4 + 2.0 * c4 + d4),
+    )
+
+
 @njit
 def rk4_step(x, u, p, h, k1, k2, k3, k4, tmp):
-    """Advance ``x`` in place by one classical RK4 step of ``h`` seconds (work arrays given)."""
-    n = x.shape[0]
-    plant_rhs(x, u, p, k1)
-    for i in range(n):
-        tmp[i] = x[i] + 0.5 * h * k1[i]
-    plant_rhs(tmp, u, p, k2)
-    for i in range(n):
-        tmp[i] = x[i] + 0.5 * h * k2[i]
-    plant_rhs(tmp, u, p, k3)
-    for i in range(n):
-        tmp[i] = x[i] + h * k3[i]
-    plant_rhs(tmp, u, p, k4)
-    for i in range(n):
-        x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    """Advance ``x`` in place by one classical RK4 step of ``h`` seconds.
+
+    The work arrays are no longer used (kept for callers); the step is :func:`rk4`.
+    """
+    x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = rk4(
+        x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], u, p, 0, 1, h
+    )
 
 
 @njit

@@ -23,7 +23,7 @@ class Sine:
     offset_deg: float = spec(35.0, -360, 360, "deg", "offset")
 
     def __post_init__(self) -> None:
-        validate(self, "reference.")
+        validate(self, "scenario.reference.")
 
     @property
     def period(self) -> float:

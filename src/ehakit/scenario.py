@@ -39,7 +39,7 @@ class Scenario:
         if not isinstance(ref, dict):
             raise ParameterError(f"{source}: [reference] must be a table")
         try:
-            reference = replace_checked(Sine(), "reference.", **ref)
+            reference = replace_checked(Sine(), "scenario.reference.", **ref)
             return replace_checked(cls(), "scenario.", reference=reference, **data)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}" if source else str(exc)) from None

@@ -16,12 +16,12 @@ near zero speed (about -3840 1/s with Table 1) would make a single Euler step un
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ehakit._jit import njit
+from ehakit._vmath import tanh as vtanh
 from ehakit.model import f1, f2, g2
 from ehakit.params.spec import ParameterError, spec, validate
 
@@ -71,33 +71,39 @@ class ESMO:
         return np.array([y0, 0.0, 0.0, 0.0], dtype=np.float64)
 
 
+@njit(inline="always")
+def _inject(o, e):
+    """v = eta s(e/eps) [rad/s] for the angle error ``e`` = y - x^1 [rad], branch-free."""
+    sign = o[ETA] * ((1.0 if e > 0.0 else 0.0) - (1.0 if e < 0.0 else 0.0))
+    smooth = o[ETA] * vtanh(e / o[EPS])
+    return sign if o[SIGN] > 0.5 else smooth
+
+
 @njit
 def injection(o, xh, y):
     """Switching term v = eta s((y - x^1)/eps) [rad/s]."""
-    e = y - xh[0]
-    if o[SIGN] > 0.5:
-        if e > 0.0:
-            return o[ETA]
-        if e < 0.0:
-            return -o[ETA]
-        return 0.0
-    return o[ETA] * math.tanh(e / o[EPS])
+    return _inject(o, y - xh[0])
+
+
+@njit(inline="always")
+def euler_step(o, m, x1, x2, x3, xe, y, gain_u, h):
+    """One forward-Euler step of eq. (10) with ``gain_u`` = g2(y)·u; returns the new x^."""
+    w = o[OMEGA]
+    v = _inject(o, y - x1)
+    d1 = x2 + v
+    d2 = x3 + f1(m, x2) + 3.0 * w * v
+    d3 = f2(m, y, x2, x3) + gain_u + xe + 3.0 * w * w * v
+    de = w * w * w * v
+    return x1 + h * d1, x2 + h * d2, x3 + h * d3, xe + h * de
 
 
 @njit
 def propagate(o, m, xh, y, u, ts):
     """Advance the estimate ``xh`` in place over one sample of ``ts`` seconds, y and u held."""
-    w = o[OMEGA]
     steps = int(o[SUBSTEPS])
     h = ts / steps
-    gain = g2(m, y)
+    gain_u = g2(m, y) * u
+    x1, x2, x3, xe = xh[0], xh[1], xh[2], xh[3]
     for _ in range(steps):
-        v = injection(o, xh, y)
-        d1 = xh[1] + v
-        d2 = xh[2] + f1(m, xh[1]) + 3.0 * w * v
-        d3 = f2(m, y, xh[1], xh[2]) + gain * u + xh[3] + 3.0 * w * w * v
-        de = w * w * w * v
-        xh[0] += h * d1
-        xh[1] += h * d2
-        xh[2] += h * d3
-        xh[3] += h * de
+        x1, x2, x3, xe = euler_step(o, m, x1, x2, x3, xe, y, gain_u, h)
+    xh[0], xh[1], xh[2], xh[3] = x1, x2, x3, xe

@@ -69,7 +69,9 @@ class PlantParams:
     )
     Ct: float = spec(4.267e-12, 0, 1e-9, "m³/(s·Pa)", "total internal leakage Ca + Cp")
     pump_leak_share: float = spec(
-        0.5, 0, 1, "-", "share Cp/Ct of leakage inside the pump (blocked when V1/V2 close)"
+        0.95, 0, 1, "-",
+        "share Cp/Ct of leakage inside the pump, cut off when V1/V2 close; the paper's V1/V2 "
+        "hold the load, so most of Table 1's large leakage must sit on the pump side",
     )
     Dp: float = spec(0.1544e-7, 0, 1e-4, "m³/rad", "pump displacement", lo_open=True)
     V01: float = spec(1.25e-5, 0, 1.0, "m³", "forward chamber volume at theta = 0", lo_open=True)
@@ -150,6 +152,9 @@ class SensorParams:
         0, 0, 1000, "samples", "computation delay from measurement to actuation", integer=True
     )
 
+    def __post_init__(self) -> None:
+        validate(self, "sensor.")
+
 
 @dataclass(frozen=True)
 class TimingParams:
@@ -161,6 +166,9 @@ class TimingParams:
     substeps: float = spec(
         10, 1, 10000, "-", "fixed RK4 plant steps per sample (100 us at 1 kHz)", integer=True
     )
+
+    def __post_init__(self) -> None:
+        validate(self, "timing.")
 
 
 SECTIONS = {"plant": PlantParams, "sensor": SensorParams, "timing": TimingParams}

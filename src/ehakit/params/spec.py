@@ -63,7 +63,9 @@ def validate(obj: Any, prefix: str = "") -> None:
         value = getattr(obj, f.name)
         name = f"{prefix}{f.name}"
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"{name} must be a number, got {value!r}")
+            raise ParameterError(
+                f"{name} must be a number in {_describe_range(meta)}, got {value!r}"
+            )
         if not math.isfinite(value) and not (value == math.inf and meta["hi"] == math.inf):
             raise ParameterError(
                 f"{name} = {value!r} is not finite; allowed {_describe_range(meta)}"

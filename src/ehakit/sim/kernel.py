@@ -29,7 +29,7 @@ from ehakit.plant import (
     driver_output,
     plant_health,
     plant_rhs,
-    rk4_step,
+    rk4,
     valve_flows,
 )
 from ehakit.reference import reference_at
@@ -87,11 +87,6 @@ def closed_loop(
     with ``k`` the sample at whose end the state broke (copied into ``fail_state``).
     """
     x = x0.copy()
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
     dx = np.empty(N_STATE)
     cs = np.zeros(N_CTRL_STATE)
     y0 = measure(x[THETA], noise[0], sensor[COUNTS])
@@ -104,6 +99,14 @@ def closed_loop(
         t = k * ts
         r, rd, rdd = reference_at(ref, t)
         y = measure(x[THETA], noise[k], sensor[COUNTS])
+        row = k - log_start
+        if full and row >= 0:
+            # The estimate at t_k, the one u_k and v_k are computed from; control_sample
+            # then advances it to t_k+1.
+            log[row, 11] = xh[0]
+            log[row, 12] = xh[1]
+            log[row, 13] = xh[2]
+            log[row, 14] = xh[3]
         u, v = control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts)
         if delay > 0:
             slot = k % delay
@@ -114,7 +117,6 @@ def closed_loop(
         u_drive = driver_output(u_applied, p)
         if ideal_motor:
             x[PUMP] = u_drive
-        row = k - log_start
         if row >= 0:
             if full:
                 plant_rhs(x, u_drive, p, dx)
@@ -132,10 +134,6 @@ def closed_loop(
                 log[row, 8] = y
                 log[row, 9] = u
                 log[row, 10] = u_drive
-                log[row, 11] = xh[0]
-                log[row, 12] = xh[1]
-                log[row, 13] = xh[2]
-                log[row, 14] = xh[3]
                 log[row, 15] = v
                 log[row, 16] = x3
                 log[row, 17] = dx[OMEGA] - x3 - f1(m, x[OMEGA])
@@ -148,8 +146,10 @@ def closed_loop(
                 log[row, 0] = x[THETA] - r
                 log[row, 1] = u
                 log[row, 2] = u_drive
+        th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
         for _ in range(substeps):
-            rk4_step(x, u_drive, p, h, k1, k2, k3, k4, tmp)
+            th, om, pa, pb, n = rk4(th, om, pa, pb, n, u_drive, p, 0, 1, h)
+        x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = th, om, pa, pb, n
         status = plant_health(x, p)
         if status == 0 and not (math.isfinite(u) and math.isfinite(xh[1] + xh[2] + xh[3])):
             status = 4

@@ -12,7 +12,8 @@ from ehakit.control.base import Controller
 from ehakit.model import pack_model
 from ehakit.params.presets import load_rig
 from ehakit.params.rig import Rig
-from ehakit.plant import HEALTH_MESSAGES, initial_state, pack_plant
+from ehakit.params.spec import ParameterError
+from ehakit.plant import HEALTH_MESSAGES, MIN_VOLUME_SHARE, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import FULL_COLUMNS, METRIC_COLUMNS, closed_loop
 
@@ -64,6 +65,14 @@ def prepare(
     n = scenario.n_steps(ts)
     if n < 2:
         raise ValueError(f"scenario.duration gives {n} samples at Ts = {ts:g} s; need >= 2")
+    theta0 = scenario.start_angle
+    lo = -(1 - MIN_VOLUME_SHARE) * plant.V01 / plant.Da
+    hi = (1 - MIN_VOLUME_SHARE) * plant.V02 / plant.Da
+    if not lo < theta0 < hi:
+        raise ParameterError(
+            f"scenario starts at {math.degrees(theta0):.1f} deg, outside the actuator's range "
+            f"({math.degrees(lo):.1f}, {math.degrees(hi):.1f}) deg set by plant.V01/V02/Da"
+        )
     noise = np.zeros(n)
     if rig.sensor.noise_std > 0:
         noise = np.random.default_rng(seed).normal(0.0, rig.sensor.noise_std, n)
@@ -75,7 +84,7 @@ def prepare(
         observer=ctrl.observer.pack(),
         sensor=np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float),
         reference=scenario.reference.pack(),
-        x0=initial_state(plant, scenario.start_angle),
+        x0=initial_state(plant, theta0),
         noise=noise,
         n_steps=n,
         sample_time=ts,

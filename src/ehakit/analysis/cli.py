@@ -1,0 +1,157 @@
+"""``ehakit analyze``: a thin command over :func:`ehakit.analysis.analyze`.
+
+Register it in ``ehakit/cli.py`` with::
+
+    from ehakit.analysis.cli import analyze_command
+
+    app.command("analyze")(analyze_command)
+
+It follows the conventions of ``ehakit.cli`` (``--set`` keys, ``--rig``, ``--out`` and
+``--force``, ``error: ...`` and exit status 2 on bad input) by calling its helpers, which
+are imported when the command runs (so registering it causes no import cycle).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def analyze_command(
+    controller: Annotated[
+        str, typer.Option("--controller", "-c", help="esmobc, pid, pidvff or stw.")
+    ] = "esmobc",
+    rig: Annotated[
+        str | None,
+        typer.Option(
+            "--rig",
+            "--plant",
+            metavar="PRESET|FILE",
+            help="Truth rig: a preset name or a rig TOML file. Default: default-rig.",
+            show_default=False,
+        ),
+    ] = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Override a parameter (repeatable), as for `ehakit simulate`: "
+            "controller.k1=90, controller.observer.eta=3, plant.Af=12, "
+            "timing.sample_time=2e-3; scenario.NAME applies to every scenario.",
+        ),
+    ] = None,
+    scenario: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--scenario", "-s", help="Scenario name or TOML (repeatable). Default: all three."
+        ),
+    ] = None,
+    points: Annotated[
+        int, typer.Option(help="Sliding points per scenario reference (0: none).")
+    ] = 8,
+    sweep: Annotated[
+        bool, typer.Option(help="Sweep the sampling time for the largest stable Ts.")
+    ] = True,
+    scan: Annotated[
+        bool, typer.Option(help="Scan the stability of steady sliding against the speed.")
+    ] = True,
+    q_scale: Annotated[float, typer.Option(help="Theorem 1's weight Q = q_scale * I.")] = 1.0,
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Output directory for the report and figures.")
+    ] = Path("analysis"),
+    figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+    force: Annotated[
+        bool, typer.Option("--force", help="Write into OUT even if it is not empty.")
+    ] = False,
+) -> None:
+    """Stability analysis: Theorem 1, the boundary-layer ESMO, the linearised sampled loop.
+
+    Writes OUT/report.md, OUT/report.json and the figures, and prints the report.
+
+    OUT/statespace.npz holds the discrete closed loop (Phi, dt = Ts) and its parts at each point.
+
+    docs/analysis.md explains every number.
+
+    Example: ehakit analyze -c esmobc --rig table1 --set controller.observer.eta=3
+    """
+    from ehakit.cli import _run_guarded
+
+    _run_guarded(
+        lambda: _analyze(
+            controller, rig, settings, scenario, points, sweep, scan, q_scale, out, figures,
+            force,
+        )
+    )  # fmt: skip
+
+
+def _analyze(
+    controller: str,
+    rig_name: str | None,
+    items: list[str] | None,
+    scenario_names_: list[str] | None,
+    points: int,
+    sweep: bool,
+    scan: bool,
+    q_scale: float,
+    out: Path,
+    figures: bool,
+    force: bool,
+) -> None:
+    from ehakit.cli import CliError, apply_settings, parse_settings
+
+    parsed = parse_settings(items)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise CliError(f"--out {out} exists and is not empty; use --force to write into it")
+    if points < 0:
+        raise CliError(f"--points {points}: must be 0 or more")
+    if not q_scale > 0:
+        raise CliError(f"--q-scale {q_scale}: must be positive")
+
+    import numpy as np
+
+    from ehakit.analysis.report import analyze
+    from ehakit.control import make_controller
+    from ehakit.params.presets import DEFAULT_RIG, load_rig
+    from ehakit.scenario import load_scenario, scenario_names
+
+    base_rig = load_rig(rig_name or DEFAULT_RIG)
+    ctrl = make_controller(controller)
+    scens = []
+    for name in scenario_names_ or scenario_names():
+        the_rig, ctrl_set, scen = apply_settings(parsed, base_rig, ctrl, load_scenario(name))
+        scens.append(scen)
+    report = analyze(
+        ctrl_set,
+        the_rig,
+        scens,
+        n_points=points,
+        sweep=sweep,
+        scan=scan,
+        Q=q_scale * np.eye(3),
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    text = report.to_markdown()
+    (out / "report.md").write_text(text)
+    report.write_json(out / "report.json")
+    arrays: dict[str, np.ndarray] = {}
+    for i, p in enumerate(report.points):
+        lin = p.linearization
+        for part in ("Phi", "Ap", "Bp", "Cp", "Ac", "Bc", "Cc", "Dc", "z"):
+            arrays[f"p{i}_{part}"] = getattr(lin, part)
+    written = ["report.md", "report.json"]
+    if arrays:
+        arrays["names"] = np.array(report.points[0].linearization.names)
+        arrays["ts"] = np.array(report.sample_time)
+        np.savez(out / "statespace.npz", **arrays)
+        written.append("statespace.npz")
+    if figures:
+        from ehakit.analysis.figures import write_figures
+
+        written += [p.name for p in write_figures(report, out)]
+    typer.echo(text)
+    typer.echo(f"wrote {', '.join(f'{out}/{w}' for w in written)}")

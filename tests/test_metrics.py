@@ -1,0 +1,94 @@
+"""The indexes of equations.md §7 on signals whose values are known in closed form."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import ehakit as ek
+from core_helpers import short
+from ehakit.metrics import INDEXES, all_indexes, effort_indexes, tracking_indexes
+
+
+def sine_error(amplitude_deg: float, periods: int, samples_per_period: int = 4000):
+    """e1 = A sin(2 pi t) over whole periods [rad]; the peaks fall on samples."""
+    k = np.arange(periods * samples_per_period)
+    return np.radians(amplitude_deg) * np.sin(2 * np.pi * k / samples_per_period)
+
+
+@pytest.mark.parametrize("amplitude", [0.1, 1.6129, 30.0])
+@pytest.mark.parametrize("periods", [1, 3])
+def test_indexes_of_a_sine_error_match_the_closed_forms(amplitude, periods):
+    got = tracking_indexes(sine_error(amplitude, periods))
+    # Exact for uniform samples over whole periods: max |sin| = 1 is sampled, and
+    # mean(sin²) = 1/2. Tolerance: rad -> deg rounding (1e-12 relative).
+    assert got["Me_deg"] == pytest.approx(amplitude, rel=1e-12)
+    assert got["rmse_deg"] == pytest.approx(amplitude / math.sqrt(2), rel=1e-12)
+    # mean |sin| over N samples is 2/pi up to O(1/N²) (N = 4000: ~2e-7 relative).
+    mu = 2 * amplitude / math.pi
+    assert got["mu_deg"] == pytest.approx(mu, rel=1e-6)
+    # sigma is the spread of |e1|: sqrt(mean sin² - mu²) = A sqrt(1/2 - 4/pi²); same O(1/N²),
+    # amplified by the subtraction (1/2 - 4/pi² ~ 0.095), hence 1e-5.
+    assert got["sigma_deg"] == pytest.approx(amplitude * math.sqrt(0.5 - 4 / math.pi**2), rel=1e-5)
+
+
+@pytest.mark.parametrize("value_deg", [-0.5, 0.0, 2.0])
+def test_indexes_of_a_constant_error(value_deg):
+    got = tracking_indexes(np.full(500, math.radians(value_deg)))
+    a = abs(value_deg)
+    assert got["Me_deg"] == pytest.approx(a, rel=1e-12, abs=1e-15)  # rounding
+    assert got["mu_deg"] == pytest.approx(a, rel=1e-12, abs=1e-15)
+    assert got["rmse_deg"] == pytest.approx(a, rel=1e-12, abs=1e-15)
+    assert got["sigma_deg"] == pytest.approx(0.0, abs=1e-12)  # |e1| never varies
+
+
+def test_tracking_indexes_are_even_in_the_error():
+    e = sine_error(1.0, 1) + np.radians(0.3)  # offset, so e and -e are different signals
+    a, b = tracking_indexes(e), tracking_indexes(-e)
+    for key in ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg"):
+        assert a[key] == pytest.approx(b[key], rel=1e-12)  # all are functions of |e|
+
+
+def test_indexes_are_in_degrees_for_errors_in_radians():
+    assert tracking_indexes(np.array([math.pi, -math.pi]))["Me_deg"] == pytest.approx(180.0)
+
+
+def test_effort_indexes_of_a_square_wave_command():
+    a, n = 7.0, 101
+    u = a * np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    drive = np.clip(u, -5.0, 5.0)
+    drive[:10] = 0.0  # ten samples held off the limit
+    got = effort_indexes(u, drive, 5.0)
+    assert got["u_max"] == a
+    assert got["u_tv"] == pytest.approx((n - 1) * 2 * a, rel=1e-12)  # every step is 2a
+    assert got["sat_frac"] == pytest.approx((n - 10) / n, rel=1e-12)
+
+
+def test_a_two_dimensional_batch_reduces_per_row():
+    rng = np.random.default_rng(7)
+    e = np.vstack([sine_error(2.0, 1), np.full(4000, 0.01), rng.normal(0, 0.01, 4000)])
+    u = rng.normal(0, 100, e.shape)
+    drive = np.clip(u, -150, 150)
+    batch = all_indexes(e, u, drive, 150.0)
+    assert set(batch) == set(INDEXES)
+    for i in range(e.shape[0]):
+        row = all_indexes(e[i], u[i], drive[i], 150.0)
+        for key in INDEXES:
+            assert batch[key].shape == (3,)
+            # Same numbers, same order of summation per row: rounding only.
+            assert batch[key][i] == pytest.approx(row[key], rel=1e-12, abs=1e-15), key
+
+
+def test_run_result_metrics_are_the_indexes_of_its_evaluation_window(default_rig):
+    run = ek.simulate(ek.make_controller("pid"), short("fast-light", 2.0, 0.5), default_rig)
+    window = run.time >= 1.5 - 1e-9  # the last 0.5 s = 500 samples
+    assert window.sum() == 500
+    e = run["theta"][window] - run["ref"][window]
+    expected = all_indexes(e, run["u"][window], run["u_drive"][window], run.u_limit)
+    got = run.metrics()
+    for key in INDEXES:
+        assert got[key] == pytest.approx(float(expected[key]), rel=1e-12, abs=1e-15), key
+    # The window matters: the whole run (with the start-up transient) gives another mean.
+    assert tracking_indexes(run.error)["mu_deg"] != pytest.approx(got["mu_deg"], rel=1e-6)
