@@ -490,8 +490,11 @@ def _print_params(con) -> None:
 def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
+    from ehakit.study.cli import montecarlo_command, sweep_command
 
     app.command("analyze")(analyze_command)
+    app.command("montecarlo")(montecarlo_command)
+    app.command("sweep")(sweep_command)
 
 
 _register_subsystems()
