@@ -4,7 +4,8 @@
 is branch-free arithmetic (selects, one division, no calls) and vectorises. It is the
 Cephes algorithm: a rational approximation for |x| < 0.625 and ``(e - 1)/(e + 1)`` with
 ``e = exp(2|x|)`` above, ``exp`` by Cephes' Padé form with an exact power-of-two scale.
-Accuracy: within 2 ulp of libm's tanh (measured over 5·10⁶ points, 76 % bit-identical).
+Accuracy: within 2 ulp of libm's tanh (measured over 5·10⁶ points, 76 % bit-identical);
+:func:`tanh2` evaluates two with one shared division, within 4 ulp.
 The same compiled code runs in the single-run and the batch kernels, so both agree bit
 for bit; only where it replaces libm is the result different, by those 2 ulp at most.
 """
@@ -29,8 +30,8 @@ _CLAMP = 22.0
 
 
 @njit(inline="always")
-def tanh(x):
-    """Hyperbolic tangent [-], branch-free; within 2 ulp of ``math.tanh``. NaN gives NaN."""
+def _tanh_parts(x):
+    """tanh|x| = base + num/den, as ``(base, num, den)``; the caller divides and signs."""
     a = abs(x)
     a = _CLAMP if a > _CLAMP else a
     z = a * a
@@ -66,5 +67,23 @@ def tanh(x):
     base = a if small else 1.0
     num = a * z * ps if small else -2.0 * d
     den = qs if small else s * (qe + pe) + d
+    return base, num, den
+
+
+@njit(inline="always")
+def tanh(x):
+    """Hyperbolic tangent [-], branch-free; within 2 ulp of ``math.tanh``. NaN gives NaN."""
+    base, num, den = _tanh_parts(x)
     t = base + num / den
     return t if x >= 0.0 else -t
+
+
+@njit(inline="always")
+def tanh2(x, y):
+    """``(tanh x, tanh y)`` sharing one division; each within 4 ulp of ``math.tanh``."""
+    bx, nx, dx = _tanh_parts(x)
+    by, ny, dy = _tanh_parts(y)
+    r = 1.0 / (dx * dy)
+    tx = bx + nx * dy * r
+    ty = by + ny * dx * r
+    return (tx if x >= 0.0 else -tx), (ty if y >= 0.0 else -ty)

@@ -14,6 +14,7 @@ import numpy as np
 
 from ehakit._jit import index_of, njit, pack
 from ehakit._vmath import tanh as vtanh
+from ehakit._vmath import tanh2 as vtanh2
 from ehakit.params.rig import PlantParams
 
 N_STATE = 5
@@ -148,7 +149,8 @@ def _valves(p1, p2, p, at, step):
     """Relief and make-up flows ``(Qv3, Qv4, Qv5, Qv6)`` [m³/s] at chamber pressures [Pa abs].
 
     The relief valve and the make-up valve of a chamber see opposite drops ``±dp``, so they
-    share the orifice factor 1/(dp² + p_crit²)^(1/4): two roots and one division per chamber.
+    share the orifice factor 1/(dp² + p_crit²)^(1/4); the two chambers' factors share one
+    division: four roots and one division in all.
     """
     pt = p[at + PTANK * step]
     k = p[at + KOR * step]
@@ -158,8 +160,11 @@ def _valves(p1, p2, p, at, step):
     mu_area = p[at + MU_AREA * step]
     d1 = p1 - pt
     d2 = p2 - pt
-    g1 = k / math.sqrt(math.sqrt(d1 * d1 + pc2))
-    g2 = k / math.sqrt(math.sqrt(d2 * d2 + pc2))
+    r1 = math.sqrt(math.sqrt(d1 * d1 + pc2))
+    r2 = math.sqrt(math.sqrt(d2 * d2 + pc2))
+    kr = k / (r1 * r2)
+    g1 = kr * r2
+    g2 = kr * r1
     qv3 = g1 * _area(d1, rv_set, rv_inv, rv_area, p, at, step) * d1
     qv4 = g2 * _area(d2, rv_set, rv_inv, rv_area, p, at, step) * d2
     qv5 = g1 * _area(-d1, mu_crack, mu_inv, mu_area, p, at, step) * -d1
@@ -200,22 +205,24 @@ def bulk_modulus(pressure, p):
 
 
 @njit(inline="always")
-def _chamber_rate(pressure, q, volume, p, at, step):
-    """dP/dt = beta_eff(P)/V · Q [Pa/s] for net inflow ``q`` [m³/s] into ``volume`` [m³].
+def _chamber_terms(pressure, q, volume, p, at, step):
+    """dP/dt = beta_eff(P)/V · Q [Pa/s] as ``(num, den)``, for net inflow ``q`` [m³/s].
 
     Outflow fades as the pressure nears vapour pressure (cavitation floor).
     """
     num, den = _bulk_terms(pressure, p, at, step)
     faded = q * smoothstep((pressure - p[at + PVAP * step]) * INV_FLOOR_BAND)
-    return num * (q if q >= 0.0 else faded) / (den * volume)
+    return num * (q if q >= 0.0 else faded), den * volume
 
 
 @njit(inline="always")
-def rhs(theta, omega, p1, p2, n, u, p, at, step):
+def rhs(theta, omega, p1, p2, n, u, p, at, step, lag):
     """dx/dt of the truth plant for the state scalars and held driver command ``u`` [rad/s].
 
     Branch-free and call-free (selects, sqrt, :func:`ehakit._vmath.tanh`), so a loop over
-    runs that calls it vectorises. Returns the five derivatives in state order.
+    runs that calls it vectorises. ``lag`` False promises that no run has a motor lag
+    (motor_time_constant = 0), which skips the motor's tanh. Returns the five derivatives
+    in state order. Cost: 4 square roots, 3 divisions (4 with ``lag``), 3 tanh bodies.
     """
     pl = p1 - p2
     da = p[at + DA * step]
@@ -228,27 +235,38 @@ def rhs(theta, omega, p1, p2, n, u, p, at, step):
     q2 = -q_pump + da * omega + ca * pl + qv6 - qv4
     v1 = p[at + V01 * step] + da * theta
     v2 = p[at + V02 * step] - da * theta
-    friction = vtanh(p[at + TAU1 * step] * omega) - vtanh(p[at + TAU2 * step] * omega)
+    t1, t2 = vtanh2(p[at + TAU1 * step] * omega, p[at + TAU2 * step] * omega)
     torque = (
-        da * pl
-        - p[at + BA * step] * omega
-        - p[at + AF * step] * friction
+        da * pl - p[at + BA * step] * omega - p[at + AF * step] * (t1 - t2)
         - p[at + LOAD_TORQUE * step]
-    )
-    motor = p[at + ACCMAX * step] * vtanh((u - n) * p[at + MOTOR_INV * step])
+    )  # fmt: skip
+    n1, e1 = _chamber_terms(p1, q1, v1, p, at, step)
+    n2, e2 = _chamber_terms(p2, q2, v2, p, at, step)
+    inv = 1.0 / (e1 * e2)
+    motor = 0.0
+    if lag:
+        motor = p[at + ACCMAX * step] * vtanh((u - n) * p[at + MOTOR_INV * step])
+        motor = motor if p[at + TAUM * step] > 0.0 else 0.0
     return (
         omega,
         torque * p[at + INV_INERTIA * step],
-        _chamber_rate(p1, q1, v1, p, at, step),
-        _chamber_rate(p2, q2, v2, p, at, step),
-        motor if p[at + TAUM * step] > 0.0 else 0.0,
+        n1 * e2 * inv,
+        n2 * e1 * inv,
+        motor,
     )
+
+
+@njit
+def rhs_call(theta, omega, p1, p2, n, u, p, at, step, lag):
+    """:func:`rhs` as an ordinary compiled call (inlining it everywhere is slow to compile)."""
+    return rhs(theta, omega, p1, p2, n, u, p, at, step, lag)
 
 
 @njit
 def plant_rhs(x, u, p, dx):
     """Write dx/dt of the truth plant into ``dx`` for held driver command ``u`` [rad/s]."""
-    d0, d1, d2, d3, d4 = rhs(x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], u, p, 0, 1)
+    lag = p[TAUM] > 0.0
+    d0, d1, d2, d3, d4 = rhs_call(x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], u, p, 0, 1, lag)
     dx[THETA] = d0
     dx[OMEGA] = d1
     dx[P1] = d2
@@ -271,54 +289,107 @@ def driver_output(u_cmd, p):
 
 
 @njit(inline="always")
-def rk4(theta, omega, p1, p2, n, u, p, at, step, h):
-    """One classical RK4 step of ``h`` seconds on the state scalars; returns the new state."""
+def floor_pressure(pressure, p_vapour):
+    """Clamp a chamber pressure at the end of an integration step to the vapour pressure.
+
+    The fade of outflow near the floor (:func:`_chamber_terms`) is too gentle for pure
+    oil at a 100 us step: the flow can push the pressure through it within one step.
+    A NaN passes through unchanged, so a broken run is still reported as broken.
+    """
+    return p_vapour if pressure < p_vapour else pressure
+
+
+@njit
+def rk4_at(theta, omega, p1, p2, n, u, p, at, step, lag, h):
+    """One classical RK4 step of ``h`` seconds on the state scalars; returns the new state.
+
+    Parameters are read as in :func:`rhs`. The batch engine's
+    :func:`ehakit.sim.kernel.rk4_lanes` does the same arithmetic one stage at a time over
+    many runs; change both together.
+    """
     hh = 0.5 * h
-    a0, a1, a2, a3, a4 = rhs(theta, omega, p1, p2, n, u, p, at, step)
-    b0, b1, b2, b3, b4 = rhs(
-        theta + hh * a0, omega + hh * a1, p1 + hh * a2, p2 + hh * a3, n + hh * a4, u, p, at, step
+    a0, a1, a2, a3, a4 = rhs_call(theta, omega, p1, p2, n, u, p, at, step, lag)
+    b0, b1, b2, b3, b4 = rhs_call(
+        theta + hh * a0,
+        omega + hh * a1,
+        p1 + hh * a2,
+        p2 + hh * a3,
+        n + hh * a4,
+        u,
+        p,
+        at,
+        step,
+        lag,
     )
-    c0, c1, c2, c3, c4 = rhs(
-        theta + hh * b0, omega + hh * b1, p1 + hh * b2, p2 + hh * b3, n + hh * b4, u, p, at, step
+    c0, c1, c2, c3, c4 = rhs_call(
+        theta + hh * b0,
+        omega + hh * b1,
+        p1 + hh * b2,
+        p2 + hh * b3,
+        n + hh * b4,
+        u,
+        p,
+        at,
+        step,
+        lag,
     )
-    d0, d1, d2, d3, d4 = rhs(
-        theta + h * c0, omega + h * c1, p1 + h * c2, p2 + h * c3, n + h * c4, u, p, at, step
+    d0, d1, d2, d3, d4 = rhs_call(
+        theta + h * c0, omega + h * c1, p1 + h * c2, p2 + h * c3, n + h * c4, u, p, at, step, lag
     )
     w = h / 6.0
+    pv = p[at + PVAP * step]
     return (
         theta + w * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
         omega + w * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
-        p1 + w * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
-        p2 + w * (a3 + 2.0 * b3 + 2.0 * c3 + d3),
+        floor_pressure(p1 + w * (a2 + 2.0 * b2 + 2.0 * c2 + d2), pv),
+        floor_pressure(p2 + w * (a3 + 2.0 * b3 + 2.0 * c3 + d3), pv),
         n + w * (a4 + 2.0 * b4 + 2.0 * c4 + d4),
     )
+
+
+@njit
+def rk4(theta, omega, p1, p2, n, u, p, h):
+    """One RK4 step of ``h`` seconds on the state scalars, packed vector ``p``; new state."""
+    return rk4_at(theta, omega, p1, p2, n, u, p, 0, 1, p[TAUM] > 0.0, h)
 
 
 @njit
 def rk4_step(x, u, p, h, k1, k2, k3, k4, tmp):
     """Advance ``x`` in place by one classical RK4 step of ``h`` seconds.
 
-    The work arrays are no longer used (kept for callers); the step is :func:`rk4`.
+    The work arrays are no longer used (kept for callers); the step is :func:`rk4`, the
+    kernels' arithmetic exactly.
     """
     x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = rk4(
-        x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], u, p, 0, 1, h
+        x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], u, p, h
     )
+
+
+@njit(inline="always")
+def health(theta, omega, p1, p2, n, p):
+    """:func:`plant_health` on the state scalars (packed vector ``p``)."""
+    if not (
+        math.isfinite(theta)
+        and math.isfinite(omega)
+        and math.isfinite(p1)
+        and math.isfinite(p2)
+        and math.isfinite(n)
+    ):
+        return 1
+    v1 = p[V01] + p[DA] * theta
+    v2 = p[V02] - p[DA] * theta
+    if v1 < MIN_VOLUME_SHARE * p[V01] or v2 < MIN_VOLUME_SHARE * p[V02]:
+        return 2
+    limit = 10.0 * (p[PTANK] + p[RV_SET] + p[RV_OVER])
+    if p1 > limit or p2 > limit or p1 < 0.0 or p2 < 0.0:
+        return 3
+    return 0
 
 
 @njit
 def plant_health(x, p):
     """0 if the state is usable, else a code: 1 non-finite, 2 chamber crushed, 3 over-pressure."""
-    for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            return 1
-    v1 = p[V01] + p[DA] * x[THETA]
-    v2 = p[V02] - p[DA] * x[THETA]
-    if v1 < MIN_VOLUME_SHARE * p[V01] or v2 < MIN_VOLUME_SHARE * p[V02]:
-        return 2
-    limit = 10.0 * (p[PTANK] + p[RV_SET] + p[RV_OVER])
-    if x[P1] > limit or x[P2] > limit or x[P1] < 0.0 or x[P2] < 0.0:
-        return 3
-    return 0
+    return health(x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], p)
 
 
 HEALTH_MESSAGES = {

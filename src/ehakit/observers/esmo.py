@@ -16,12 +16,12 @@ near zero speed (about -3840 1/s with Table 1) would make a single Euler step un
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ehakit._jit import njit
-from ehakit._vmath import tanh as vtanh
 from ehakit.model import f1, f2, g2
 from ehakit.params.spec import ParameterError, spec, validate
 
@@ -75,7 +75,7 @@ class ESMO:
 def _inject(o, e):
     """v = eta s(e/eps) [rad/s] for the angle error ``e`` = y - x^1 [rad], branch-free."""
     sign = o[ETA] * ((1.0 if e > 0.0 else 0.0) - (1.0 if e < 0.0 else 0.0))
-    smooth = o[ETA] * vtanh(e / o[EPS])
+    smooth = o[ETA] * math.tanh(e / o[EPS])
     return sign if o[SIGN] > 0.5 else smooth
 
 

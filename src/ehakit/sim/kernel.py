@@ -19,17 +19,21 @@ from ehakit.model import DA as M_DA
 from ehakit.model import JA as M_JA
 from ehakit.model import f1, f2, g2
 from ehakit.plant import (
+    N_PACKED,
     N_STATE,
     OMEGA,
     P1,
     P2,
     PUMP,
+    PVAP,
     TAUM,
     THETA,
     driver_output,
-    plant_health,
-    plant_rhs,
-    rk4,
+    floor_pressure,
+    health,
+    rhs,
+    rhs_call,
+    rk4_at,
     valve_flows,
 )
 from ehakit.reference import reference_at
@@ -65,6 +69,17 @@ COL = {name: i for i, name in enumerate(FULL_COLUMNS)}
 # Sensor vector: [counts_per_rev, delay_samples]
 COUNTS, DELAY = 0, 1
 
+# Batch kernel: runs advance in groups of LANES, interleaved parameter-major in one flat
+# buffer (row r of lane j at r * LANES + j) so the plant loop over lanes vectorises.
+# Rows: the five plant states, the held driver command, the last RK4 stage's slopes, the
+# running RK4 sum, then the packed plant vector.
+LANES = 8
+U_ROW = N_STATE
+K_ROW = U_ROW + 1
+ACC_ROW = K_ROW + N_STATE
+P_ROW = ACC_ROW + N_STATE
+N_ROWS = P_ROW + N_PACKED
+
 
 @njit
 def measure(theta, noise, counts):
@@ -74,6 +89,76 @@ def measure(theta, noise, counts):
         q = 2.0 * math.pi / counts
         y = math.floor(y / q + 0.5) * q
     return y
+
+
+@njit(inline="always")
+def sample_front(k, ts, p, c, m, o, sensor, ref, noise_k, cs, xh, pending, x, log, row, full):
+    """Controller side of sample ``k``: encoder, controller + ESMO, delay line, driver, log.
+
+    ``x`` holds the plant state at t_k; for an ideal motor its pump speed is set to the
+    driver output. Writes log row ``row`` (if >= 0) and returns ``(u, u_drive)`` [rad/s].
+    """
+    t = k * ts
+    r, rd, rdd = reference_at(ref, t)
+    y = measure(x[THETA], noise_k, sensor[COUNTS])
+    if full and row >= 0:
+        # The estimate at t_k, the one u_k and v_k are computed from; control_sample
+        # then advances it to t_k+1.
+        log[row, 11] = xh[0]
+        log[row, 12] = xh[1]
+        log[row, 13] = xh[2]
+        log[row, 14] = xh[3]
+    u, v = control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts)
+    delay = int(sensor[DELAY])
+    if delay > 0:
+        slot = k % delay
+        u_applied = pending[slot]
+        pending[slot] = u
+    else:
+        u_applied = u
+    u_drive = driver_output(u_applied, p)
+    if p[TAUM] <= 0.0:
+        x[PUMP] = u_drive
+    if row >= 0:
+        th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
+        if full:
+            _, dom, dpa, dpb, _ = rhs_call(th, om, pa, pb, n, u_drive, p, 0, 1, p[TAUM] > 0.0)
+            x3 = m[M_DA] * (pa - pb) / m[M_JA]
+            dx3 = m[M_DA] * (dpa - dpb) / m[M_JA]
+            qv3, qv4, qv5, qv6 = valve_flows(x, p)
+            log[row, 0] = t
+            log[row, 1] = r
+            log[row, 2] = rd
+            log[row, 3] = th
+            log[row, 4] = om
+            log[row, 5] = pa
+            log[row, 6] = pb
+            log[row, 7] = n
+            log[row, 8] = y
+            log[row, 9] = u
+            log[row, 10] = u_drive
+            log[row, 15] = v
+            log[row, 16] = x3
+            log[row, 17] = dom - x3 - f1(m, om)
+            log[row, 18] = dx3 - f2(m, th, om, x3) - g2(m, th) * u
+            log[row, 19] = qv3
+            log[row, 20] = qv4
+            log[row, 21] = qv5
+            log[row, 22] = qv6
+        else:
+            log[row, 0] = th - r
+            log[row, 1] = u
+            log[row, 2] = u_drive
+    return u, u_drive
+
+
+@njit(inline="always")
+def sample_status(x, p, u, xh):
+    """Health code after a sample: the plant's, or 4 if the controller output broke."""
+    status = health(x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], p)
+    if status == 0 and not (math.isfinite(u) and math.isfinite(xh[1] + xh[2] + xh[3])):
+        status = 4
+    return status
 
 
 @njit
@@ -87,73 +172,149 @@ def closed_loop(
     with ``k`` the sample at whose end the state broke (copied into ``fail_state``).
     """
     x = x0.copy()
-    dx = np.empty(N_STATE)
     cs = np.zeros(N_CTRL_STATE)
     y0 = measure(x[THETA], noise[0], sensor[COUNTS])
     xh = np.array([y0, 0.0, 0.0, 0.0])
-    delay = int(sensor[DELAY])
-    pending = np.zeros(max(delay, 1))
+    pending = np.zeros(max(int(sensor[DELAY]), 1))
     h = ts / substeps
-    ideal_motor = p[TAUM] <= 0.0
+    lag = p[TAUM] > 0.0
     for k in range(n_steps):
-        t = k * ts
-        r, rd, rdd = reference_at(ref, t)
-        y = measure(x[THETA], noise[k], sensor[COUNTS])
-        row = k - log_start
-        if full and row >= 0:
-            # The estimate at t_k, the one u_k and v_k are computed from; control_sample
-            # then advances it to t_k+1.
-            log[row, 11] = xh[0]
-            log[row, 12] = xh[1]
-            log[row, 13] = xh[2]
-            log[row, 14] = xh[3]
-        u, v = control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts)
-        if delay > 0:
-            slot = k % delay
-            u_applied = pending[slot]
-            pending[slot] = u
-        else:
-            u_applied = u
-        u_drive = driver_output(u_applied, p)
-        if ideal_motor:
-            x[PUMP] = u_drive
-        if row >= 0:
-            if full:
-                plant_rhs(x, u_drive, p, dx)
-                x3 = m[M_DA] * (x[P1] - x[P2]) / m[M_JA]
-                dx3 = m[M_DA] * (dx[P1] - dx[P2]) / m[M_JA]
-                qv3, qv4, qv5, qv6 = valve_flows(x, p)
-                log[row, 0] = t
-                log[row, 1] = r
-                log[row, 2] = rd
-                log[row, 3] = x[THETA]
-                log[row, 4] = x[OMEGA]
-                log[row, 5] = x[P1]
-                log[row, 6] = x[P2]
-                log[row, 7] = x[PUMP]
-                log[row, 8] = y
-                log[row, 9] = u
-                log[row, 10] = u_drive
-                log[row, 15] = v
-                log[row, 16] = x3
-                log[row, 17] = dx[OMEGA] - x3 - f1(m, x[OMEGA])
-                log[row, 18] = dx3 - f2(m, x[THETA], x[OMEGA], x3) - g2(m, x[THETA]) * u
-                log[row, 19] = qv3
-                log[row, 20] = qv4
-                log[row, 21] = qv5
-                log[row, 22] = qv6
-            else:
-                log[row, 0] = x[THETA] - r
-                log[row, 1] = u
-                log[row, 2] = u_drive
+        u, u_drive = sample_front(
+            k, ts, p, c, m, o, sensor, ref, noise[k], cs, xh, pending, x, log, k - log_start, full
+        )
         th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
         for _ in range(substeps):
-            th, om, pa, pb, n = rk4(th, om, pa, pb, n, u_drive, p, 0, 1, h)
+            th, om, pa, pb, n = rk4_at(th, om, pa, pb, n, u_drive, p, 0, 1, lag, h)
         x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = th, om, pa, pb, n
-        status = plant_health(x, p)
-        if status == 0 and not (math.isfinite(u) and math.isfinite(xh[1] + xh[2] + xh[3])):
-            status = 4
+        status = sample_status(x, p, u, xh)
         if status != 0:
             fail_state[:] = x
             return status, k + 1
     return 0, n_steps
+
+
+@njit
+def rk4_lanes(buf, h, lag):
+    """One RK4 step of ``h`` seconds on all LANES runs of the interleaved buffer, in place.
+
+    Stage by stage, the exact arithmetic of :func:`ehakit.plant.rk4_at`, so every lane ends
+    bit-identical to a single-run step. The loop over lanes holds one inlined
+    right-hand side and vectorises. ``lag``: does any lane have a motor lag.
+    """
+    L = LANES
+    hh = 0.5 * h
+    w = h / 6.0
+    for stage in range(4):
+        first = stage == 0
+        last = stage == 3
+        cf = h if last else hh
+        wt = 1.0 if last else 2.0
+        for j in range(L):
+            x0 = buf[j]
+            x1 = buf[L + j]
+            x2 = buf[2 * L + j]
+            x3 = buf[3 * L + j]
+            x4 = buf[4 * L + j]
+            s0 = x0 if first else x0 + cf * buf[K_ROW * L + j]
+            s1 = x1 if first else x1 + cf * buf[(K_ROW + 1) * L + j]
+            s2 = x2 if first else x2 + cf * buf[(K_ROW + 2) * L + j]
+            s3 = x3 if first else x3 + cf * buf[(K_ROW + 3) * L + j]
+            s4 = x4 if first else x4 + cf * buf[(K_ROW + 4) * L + j]
+            d0, d1, d2, d3, d4 = rhs(
+                s0, s1, s2, s3, s4, buf[U_ROW * L + j], buf, P_ROW * L + j, L, lag
+            )
+            a0 = d0 if first else buf[ACC_ROW * L + j] + wt * d0
+            a1 = d1 if first else buf[(ACC_ROW + 1) * L + j] + wt * d1
+            a2 = d2 if first else buf[(ACC_ROW + 2) * L + j] + wt * d2
+            a3 = d3 if first else buf[(ACC_ROW + 3) * L + j] + wt * d3
+            a4 = d4 if first else buf[(ACC_ROW + 4) * L + j] + wt * d4
+            buf[K_ROW * L + j] = d0
+            buf[(K_ROW + 1) * L + j] = d1
+            buf[(K_ROW + 2) * L + j] = d2
+            buf[(K_ROW + 3) * L + j] = d3
+            buf[(K_ROW + 4) * L + j] = d4
+            buf[ACC_ROW * L + j] = a0
+            buf[(ACC_ROW + 1) * L + j] = a1
+            buf[(ACC_ROW + 2) * L + j] = a2
+            buf[(ACC_ROW + 3) * L + j] = a3
+            buf[(ACC_ROW + 4) * L + j] = a4
+            buf[j] = x0 + w * a0 if last else x0
+            buf[L + j] = x1 + w * a1 if last else x1
+            pv = buf[(P_ROW + PVAP) * L + j]
+            buf[2 * L + j] = floor_pressure(x2 + w * a2, pv) if last else x2
+            buf[3 * L + j] = floor_pressure(x3 + w * a3, pv) if last else x3
+            buf[4 * L + j] = x4 + w * a4 if last else x4
+
+
+@njit(nogil=True)
+def closed_loop_lanes(
+    first, count, p, c, m, o, sensor, ref, x0, n_steps, ts, substeps, noise, log_start, full,
+    logs, fail_state, status, k_end,
+):  # fmt: skip
+    """:func:`closed_loop` for runs ``first .. first+count-1`` (count <= LANES) at once.
+
+    Inputs are stacked one run per row (``p[i]`` is run i's packed plant, ``noise[i]`` its
+    noise, ``logs[i]`` its log); the runs share ``n_steps``, ``ts`` and ``substeps``. The
+    controller side runs lane by lane; the plant's RK4 runs on all lanes in one loop over
+    an interleaved buffer, which vectorises. Every lane does exactly the arithmetic of
+    :func:`closed_loop`, so each run's log equals its single-run log bit for bit.
+    Writes ``status[i]``, ``k_end[i]`` (and ``fail_state[i]``) as closed_loop returns them.
+    """
+    L = LANES
+    buf = np.empty(N_ROWS * L)
+    x = np.empty((L, N_STATE))
+    cs = np.zeros((L, N_CTRL_STATE))
+    xh = np.zeros((L, 4))
+    width = 1
+    for j in range(count):
+        width = max(width, int(sensor[first + j, DELAY]))
+    pending = np.zeros((L, width))
+    alive = np.zeros(L, dtype=np.bool_)
+    for j in range(L):
+        i = first + min(j, count - 1)  # idle lanes repeat the last run, results unused
+        x[j] = x0[i]
+        xh[j, 0] = measure(x0[i, THETA], noise[i, 0], sensor[i, COUNTS])
+        for r in range(N_PACKED):
+            buf[(P_ROW + r) * L + j] = p[i, r]
+        buf[U_ROW * L + j] = 0.0
+        alive[j] = j < count
+    h = ts / substeps
+    lag = False
+    for j in range(count):
+        lag = lag or p[first + j, TAUM] > 0.0
+    n_alive = count
+    u = np.zeros(L)
+    for k in range(n_steps):
+        for j in range(count):
+            if alive[j]:
+                i = first + j
+                u[j], buf[U_ROW * L + j] = sample_front(
+                    k, ts, p[i], c[i], m[i], o[i], sensor[i], ref[i], noise[i, k], cs[j],
+                    xh[j], pending[j], x[j], logs[i], k - log_start[i], full,
+                )  # fmt: skip
+        for j in range(L):
+            for r in range(N_STATE):
+                buf[r * L + j] = x[j, r]
+        for _ in range(substeps):
+            rk4_lanes(buf, h, lag)
+        for j in range(count):
+            if alive[j]:
+                i = first + j
+                for r in range(N_STATE):
+                    x[j, r] = buf[r * L + j]
+                code = sample_status(x[j], p[i], u[j], xh[j])
+                if code != 0:
+                    status[i] = code
+                    k_end[i] = k + 1
+                    fail_state[i] = x[j]
+                    alive[j] = False
+                    n_alive -= 1
+                    # Park the lane on its start state so it computes harmless numbers.
+                    x[j] = x0[i]
+                    buf[U_ROW * L + j] = 0.0
+        if n_alive == 0:
+            return
+    for j in range(count):
+        if alive[j]:
+            status[first + j] = 0
+            k_end[first + j] = n_steps

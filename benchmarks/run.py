@@ -1,0 +1,391 @@
+"""ehakit against the tools a control engineer would otherwise use, side by side in one run.
+
+    python benchmarks/run.py            # the full suite (make bench), about 10 minutes
+    python benchmarks/run.py --quick    # short spans and a small batch, for CI (~2 minutes)
+
+Every row simulates the same closed loop: ESMOBC with its ESMO on the default rig's truth
+plant, 1 kHz, the slow-light scenario (40 s). Rows:
+
+* ``ehakit``: one warm :func:`ehakit.simulate` (median of 5);
+* ``python-loop``: the same step functions as plain Python (NUMBA_DISABLE_JIT=1, in a
+  subprocess), over a shorter span, extrapolated to 40 s;
+* ``scipy-lsoda`` / ``scipy-radau``: the hand-written loop, ``solve_ivp`` over each sample
+  period on the plant's right-hand side (benchmarks/peers.py), shorter span, extrapolated;
+* ``python-control``: ``input_output_response`` on the plant, one call per sample (it
+  cannot interconnect a discrete controller with a continuous plant), extrapolated;
+* ``bdsim`` if installed.
+
+The peers call ehakit's compiled controller and plant right-hand side, so what differs is
+the integrator and the loop. Each row gives its wall time for 40 s simulated, its ratio to
+the ehakit row of the same run and the largest angle difference from a reference run (the
+same loop with 10x the RK4 substeps, h = 10 us) over the first second (or its span if
+shorter): the loop is sensitive, and any two integrators drift apart after a few seconds.
+The batch line is 1000 fast-light runs with beta, Ct, Ba, Af, Ja drawn within ±20 %; the
+floor line is the arithmetic floor of benchmarks/floor.py. Results go to
+benchmarks/results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import ehakit as ek  # noqa: E402
+import floor as floor_mod  # noqa: E402
+import peers  # noqa: E402
+from ehakit.sim.batch import RunSpec, simulate_batch  # noqa: E402
+from ehakit.sim.run import prepare  # noqa: E402
+
+SCENARIO = "slow-light"
+FULL_SPAN = 40.0
+# The closed loop is sensitive: any two integrators (even RK4 at 10 and 100 substeps) agree
+# to 1e-7 deg over the first second and drift apart to ~0.25 deg by 5 s. Angles are
+# therefore compared over at most the first ACC_SPAN seconds of each row's run.
+ACC_SPAN = 1.0
+# Peer tolerances: rtol, and atol as a multiple of each state's scale (peers.STATE_SCALE).
+RTOL, ATOL = 1e-8, 1e-8
+MODES = {
+    # span [s] simulated per peer (wall time extrapolated to 40 s) and repeats.
+    "full": {
+        "ehakit": (40.0, 5),
+        "python-loop": (1.0, 3),
+        "scipy-lsoda": (4.0, 3),
+        "scipy-radau": (2.0, 3),
+        "python-control": (1.0, 3),
+        "bdsim": (0.5, 1),
+        "batch_runs": 1000,
+        "batch_duration": 10.0,
+        "loop_runs": 40,
+    },
+    "quick": {
+        "ehakit": (40.0, 3),
+        "python-loop": (0.05, 1),
+        "scipy-lsoda": (0.2, 1),
+        "scipy-radau": (0.1, 1),
+        "python-control": (0.05, 1),
+        "bdsim": (0.05, 1),
+        "batch_runs": 64,
+        "batch_duration": 2.0,
+        "loop_runs": 8,
+    },
+}
+
+
+def machine() -> str:
+    """One line: CPU model, cores, OS, Python, numba, load average at start."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numba
+
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return (
+        f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}, numba {numba.__version__}, "
+        f"load average {load:.2f} at start"
+    )
+
+
+def _scenario(span: float, duration: float = FULL_SPAN):
+    scen = ek.load_scenario(SCENARIO)
+    if span < duration:
+        scen = scen.with_overrides({"duration": span, "eval_window": span})
+    return scen
+
+
+def _timed(fn, repeats: int):
+    walls, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        walls.append(time.perf_counter() - t)
+    return statistics.median(walls), out
+
+
+def reference_theta(rig) -> np.ndarray:
+    """theta [rad] of the reference run: the same loop with 10x the RK4 substeps."""
+    fine = rig.with_overrides({"timing.substeps": 10 * rig.timing.substeps})
+    return ek.simulate(ek.make_controller("esmobc"), SCENARIO, fine)["theta"]
+
+
+def _python_loop(span: float, repeats: int) -> tuple[float, np.ndarray]:
+    code = textwrap.dedent(
+        f"""
+        import json, time
+        import ehakit as ek
+        scen = ek.load_scenario({SCENARIO!r}).with_overrides(
+            {{"duration": {span!r}, "eval_window": {span!r}}})
+        walls = []
+        for _ in range({repeats}):
+            t = time.perf_counter()
+            r = ek.simulate(ek.make_controller("esmobc"), scen)
+            walls.append(time.perf_counter() - t)
+        print(json.dumps({{"walls": walls, "theta": r["theta"].tolist()}}))
+        """
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    data = json.loads(out.stdout.strip().splitlines()[-1])
+    return statistics.median(data["walls"]), np.array(data["theta"])
+
+
+def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> list[dict]:
+    """Time every peer over its span; wall_s is extrapolated to the full 40 s."""
+    ctrl = ek.make_controller("esmobc")
+    rows = []
+
+    def add(name, span, repeats, wall, theta, note):
+        n = min(len(theta), round(ACC_SPAN / rig.timing.sample_time))
+        diff = float(np.degrees(np.max(np.abs(theta[:n] - ref_theta[:n]))))
+        rows.append(
+            {
+                "name": name,
+                "wall_s": wall * FULL_SPAN / span,
+                "span_s": span,
+                "repeats": repeats,
+                "max_angle_diff_deg": diff,
+                "diff_span_s": n * rig.timing.sample_time,
+                "note": note,
+            }
+        )
+        print(f"  {name:15s} {wall * FULL_SPAN / span:10.3f} s  (span {span:g} s)", flush=True)
+
+    def wanted(name):
+        return only is None or name in only
+
+    span, rep = mode["ehakit"]
+    scen = _scenario(span)
+    ek.simulate(ctrl, scen, rig)  # warm: load the compiled kernels
+    wall, res = _timed(lambda: ek.simulate(ctrl, scen, rig), rep)
+    add("ehakit", span, rep, wall, res["theta"], "ek.simulate, warm cache, single thread")
+
+    if wanted("python-loop"):
+        span, rep = mode["python-loop"]
+        wall, theta = _python_loop(span, rep)
+        add(
+            "python-loop",
+            span,
+            rep,
+            wall,
+            theta,
+            f"ek.simulate with NUMBA_DISABLE_JIT=1; {span:g} s simulated, "
+            f"time x{FULL_SPAN / span:g}",
+        )
+    for name, method in (("scipy-lsoda", "LSODA"), ("scipy-radau", "Radau")):
+        if not wanted(name):
+            continue
+        span, rep = mode[name]
+        inputs = prepare(ctrl, _scenario(span), rig)
+        wall, theta = _timed(lambda m=method, i=inputs: peers.scipy_loop(i, m, RTOL, ATOL), rep)
+        add(
+            name,
+            span,
+            rep,
+            wall,
+            theta,
+            f"solve_ivp({method}, rtol={RTOL:g}, atol={ATOL:g}*scale) per 1 ms sample on the "
+            f"compiled plant RHS; {span:g} s simulated, time x{FULL_SPAN / span:g}",
+        )
+    if wanted("python-control"):
+        span, rep = mode["python-control"]
+        inputs = prepare(ctrl, _scenario(span), rig)
+        wall, theta = _timed(lambda: peers.control_loop(inputs, RTOL, ATOL, "LSODA"), rep)
+        add(
+            "python-control",
+            span,
+            rep,
+            wall,
+            theta,
+            "input_output_response(nlsys plant, solve_ivp_method=LSODA) stepped one 1 ms "
+            "sample at a time from Python (no discrete/continuous interconnection in "
+            f"python-control 0.10); {span:g} s simulated, time x{FULL_SPAN / span:g}",
+        )
+    if wanted("bdsim") and peers.bdsim_available():
+        span, rep = mode["bdsim"]
+        inputs = prepare(ctrl, _scenario(span), rig)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # bdsim reports every run
+                wall, theta = _timed(lambda: peers.bdsim_loop(inputs, RTOL, ATOL), rep)
+            add(
+                "bdsim",
+                span,
+                rep,
+                wall,
+                theta,
+                f"bdsim diagram, clocked controller + continuous plant block, {span:g} s "
+                f"simulated, time x{FULL_SPAN / span:g}",
+            )
+        except Exception as exc:  # an optional peer must not sink the suite
+            print(f"  bdsim failed: {exc!r}")
+    base = rows[0]["wall_s"]
+    for row in rows:
+        row["ratio_to_ehakit"] = row["wall_s"] / base
+    return rows
+
+
+def mc_runs(n: int, duration: float, seed: int = 0) -> list[RunSpec]:
+    """Monte Carlo: beta, Ct, Ba, Af, Ja each uniform within ±20 % of the default rig."""
+    rig = ek.load_rig()
+    scen = ek.load_scenario("fast-light")
+    if duration < scen.duration:
+        scen = scen.with_overrides({"duration": duration, "eval_window": min(2.0, duration)})
+    ctrl = ek.make_controller("esmobc")
+    rng = np.random.default_rng(seed)
+    names = ("beta", "Ct", "Ba", "Af", "Ja")
+    runs = []
+    for i in range(n):
+        f = rng.uniform(0.8, 1.2, len(names))
+        over = {f"plant.{k}": getattr(rig.plant, k) * v for k, v in zip(names, f, strict=True)}
+        runs.append(RunSpec(ctrl, scen, rig.with_overrides(over), seed=i))
+    return runs
+
+
+def batch_line(mode: dict) -> dict:
+    """Throughput of simulate_batch vs a loop of single simulate calls, same runs."""
+    runs = mc_runs(mode["batch_runs"], mode["batch_duration"])
+    simulate_batch(runs[:16])  # warm
+    t, c = time.perf_counter(), time.process_time()
+    table = simulate_batch(runs).table
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    m = min(mode["loop_runs"], len(runs))
+    t, c = time.perf_counter(), time.process_time()
+    for r in runs[:m]:
+        ek.simulate(r.controller, r.scenario, r.rig, r.seed)
+    loop_wall, loop_cpu = time.perf_counter() - t, time.process_time() - c
+    return {
+        "runs": len(runs),
+        "simulated_s_per_run": runs[0].scenario.duration,
+        "wall_s": wall,
+        "runs_per_s": len(runs) / wall,
+        "loop_runs_per_s": m / loop_wall,
+        "speedup": (len(runs) / wall) / (m / loop_wall),
+        # CPU seconds per run (all threads): what the lane layout saves per core, whatever
+        # share of the cores a busy machine leaves the batch.
+        "cpu_s_per_run": cpu / len(runs),
+        "loop_cpu_s_per_run": loop_cpu / m,
+        "diverged": int(table["diverged"].sum()),
+        "note": f"simulate_batch on all cores vs ek.simulate in a loop ({m} runs timed)",
+    }
+
+
+def floor_line(ehakit_wall: float, batch: dict, rig) -> dict:
+    """The arithmetic floor of one slow-light run and of one batch run (per core)."""
+    vec = floor_mod.unit_costs()
+    try:
+        scalar = floor_mod.scalar_unit_costs()
+    except (subprocess.CalledProcessError, ValueError) as exc:
+        print(f"  scalar unit costs failed ({exc!r}); using vectorised ones")
+        scalar = vec
+    ts, sub = rig.timing.sample_time, int(rig.timing.substeps)
+    single = floor_mod.floor(round(FULL_SPAN / ts), sub, scalar)
+    n_batch = round(batch["simulated_s_per_run"] / ts)
+    per_lane = floor_mod.floor(n_batch, sub, vec)
+    cores = os.cpu_count() or 1
+    batch_floor = per_lane["per_run_s"] / cores
+    batch_actual = 1.0 / batch["runs_per_s"]
+    return {
+        "per_run_s": single["per_run_s"],
+        "ehakit_over_floor": ehakit_wall / single["per_run_s"],
+        "batch_per_run_s": batch_floor,
+        "batch_over_floor": batch_actual / batch_floor,
+        "rk4_substep_s": single["rk4_substep_s"],
+        "control_step_s": single["control_step_s"],
+        "counts_rhs": single["counts_rhs"],
+        "counts_rk4_substep": single["counts_rk4_substep"],
+        "counts_control_step": single["counts_control_step"],
+        "unit_costs_scalar_s": scalar,
+        "unit_costs_vector_s": vec,
+        "note": (
+            "counts x measured unit costs: RK4 counts from the compiled RHS's LLVM IR, "
+            "controller counts by hand; single run with scalar unit costs (vectorisers off), "
+            f"batch per run with vectorised costs over {cores} cores (the controller's libm "
+            "tanh and sin never vectorise)"
+        ),
+    }
+
+
+def print_table(result: dict) -> None:
+    print()
+    print(f"machine: {result['machine']}")
+    print(f"closed loop: ESMOBC + ESMO, default rig, {SCENARIO}, 1 kHz, {FULL_SPAN:g} s")
+    print(f"{'name':15s} {'wall_s':>10s} {'ratio':>9s} {'max|dθ| deg':>12s}  note")
+    for r in result["rows"]:
+        print(
+            f"{r['name']:15s} {r['wall_s']:10.3f} {r['ratio_to_ehakit']:9.1f} "
+            f"{r['max_angle_diff_deg']:12.2e}  {r['note']}"
+        )
+    b = result["batch"]
+    print(
+        f"batch: {b['runs']} x fast-light ({b['simulated_s_per_run']:g} s): {b['wall_s']:.2f} s "
+        f"wall, {b['runs_per_s']:.1f} runs/s vs {b['loop_runs_per_s']:.1f} runs/s in a loop "
+        f"({b['speedup']:.1f}x), {b['diverged']} diverged; CPU per run "
+        f"{b['cpu_s_per_run'] * 1e3:.1f} ms vs {b['loop_cpu_s_per_run'] * 1e3:.1f} ms"
+    )
+    f = result["floor"]
+    print(
+        f"floor: single run {f['per_run_s']:.4f} s (ehakit {f['ehakit_over_floor']:.2f}x), "
+        f"RK4 substep {f['rk4_substep_s'] * 1e9:.0f} ns, control step "
+        f"{f['control_step_s'] * 1e9:.0f} ns; batch run {f['batch_per_run_s'] * 1e3:.2f} ms "
+        f"(batch {f['batch_over_floor']:.2f}x)"
+    )
+    print(f"  counts per RHS {f['counts_rhs']}, per control step {f['counts_control_step']}")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short spans and a small batch (CI)")
+    ap.add_argument("--out", type=Path, default=HERE / "results.json")
+    ap.add_argument("--only", nargs="*", help="peer rows to run (ehakit always runs)")
+    args = ap.parse_args(argv)
+    mode = MODES["quick" if args.quick else "full"]
+    rig = ek.load_rig()
+    result = {"machine": machine(), "mode": "quick" if args.quick else "full"}
+    print(f"machine: {result['machine']}", flush=True)
+    print("reference run (RK4, 10x substeps) ...", flush=True)
+    ref = reference_theta(rig)
+    print("rows ...", flush=True)
+    result["rows"] = peer_rows(mode, rig, ref, set(args.only) if args.only else None)
+    print("batch ...", flush=True)
+    result["batch"] = batch_line(mode)
+    print("floor ...", flush=True)
+    result["floor"] = floor_line(result["rows"][0]["wall_s"], result["batch"], rig)
+    result["tolerances"] = {"rtol": RTOL, "atol_times_state_scale": ATOL}
+    args.out.write_text(json.dumps(result, indent=2, default=_json_default) + "\n")
+    print_table(result)
+    print(f"\nwrote {args.out}")
+    return result
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    raise TypeError(type(obj))
+
+
+if __name__ == "__main__":
+    main()

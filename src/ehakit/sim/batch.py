@@ -1,0 +1,228 @@
+"""Batches of closed-loop runs on all cores, with indexes (and optionally logs) per run.
+
+Each run is packed with :func:`ehakit.sim.run.prepare`, exactly as :func:`simulate` packs
+it. Runs that share their sample count, period and RK4 substeps advance together in
+groups of :data:`~ehakit.sim.kernel.LANES` (:func:`~ehakit.sim.kernel.closed_loop_lanes`):
+the controllers run lane by lane, the plant's RK4 runs on all lanes in one vectorised
+loop, and the groups are spread over the cores. Every lane does the single-run arithmetic,
+so each log and index equals :func:`~ehakit.simulate`'s bit for bit. Runs that diverge are
+flagged in the table, never raised.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ehakit.control.base import Controller
+from ehakit.metrics import INDEXES, all_indexes
+from ehakit.params.rig import Rig
+from ehakit.plant import HEALTH_MESSAGES
+from ehakit.scenario import Scenario
+from ehakit.sim.kernel import COL, FULL_COLUMNS, LANES, METRIC_COLUMNS, closed_loop_lanes
+from ehakit.sim.run import LoopInputs, prepare
+
+# Bytes of log one chunk may hold, and lane groups per thread in a chunk; chunks set how
+# often ``progress`` is called.
+CHUNK_BYTES = 64 * 2**20
+CHUNK_GROUPS = 8
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a batch: controller, scenario, truth rig and sensor-noise seed."""
+
+    controller: Controller
+    scenario: Scenario
+    rig: Rig
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Outcome of :func:`simulate_batch`.
+
+    ``table`` has one row per :class:`RunSpec`, in order, with columns ``run``,
+    ``controller``, ``scenario``, ``seed``, ``diverged``, ``diverge_time`` [s] (NaN if the
+    run finished), ``reason`` ("" if it finished) and every name of
+    :data:`ehakit.metrics.INDEXES` over the scenario's evaluation window (NaN if diverged).
+    ``logs`` holds each run's full log (:data:`~ehakit.sim.kernel.FULL_COLUMNS`) if asked
+    for, else None; a diverged run's log ends with the last sample before the failure.
+    """
+
+    table: pd.DataFrame
+    logs: list[np.ndarray] | None
+
+
+def _run_many(
+    plant, ctrl, model, obs, sensor, ref, x0, noise, n_steps, ts, substeps, log_start, full,
+    logs, fail, status, k_end, workers,
+):  # fmt: skip
+    """Run the stacked runs (equal n_steps, ts, substeps) in lane groups on ``workers`` threads.
+
+    :func:`closed_loop_lanes` releases the GIL, so the threads run on separate cores; each
+    takes the next lane group when it finishes one, which balances the load even when
+    runs diverge early or the machine is shared. Each group writes only its own rows.
+    """
+    n = plant.shape[0]
+    starts = list(range(0, n, LANES))
+
+    def group(first: int) -> None:
+        closed_loop_lanes(
+            first, min(LANES, n - first), plant, ctrl, model, obs, sensor, ref, x0, n_steps,
+            ts, substeps, noise, log_start, full, logs, fail, status, k_end,
+        )  # fmt: skip
+
+    if workers <= 1 or len(starts) == 1:
+        for first in starts:
+            group(first)
+        return
+    with ThreadPoolExecutor(max_workers=min(workers, len(starts))) as pool:
+        for _ in pool.map(group, starts):
+            pass
+
+
+def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
+    """Run packed inputs of equal timing and log length; return (logs, status, k_end)."""
+    n = len(inputs)
+    n_steps = inputs[0].n_steps
+    start = np.array([0 if full else p.eval_start for p in inputs], dtype=np.int64)
+    rows = n_steps - int(start[0])
+    cols = len(FULL_COLUMNS) if full else len(METRIC_COLUMNS)
+    noise = np.stack([p.noise for p in inputs])
+    logs = np.zeros((n, rows, cols))
+    status = np.zeros(n, dtype=np.int64)
+    k_end = np.zeros(n, dtype=np.int64)
+    _run_many(
+        np.stack([p.plant for p in inputs]),
+        np.stack([p.controller for p in inputs]),
+        np.stack([p.model for p in inputs]),
+        np.stack([p.observer for p in inputs]),
+        np.stack([p.sensor for p in inputs]),
+        np.stack([p.reference for p in inputs]),
+        np.stack([p.x0 for p in inputs]),
+        noise,
+        n_steps,
+        inputs[0].sample_time,
+        inputs[0].substeps,
+        start,
+        full,
+        logs,
+        np.zeros((n, inputs[0].x0.shape[0])),
+        status,
+        k_end,
+        workers,
+    )
+    return logs, status, k_end
+
+
+def _indexes(e1, u, u_drive, u_limit):
+    """Indexes of many equal-length runs at once (rows), exactly as RunResult.metrics."""
+    return all_indexes(e1, u, u_drive, np.asarray(u_limit)[:, None])
+
+
+def simulate_batch(
+    runs: Sequence[RunSpec],
+    *,
+    workers: int | None = None,
+    keep_logs: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> BatchResult:
+    """Simulate many closed-loop runs on ``workers`` threads (None: all cores).
+
+    Parameters
+    ----------
+    runs : sequence of RunSpec
+        The runs; they may differ in controller (kind, gains, model, observer), scenario,
+        rig (plant, sensor, timing) and seed.
+    workers : int, optional
+        Threads to use; None uses every core (``os.cpu_count()``).
+    keep_logs : bool
+        Also return each run's full log (23 float64 columns per sample: memory grows as
+        runs x samples x 184 bytes).
+    progress : callable, optional
+        Called with the number of runs finished so far, after each chunk.
+
+    Returns
+    -------
+    BatchResult
+        The table of indexes (one row per run, in order) and the logs if asked for.
+        Each row equals ``simulate(...).metrics()`` of the same run bit for bit.
+    """
+    runs = list(runs)
+    inputs = [prepare(r.controller, r.scenario, r.rig, r.seed) for r in runs]
+    n = len(runs)
+    values = {name: np.full(n, np.nan) for name in INDEXES}
+    diverged = np.zeros(n, dtype=bool)
+    t_div = np.full(n, np.nan)
+    reason = [""] * n
+    logs: list[np.ndarray | None] = [None] * n
+
+    # Group runs that can share lanes (same sample count, period and substeps) and whose
+    # index windows have equal length, so the indexes reduce row-wise.
+    groups: dict[tuple, list[int]] = {}
+    for i, p in enumerate(inputs):
+        key = (p.n_steps, p.sample_time, p.substeps, p.n_steps - p.eval_start)
+        groups.setdefault(key, []).append(i)
+
+    use = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    done = 0
+    for (n_steps, _, _, n_eval), members in groups.items():
+        rows = n_steps if keep_logs else n_eval
+        cols = len(FULL_COLUMNS) if keep_logs else len(METRIC_COLUMNS)
+        # A chunk: a few lane groups per thread (progress is reported per chunk), at
+        # most CHUNK_BYTES of log.
+        per = min(CHUNK_GROUPS * use * LANES, CHUNK_BYTES // max(1, rows * cols * 8))
+        per = max(use * LANES, per - per % (use * LANES))
+        for c0 in range(0, len(members), per):
+            idx = members[c0 : c0 + per]
+            chunk = [inputs[i] for i in idx]
+            out, status, k_end = _execute_group(chunk, keep_logs, use)
+            ok = status == 0
+            if keep_logs:
+                w = slice(n_steps - n_eval, None)
+                e1 = out[:, w, COL["theta"]] - out[:, w, COL["ref"]]
+                u = out[:, w, COL["u"]]
+                ud = out[:, w, COL["u_drive"]]
+            else:
+                e1, u, ud = out[:, :, 0], out[:, :, 1], out[:, :, 2]
+            u_lim = [p.u_limit for p in chunk]
+            got = _indexes(e1, u, ud, u_lim)
+            for j, i in enumerate(idx):
+                if ok[j]:
+                    for name in INDEXES:
+                        values[name][i] = got[name][j]
+                else:
+                    diverged[i] = True
+                    t_div[i] = k_end[j] * chunk[j].sample_time
+                    reason[i] = HEALTH_MESSAGES[int(status[j])]
+                if keep_logs:
+                    # A failed run logged rows 0..k_end-1 (row k_end-1 is the sample
+                    # whose integration broke the state).
+                    keep = chunk[j].n_steps if ok[j] else int(k_end[j])
+                    logs[i] = out[j, :keep].copy()
+            done += len(idx)
+            if progress is not None:
+                progress(done)
+
+    table = pd.DataFrame(
+        {
+            "run": np.arange(n, dtype=np.int64),
+            "controller": [r.controller.name for r in runs],
+            "scenario": [r.scenario.name for r in runs],
+            "seed": np.array([r.seed for r in runs], dtype=np.int64),
+            "diverged": diverged,
+            "diverge_time": t_div,
+            "reason": reason,
+            **values,
+        }
+    )
+    return BatchResult(table=table, logs=logs if keep_logs else None)
+
+
+__all__ = ["BatchResult", "RunSpec", "simulate_batch"]

@@ -1,0 +1,135 @@
+"""The batch engine: every run equals its single run bit for bit; failures are flagged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ehakit as ek
+from ehakit.metrics import INDEXES
+from ehakit.sim.batch import BatchResult, RunSpec, simulate_batch
+from ehakit.sim.kernel import FULL_COLUMNS, LANES
+
+COLUMNS = ["run", "controller", "scenario", "seed", "diverged", "diverge_time", "reason"]
+
+
+def _short(name: str, duration: float, window: float, **over) -> ek.Scenario:
+    return ek.load_scenario(name).with_overrides(
+        {"duration": duration, "eval_window": window, **over}
+    )
+
+
+@pytest.fixture(scope="module")
+def mixed_runs() -> list[RunSpec]:
+    """More runs than one lane group, differing in everything a batch may vary."""
+    rig = ek.load_rig()
+    fast = _short("fast-light", 0.6, 0.3)
+    slow = _short("slow-light", 0.6, 0.2)  # same length, other window and reference
+    long = _short("slow-heavy", 0.8, 0.4)  # another sample count: its own group
+    noisy = rig.with_overrides({"sensor.noise_std": 2e-4})
+    return [
+        RunSpec(ek.make_controller("esmobc"), fast, rig, 0),
+        RunSpec(ek.make_controller("pid"), fast, rig, 0),
+        RunSpec(ek.make_controller("stw"), slow, rig, 0),
+        RunSpec(ek.make_controller("pidvff"), slow, noisy, 3),
+        RunSpec(ek.make_controller("esmobc", k1=95.0), fast, noisy, 7),
+        RunSpec(ek.make_controller("esmobc"), fast, noisy, 8),
+        RunSpec(ek.make_controller("esmobc"), fast, rig.with_overrides({"plant.Af": 14.0}), 0),
+        RunSpec(
+            ek.make_controller("esmobc"),
+            fast,
+            rig.with_overrides({"plant.beta": 1.2e9, "plant.Ct": 5e-12, "plant.Ja": 0.27}),
+            0,
+        ),
+        RunSpec(
+            ek.make_controller("pid"),
+            fast,
+            rig.with_overrides({"plant.motor_time_constant": 0.002}),  # the lagged-motor path
+            0,
+        ),
+        RunSpec(
+            ek.make_controller("pid"), fast, rig.with_overrides({"sensor.delay_samples": 2}), 0
+        ),
+        RunSpec(ek.make_controller("esmobc", **{"observer.substeps": 5}), slow, rig, 0),
+        RunSpec(ek.make_controller("esmobc"), long, rig, 0),
+        RunSpec(ek.make_controller("stw"), long, noisy, 1),
+    ]
+
+
+@pytest.fixture(scope="module")
+def batch(mixed_runs) -> BatchResult:
+    return simulate_batch(mixed_runs, keep_logs=True)
+
+
+def test_the_runs_span_several_lane_groups(mixed_runs):
+    assert len(mixed_runs) > LANES
+
+
+def test_table_has_one_row_per_run_in_order_with_the_stated_columns(batch, mixed_runs):
+    table = batch.table
+    assert list(table.columns) == COLUMNS + list(INDEXES)
+    assert list(table["run"]) == list(range(len(mixed_runs)))
+    assert list(table["controller"]) == [r.controller.name for r in mixed_runs]
+    assert list(table["scenario"]) == [r.scenario.name for r in mixed_runs]
+    assert list(table["seed"]) == [r.seed for r in mixed_runs]
+    assert not table["diverged"].any()
+    assert table["diverge_time"].isna().all()
+    assert (table["reason"] == "").all()
+
+
+def test_every_index_and_log_equals_the_single_run_bit_for_bit(batch, mixed_runs):
+    for i, spec in enumerate(mixed_runs):
+        single = ek.simulate(spec.controller, spec.scenario, spec.rig, spec.seed)
+        assert batch.logs[i].shape == single.log.shape
+        assert np.array_equal(batch.logs[i], single.log), f"run {i} log differs"
+        row = batch.table.iloc[i]
+        for name, value in single.metrics().items():
+            assert row[name] == value, f"run {i} {name}: {row[name]!r} != {value!r}"
+
+
+def test_indexes_without_logs_equal_those_with_logs(batch, mixed_runs):
+    lean = simulate_batch(mixed_runs, workers=1)
+    assert lean.logs is None
+    for name in INDEXES:
+        assert np.array_equal(lean.table[name].to_numpy(), batch.table[name].to_numpy())
+
+
+def test_a_diverging_run_is_flagged_with_its_time_and_reason_not_raised():
+    rig = ek.load_rig()
+    # One RK4 step per 50 ms sample is far outside RK4's stability region for this plant.
+    unstable = rig.with_overrides({"timing.sample_time": 0.05, "timing.substeps": 1})
+    scen = _short("slow-light", 2.0, 1.0)
+    good = _short("fast-light", 0.5, 0.2)
+    runs = [
+        RunSpec(ek.make_controller("esmobc"), good, rig, 0),
+        RunSpec(ek.make_controller("pid"), scen, unstable, 0),
+        RunSpec(ek.make_controller("pid"), good, rig, 0),
+    ]
+    with pytest.raises(ek.SimulationError) as info:
+        ek.simulate(runs[1].controller, runs[1].scenario, runs[1].rig)
+    result = simulate_batch(runs, keep_logs=True)
+    row = result.table.iloc[1]
+    assert bool(row["diverged"])
+    assert row["diverge_time"] == pytest.approx(info.value.time)
+    assert row["reason"] == info.value.reason
+    assert all(np.isnan(row[name]) for name in INDEXES)
+    n_rows = round(info.value.time / unstable.timing.sample_time)
+    assert result.logs[1].shape == (n_rows, len(FULL_COLUMNS))
+    # The runs beside it are untouched.
+    for i in (0, 2):
+        assert not result.table.iloc[i]["diverged"]
+        single = ek.simulate(runs[i].controller, runs[i].scenario, runs[i].rig)
+        assert np.array_equal(result.logs[i], single.log)
+
+
+def test_progress_counts_up_to_the_number_of_runs(mixed_runs):
+    seen: list[int] = []
+    simulate_batch(mixed_runs[:5], progress=seen.append)
+    assert seen == sorted(seen)
+    assert seen[-1] == 5
+
+
+def test_an_empty_batch_gives_an_empty_table():
+    result = simulate_batch([])
+    assert len(result.table) == 0
+    assert list(result.table.columns) == COLUMNS + list(INDEXES)
