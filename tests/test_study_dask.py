@@ -77,8 +77,11 @@ def test_killing_one_of_two_workers_mid_study_still_gives_the_serial_table(
     def kill_after_first_chunk(chunk: int) -> None:
         if killed:
             return
-        # Kill a worker that holds chunks right now, so the kill costs work to redo.
+        # Kill a worker that holds chunks right now, so the kill costs work to redo. At the
+        # moment a chunk lands every worker may be between tasks; then wait for the next.
         busy = {a: keys for a, keys in client.processing().items() if keys}
+        if not busy:
+            return
         address = sorted(busy)[0]
         os.kill(pids[address], signal.SIGKILL)
         killed.append((pids[address], list(busy[address])))

@@ -194,6 +194,16 @@ def _console(stderr: bool = False):
     return con
 
 
+GainsOption = Annotated[
+    list[Path] | None,
+    typer.Option(
+        "--gains",
+        metavar="FILE.toml",
+        help="Controller settings from a gain file written by `ehakit tune` (repeatable).",
+    ),
+]
+
+
 @app.command()
 def reproduce(
     out: Annotated[
@@ -201,6 +211,7 @@ def reproduce(
     ] = Path("results"),
     rig: RigOption = None,
     seed: Annotated[int, typer.Option(help="Seed of the sensor-noise stream.")] = 0,
+    gains: GainsOption = None,
     force: Annotated[
         bool, typer.Option("--force", help="Write into OUT even if it is not empty.")
     ] = False,
@@ -213,10 +224,12 @@ def reproduce(
 
     A diverged run is reported (table and JSON) and the others go on.
     """
-    _run_guarded(lambda: _reproduce(out, rig, seed, force))
+    _run_guarded(lambda: _reproduce(out, rig, seed, gains, force))
 
 
-def _reproduce(out: Path, rig_name: str | None, seed: int, force: bool) -> None:
+def _reproduce(
+    out: Path, rig_name: str | None, seed: int, gains: list[Path] | None, force: bool
+) -> None:
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not force:
@@ -229,8 +242,10 @@ def _reproduce(out: Path, rig_name: str | None, seed: int, force: bool) -> None:
     from ehakit.params.presets import load_rig
     from ehakit.scenario import load_scenario, scenario_names
     from ehakit.sim.run import SimulationError, simulate
+    from ehakit.tuning.gains import load_gains
 
     the_rig = load_rig(rig_name or DEFAULT_RIG)
+    tuned = load_gains(*gains) if gains else {}
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
@@ -248,7 +263,8 @@ def _reproduce(out: Path, rig_name: str | None, seed: int, force: bool) -> None:
             for name in CONTROLLERS:
                 progress.update(runs, description=f"simulating {scenario.name} / {name}")
                 try:
-                    result = simulate(make_controller(name), scenario, the_rig, seed=seed)
+                    ctrl = tuned.get(name) or make_controller(name)
+                    result = simulate(ctrl, scenario, the_rig, seed=seed)
                     outcomes.append(report.Outcome(scenario, name, result=result))
                 except SimulationError as exc:
                     outcomes.append(report.Outcome(scenario, name, failure=exc))
@@ -263,7 +279,9 @@ def _reproduce(out: Path, rig_name: str | None, seed: int, force: bool) -> None:
             if oc.result is not None:
                 oc.result.to_csv(logs / f"{oc.scenario.name}_{oc.controller}.csv")
             progress.advance(writing)
-        report.dump_json(report.results_document(outcomes, the_rig, seed), out / "results.json")
+        document = report.results_document(outcomes, the_rig, seed)
+        report.dump_json(document, out / "results.json")
+        (out / "results.md").write_text(report.results_markdown(document))
         drawing = progress.add_task("drawing figures", total=len(report.FIGURES))
         report.write_figures(outcomes, out / "figures", lambda _: progress.advance(drawing))
 
@@ -276,7 +294,7 @@ def _reproduce(out: Path, rig_name: str | None, seed: int, force: bool) -> None:
         out_con.print(f"diverged: {', '.join(diverged)} (see results.json)", style="red")
     total = time.perf_counter() - started
     out_con.print(
-        f"wrote {out}/results.json, {out}/logs/, {out}/figures/ "
+        f"wrote {out}/results.json, results.md, {out}/logs/, {out}/figures/ "
         f"(simulation {sim_seconds:.1f} s, total {total:.1f} s)"
     )
 
@@ -297,6 +315,7 @@ def simulate(
         list[str] | None, typer.Option("--set", metavar="KEY=VALUE", help=SET_HELP)
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the sensor-noise stream.")] = 0,
+    gains: GainsOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the indexes as JSON.")] = False,
     csv: Annotated[
         Path | None, typer.Option("--csv", help="Write the full time-series log to this CSV.")
@@ -311,7 +330,9 @@ def simulate(
 
     Exit status: 0 ok, 1 the run diverged, 2 bad input.
     """
-    _run_guarded(lambda: _simulate(controller, scenario, rig, settings, seed, as_json, csv, force))
+    _run_guarded(
+        lambda: _simulate(controller, scenario, rig, settings, seed, gains, as_json, csv, force)
+    )
 
 
 def _simulate(
@@ -320,6 +341,7 @@ def _simulate(
     rig_name: str | None,
     items: list[str] | None,
     seed: int,
+    gains: list[Path] | None,
     as_json: bool,
     csv: Path | None,
     force: bool,
@@ -337,11 +359,13 @@ def _simulate(
     from ehakit.scenario import load_scenario
     from ehakit.sim.run import SimulationError
     from ehakit.sim.run import simulate as run
+    from ehakit.tuning.gains import controller_from_gains
 
+    base = controller_from_gains(controller, *gains) if gains else make_controller(controller)
     the_rig, ctrl, scen = apply_settings(
         parsed,
         load_rig(rig_name or DEFAULT_RIG),
-        make_controller(controller),
+        base,
         load_scenario(scenario),
     )
     head = {
@@ -491,10 +515,12 @@ def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
     from ehakit.study.cli import montecarlo_command, sweep_command
+    from ehakit.tuning.cli import tune_command
 
     app.command("analyze")(analyze_command)
     app.command("montecarlo")(montecarlo_command)
     app.command("sweep")(sweep_command)
+    app.command("tune")(tune_command)
 
 
 _register_subsystems()

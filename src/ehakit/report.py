@@ -124,6 +124,31 @@ def results_document(outcomes: Iterable[Outcome], rig: Rig, seed: int | None) ->
 # ---------------------------------------------------------------------------------------
 
 
+def results_markdown(document: Mapping[str, Any]) -> str:
+    """Tables 2–4 as Markdown from a :func:`results_document`: simulated beside the paper."""
+    lines = [
+        f"Rig `{document['plant']['name']}`, ehakit {document['version']}. Me / mu_e / sigma_e "
+        "in degrees over the last reference period: simulated, then (in brackets) the paper's "
+        "measurement on the real rig. u_tv: total variation of u [rad/s].",
+        "",
+        "| scenario | controller | Me sim (paper) | mu_e sim (paper) | sigma_e sim (paper) "
+        "| RMSE | max abs u [rad/s] | u_tv |",
+        "|---|---|---|---|---|---:|---:|---:|",
+    ]
+    for scenario, entries in document["scenarios"].items():
+        for controller, e in entries.items():
+            paper = e.get("paper") or {}
+            if e.get("diverged"):
+                cells = [f"diverged at {e.get('diverged_at_s', 0):.2f} s"] * 3 + ["", "", ""]
+            else:
+                cells = [
+                    f"{e[k]:.3f} ({paper[k]:.3f})" if k in paper else f"{e[k]:.3f}"
+                    for k in ("Me_deg", "mu_deg", "sigma_deg")
+                ] + [f"{e['rmse_deg']:.3f}", f"{e['u_max']:.0f}", f"{e['u_tv']:.3g}"]
+            lines.append(f"| {scenario} | {controller} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _fmt(value: float | None, digits: int = 4) -> str:
     """Compact number: ``digits`` significant figures, ``1.09e6`` style above 1e5."""
     if value is None:

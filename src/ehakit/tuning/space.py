@@ -1,0 +1,192 @@
+"""The search space of ``ehakit tune``: which controller settings are tuned, within what bounds.
+
+Every tuned setting is a :class:`Gain`: a controller override key (``k1``,
+``observer.eta``), bounds with their unit and a reason, searched on a logarithmic scale
+(gains span decades and must stay positive). The optimiser works in the unit cube
+``z in [0, 1]^n``; ``z_i = log(v_i / lo_i) / log(hi_i / lo_i)``, so a CMA-ES step of 0.1 is
+a tenth of a gain's log-range whatever its magnitude.
+
+Bounds are a decade either side of the paper's value for ESMOBC (whose gains and units the
+paper states) and, for the baselines, whose gain units the paper does not state
+(equations.md §6), two decades below and three above: the wider box lets the search find
+the right order of magnitude for any reading of ``gain_units`` (a first search with two
+decades either side ended with PID's Kp on its upper bound). The DSC filter constants stay
+at or above 1 ms, one sample at 1 kHz: their forward-Euler update a_f += (Ts/T)(a - a_f)
+is monotone for Ts/T <= 1 and unstable at Ts/T = 2 (a first search ended with T1 on a
+2 ms bound).
+
+The ESMO is searched as (ω, L/ω, ε) rather than (ω, η, ε): the boundary-layer error
+system is stable only for L = η/ε above about 9ω/8 (:mod:`ehakit.tuning.stability`), a
+diagonal constraint in (ω, η, ε) on which half of CMA-ES's candidates would be wasted; in
+L/ω it is a plain lower bound. The derived key :data:`L_RATIO` stands for L/ω and is turned
+into ``observer.eta`` = (L/ω)·ω·ε by :meth:`SearchSpace.overrides`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehakit.control import CONTROLLERS, Controller, make_controller
+
+#: Derived search key: the ESMO's fast gain over its bandwidth, L/ω = η/(ε ω) [-].
+L_RATIO = "observer.L/omega"
+
+
+@dataclass(frozen=True)
+class Gain:
+    """One tuned setting.
+
+    Attributes
+    ----------
+    key : str
+        Override key for :meth:`Controller.with_overrides`, e.g. ``"k1"`` or
+        ``"observer.omega"``.
+    lo, hi : float
+        Bounds, in ``unit`` (0 < lo < hi).
+    unit : str
+        Unit of the value.
+    reason : str
+        Why the bounds are where they are.
+    """
+
+    key: str
+    lo: float
+    hi: float
+    unit: str
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.lo < self.hi:
+            raise ValueError(f"{self.key}: need 0 < lo < hi, got [{self.lo:g}, {self.hi:g}]")
+
+    def from_unit(self, z: float) -> float:
+        """Value for the unit coordinate ``z`` (clipped to [0, 1])."""
+        z = min(max(float(z), 0.0), 1.0)
+        return float(self.lo * (self.hi / self.lo) ** z)
+
+    def to_unit(self, value: float) -> float:
+        """Unit coordinate of ``value`` (clipped to the bounds)."""
+        v = min(max(float(value), self.lo), self.hi)
+        return float(math.log(v / self.lo) / math.log(self.hi / self.lo))
+
+    def to_dict(self) -> dict:
+        """Plain-data form for reports."""
+        return {"key": self.key, "lo": self.lo, "hi": self.hi, "unit": self.unit,
+                "reason": self.reason}  # fmt: skip
+
+
+def _around(
+    key: str, paper: float, decades: float, unit: str, reason: str, up: float | None = None
+) -> Gain:
+    """Bounds ``decades`` below and ``up`` (default: as many) decades above ``paper``."""
+    return Gain(key, paper / 10.0**decades, paper * 10.0 ** (decades if up is None else up),
+                unit, reason)  # fmt: skip
+
+
+def _get(controller: Controller, key: str) -> float:
+    if key == L_RATIO:
+        o = controller.observer
+        return float(o.eta / o.eps / o.omega)
+    obj = controller
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return float(obj)
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """The tuned settings of one controller and the map from the unit cube to them."""
+
+    controller: str
+    gains: tuple[Gain, ...]
+
+    @property
+    def keys(self) -> list[str]:
+        """Override keys, in coordinate order."""
+        return [g.key for g in self.gains]
+
+    @property
+    def dim(self) -> int:
+        """Number of tuned settings."""
+        return len(self.gains)
+
+    def values(self, z: Sequence[float]) -> dict[str, float]:
+        """``{key: value}`` of the search coordinates at the unit-cube point ``z``."""
+        if len(z) != self.dim:
+            raise ValueError(f"expected {self.dim} coordinates, got {len(z)}")
+        return {g.key: g.from_unit(zi) for g, zi in zip(self.gains, z, strict=True)}
+
+    def overrides(self, z: Sequence[float]) -> dict[str, float]:
+        """Controller overrides at ``z``: :meth:`values` with :data:`L_RATIO` turned into
+        ``observer.eta`` (it needs ``observer.omega`` and ``observer.eps`` in the space)."""
+        out = self.values(z)
+        if L_RATIO in out:
+            ratio = out.pop(L_RATIO)
+            out["observer.eta"] = ratio * out["observer.omega"] * out["observer.eps"]
+        return out
+
+    def to_unit(self, values: Mapping[str, float]) -> np.ndarray:
+        """Unit-cube point of ``{key: value}`` (every key of the space needed)."""
+        missing = [k for k in self.keys if k not in values]
+        if missing:
+            raise ValueError(f"missing tuned settings: {', '.join(missing)}")
+        return np.array([g.to_unit(values[g.key]) for g in self.gains])
+
+    def of(self, controller: Controller) -> dict[str, float]:
+        """The tuned settings' current values in ``controller``."""
+        return {k: _get(controller, k) for k in self.keys}
+
+    def build(self, base: Controller, z: Sequence[float]) -> Controller:
+        """``base`` with the settings at ``z`` applied."""
+        return base.with_overrides(self.overrides(z))
+
+    def to_dict(self) -> dict:
+        """Plain-data form for reports."""
+        return {"controller": self.controller, "gains": [g.to_dict() for g in self.gains]}
+
+
+def default_space(name: str) -> SearchSpace:
+    """The shipped search space for controller ``name`` (esmobc, pid, pidvff, stw)."""
+    name = name.lower()
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+    paper = make_controller(name)
+    dec = "a decade either side of the paper's value"
+    wide = "two decades below, three above the paper's value (gain units not stated)"
+    if name == "esmobc":
+        filt = "1 ms (one sample: forward-Euler DSC filter monotone) to 0.1 s (10x the paper)"
+        gains = (
+            _around("k1", paper.k1, 1, "1/s", dec),
+            _around("k2", paper.k2, 1, "1/s", dec),
+            _around("k3", paper.k3, 1, "1/s", dec),
+            Gain("T1", 1e-3, 0.1, "s", filt),
+            Gain("T2", 1e-3, 0.1, "s", filt),
+            _around("observer.omega", paper.observer.omega, 0.7, "rad/s",
+                    "x5 either side of the paper's 120 rad/s"),
+            Gain(L_RATIO, 1.45, 25.0, "-",
+                 "L = eta/eps over omega: from 1.25 x the worst-slope stability bound "
+                 "(about 1.16, reduced model 9/8) to 12x the paper's 2.08"),
+            _around("observer.eps", paper.observer.eps, 1, "rad", dec),
+        )  # fmt: skip
+    elif name in ("pid", "pidvff"):
+        gains = (
+            _around("Kp", paper.Kp, 2, "u/e", wide, up=3),
+            _around("Ki", paper.Ki, 2, "u/(e·s)", wide, up=3),
+            _around("Kd", paper.Kd, 2, "u·s/e", wide, up=3),
+            Gain("Tf", 2e-4, 2e-2, "s", "0.2 to 20 samples at 1 kHz"),
+        )
+        if name == "pidvff":
+            gains = (*gains, _around("Kv", paper.Kv, 2, "u·s/e", wide, up=3))
+    else:
+        gains = (
+            _around("l1", paper.l1, 2, "u/e^0.5", wide, up=3),
+            _around("l2", paper.l2, 2, "u/s", wide, up=3),
+        )
+    return SearchSpace(name, gains)
+
+
+__all__ = ["L_RATIO", "Gain", "SearchSpace", "default_space"]
