@@ -58,11 +58,13 @@ def test_indexes_are_in_degrees_for_errors_in_radians():
 def test_effort_indexes_of_a_square_wave_command():
     a, n = 7.0, 101
     u = a * np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    u[:10] = 0.0  # ten samples with the command (and so the drive) off the limit
     drive = np.clip(u, -5.0, 5.0)
-    drive[:10] = 0.0  # ten samples held off the limit
     got = effort_indexes(u, drive, 5.0)
     assert got["u_max"] == a
-    assert got["u_tv"] == pytest.approx((n - 1) * 2 * a, rel=1e-12)  # every step is 2a
+    steps = np.abs(np.diff(u)).sum()  # 2a per step after the first ten, a at the tenth
+    assert got["u_tv"] == pytest.approx(steps, rel=1e-12)
+    assert steps == pytest.approx((n - 11) * 2 * a + a, rel=1e-12)
     assert got["sat_frac"] == pytest.approx((n - 10) / n, rel=1e-12)
 
 
@@ -92,3 +94,11 @@ def test_run_result_metrics_are_the_indexes_of_its_evaluation_window(default_rig
         assert got[key] == pytest.approx(float(expected[key]), rel=1e-12, abs=1e-15), key
     # The window matters: the whole run (with the start-up transient) gives another mean.
     assert tracking_indexes(run.error)["mu_deg"] != pytest.approx(got["mu_deg"], rel=1e-6)
+
+
+def test_a_pinned_command_counts_as_saturated_even_behind_a_driver_deadband():
+    # The command sits at the limit; the driver subtracts a 15 rad/s deadband, so its
+    # output never reaches the limit. Half the samples are pinned.
+    u = np.array([200.0, 200.0, 50.0, -10.0])
+    u_drive = np.array([185.0, 185.0, 35.0, 0.0])
+    assert effort_indexes(u, u_drive, 200.0)["sat_frac"] == pytest.approx(0.5)

@@ -514,6 +514,7 @@ def _print_params(con) -> None:
 def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
+    from ehakit.calibration.cli import calibrate_command
     from ehakit.study.cli import montecarlo_command, sweep_command
     from ehakit.tuning.cli import tune_command
 
@@ -521,6 +522,7 @@ def _register_subsystems() -> None:
     app.command("montecarlo")(montecarlo_command)
     app.command("sweep")(sweep_command)
     app.command("tune")(tune_command)
+    app.command("calibrate")(calibrate_command)
 
 
 _register_subsystems()

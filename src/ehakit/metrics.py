@@ -25,9 +25,14 @@ def tracking_indexes(e1: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def effort_indexes(u: np.ndarray, u_drive: np.ndarray, u_limit: float) -> dict[str, np.ndarray]:
-    """max|u| [rad/s], total variation sum|Δu| [rad/s] and the share of samples at the limit."""
+    """max|u| [rad/s], total variation sum|Δu| [rad/s] and the share of samples at the limit.
+
+    A sample is at the limit if the command or the driver's output reaches ``u_limit``
+    (the driver's deadband keeps its output below the limit while the command is pinned).
+    """
     u = np.asarray(u, dtype=float)
-    at_limit = np.abs(np.asarray(u_drive, dtype=float)) >= u_limit * (1 - 1e-9)
+    bound = u_limit * (1 - 1e-9)
+    at_limit = (np.abs(u) >= bound) | (np.abs(np.asarray(u_drive, dtype=float)) >= bound)
     return {
         "u_max": np.abs(u).max(axis=-1),
         "u_tv": np.abs(np.diff(u, axis=-1)).sum(axis=-1),

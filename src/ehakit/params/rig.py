@@ -69,7 +69,10 @@ class PlantParams:
     )
     Ct: float = spec(4.267e-12, 0, 1e-9, "m³/(s·Pa)", "total internal leakage Ca + Cp")
     pump_leak_share: float = spec(
-        0.95, 0, 1, "-",
+        0.95,
+        0,
+        1,
+        "-",
         "share Cp/Ct of leakage inside the pump, cut off when V1/V2 close; the paper's V1/V2 "
         "hold the load, so most of Table 1's large leakage must sit on the pump side",
     )
