@@ -9,7 +9,7 @@ The public API is imported lazily, so ``ehakit --help`` answers without loading 
 
 from __future__ import annotations
 
-import importlib
+from ehakit._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -39,14 +39,4 @@ _EXPORTS = {
     "simulate": "ehakit.sim",
 }
 
-__all__ = [*sorted(_EXPORTS), "__version__"]
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'ehakit' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS, extra=("__version__",))

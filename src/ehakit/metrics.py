@@ -9,6 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 INDEXES = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv", "sat_frac")
+#: Unit of each index, in :data:`INDEXES` order.
+INDEX_UNITS = {
+    "Me_deg": "deg",
+    "mu_deg": "deg",
+    "sigma_deg": "deg",
+    "rmse_deg": "deg",
+    "u_max": "rad/s",
+    "u_tv": "rad/s",
+    "sat_frac": "-",
+}
 
 
 def tracking_indexes(e1: np.ndarray) -> dict[str, np.ndarray]:

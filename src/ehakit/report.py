@@ -18,21 +18,12 @@ from typing import Any
 import numpy as np
 
 from ehakit import __version__
+from ehakit.metrics import INDEX_UNITS
 from ehakit.params.rig import Rig
 from ehakit.result import RunResult
 from ehakit.scenario import Scenario
 from ehakit.sim.run import SimulationError
 
-#: The indexes written per run, in table order, with their units.
-INDEX_UNITS = {
-    "Me_deg": "deg",
-    "mu_deg": "deg",
-    "sigma_deg": "deg",
-    "rmse_deg": "deg",
-    "u_max": "rad/s",
-    "u_tv": "rad/s",
-    "sat_frac": "-",
-}
 #: Scenario TOML ``[paper]`` keys -> index names.
 PAPER_KEYS = {"Me": "Me_deg", "mu": "mu_deg", "sigma": "sigma_deg"}
 PAPER_SOURCE = "Nguyen & Ahn 2023, Tables 2-4: measured on the real rig, not simulated"

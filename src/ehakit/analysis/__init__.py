@@ -10,7 +10,7 @@ without loading numba). docs/analysis.md says what every number means.
 
 from __future__ import annotations
 
-import importlib
+from ehakit._lazy import lazy_exports
 
 _EXPORTS = {
     "BoundaryLayerReport": "boundary_layer",
@@ -52,15 +52,4 @@ _EXPORTS = {
     "theorem2_rate": "theorem2",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        module = importlib.import_module(f"ehakit.analysis.{_EXPORTS[name]}")
-        return getattr(module, name)
-    raise AttributeError(f"module 'ehakit.analysis' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)

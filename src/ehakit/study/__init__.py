@@ -17,7 +17,7 @@ loading numba or scipy.
 
 from __future__ import annotations
 
-import importlib
+from ehakit._lazy import lazy_exports
 
 _EXPORTS = {
     "Choice": "ehakit.study.distributions",
@@ -43,14 +43,4 @@ _EXPORTS = {
     "read_results": "ehakit.study.store",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'ehakit.study' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)

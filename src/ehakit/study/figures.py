@@ -17,22 +17,13 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ehakit.metrics import INDEXES
+from ehakit.metrics import INDEX_UNITS, INDEXES
 from ehakit.study.spec import Study
 from ehakit.study.store import StudyFolder
 from ehakit.study.summary import varying_columns
 from ehakit.study.worst import WorstRun
 
 MAX_SCATTER = 4000
-UNITS = {
-    "Me_deg": "deg",
-    "mu_deg": "deg",
-    "sigma_deg": "deg",
-    "rmse_deg": "deg",
-    "u_max": "rad/s",
-    "u_tv": "rad/s",
-    "sat_frac": "-",
-}
 
 
 def save_png(fig: Figure, path: Path) -> Path:
@@ -77,7 +68,7 @@ def distribution_figures(folder: StudyFolder, study: Study, summary: dict, out: 
                     ax.hist(v, bins=bins, histtype="step", lw=1.3, label=ctrl.name)
             if log:
                 ax.set_xscale("log")
-            ax.set_xlabel(f"{name} [{UNITS[name]}]")
+            ax.set_xlabel(f"{name} [{INDEX_UNITS[name]}]")
             ax.set_ylabel("runs")
         ax = axes[len(INDEXES)]
         rates = {
@@ -131,7 +122,7 @@ def sensitivity_figures(folder: StudyFolder, study: Study, summary: dict, out: P
             if log:
                 ax.set_yscale("log")
             ax.set_xlabel(param)
-            ax.set_ylabel(f"{metric} [{UNITS[metric]}]")
+            ax.set_ylabel(f"{metric} [{INDEX_UNITS[metric]}]")
             ax.set_title(", ".join(titles), fontsize=9)
         for ax in axes[n:]:
             ax.set_visible(False)
@@ -174,7 +165,7 @@ def worst_figures(worst: list[WorstRun], out: Path) -> list[Path]:
         what = (
             f"diverged at {row['diverge_time']:.3f} s:\n{_reason(w)}"
             if w.diverged
-            else f"{metric} = {row[metric]:.4g} {UNITS[metric]}"
+            else f"{metric} = {row[metric]:.4g} {INDEX_UNITS[metric]}"
         )
         fig.suptitle(
             f"worst run {row['run']} (point {row['point']}): {row['controller']}, "

@@ -16,8 +16,8 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
-from ehakit.metrics import INDEXES
-from ehakit.study.figures import UNITS, save_png
+from ehakit.metrics import INDEX_UNITS, INDEXES
+from ehakit.study.figures import save_png
 from ehakit.study.sampling import grid_shape
 from ehakit.study.spec import Axis, Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
@@ -90,7 +90,11 @@ def map_figures(frame: pd.DataFrame, study: Study, out: Path) -> list[Path]:
             panels = [*INDEXES, "diverge_time"]
             for ax, name in zip(axes, panels, strict=True):
                 values = grid_of(part, study, name)
-                label = "diverge time [s]" if name == "diverge_time" else f"{name} [{UNITS[name]}]"
+                label = (
+                    "diverge time [s]"
+                    if name == "diverge_time"
+                    else f"{name} [{INDEX_UNITS[name]}]"
+                )
                 if name != "diverge_time":
                     values = np.where(diverged, np.nan, values)
                 if y_axis is None:

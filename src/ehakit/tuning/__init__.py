@@ -11,7 +11,7 @@ Names are imported lazily, so ``from ehakit.tuning.cli import tune_command`` (an
 
 from __future__ import annotations
 
-import importlib
+from ehakit._lazy import lazy_exports
 
 _EXPORTS = {
     "SearchState": "ehakit.tuning.driver",
@@ -44,14 +44,4 @@ _EXPORTS = {
     "sample_variations": "ehakit.tuning.variations",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'ehakit.tuning' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)
