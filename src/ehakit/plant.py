@@ -354,6 +354,19 @@ def rk4(theta, omega, p1, p2, n, u, p, h):
 
 
 @njit
+def hold(x, u_drive, p, h, substeps):
+    """Integrate ``x`` in place over ``substeps`` RK4 steps of ``h`` s with ``u_drive`` held.
+
+    One sample period of the zero-order hold; the engine, the analysis and the simulated
+    hardware all advance the plant through this function.
+    """
+    th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
+    for _ in range(substeps):
+        th, om, pa, pb, n = rk4(th, om, pa, pb, n, u_drive, p, h)
+    x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = th, om, pa, pb, n
+
+
+@njit
 def rk4_step(x, u, p, h, k1, k2, k3, k4, tmp):
     """Advance ``x`` in place by one classical RK4 step of ``h`` seconds.
 

@@ -19,7 +19,7 @@ import numpy as np
 from ehakit._jit import njit
 from ehakit.control.base import Controller
 from ehakit.params.rig import Rig
-from ehakit.plant import N_STATE, PUMP, TAUM, driver_output, initial_state, pack_plant, rk4_step
+from ehakit.plant import PUMP, TAUM, driver_output, hold, initial_state, pack_plant
 from ehakit.reference import Sine, reference_at
 from ehakit.sim.kernel import measure
 
@@ -39,17 +39,10 @@ class Hardware(Protocol):
 @njit
 def _advance(x, u, p, ts, substeps):
     """Hold ``u`` [rad/s] through the driver and integrate the plant ``ts`` seconds."""
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
     u_drive = driver_output(u, p)
     if p[TAUM] <= 0.0:
         x[PUMP] = u_drive
-    h = ts / substeps
-    for _ in range(substeps):
-        rk4_step(x, u_drive, p, h, k1, k2, k3, k4, tmp)
+    hold(x, u_drive, p, ts / substeps, substeps)
 
 
 class SimulatedHardware:

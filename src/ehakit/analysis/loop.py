@@ -32,7 +32,7 @@ from ehakit._jit import njit
 from ehakit.control.base import KIND, N_CTRL_STATE, Controller
 from ehakit.control.sample import control_sample
 from ehakit.params.rig import Rig
-from ehakit.plant import OMEGA, P1, P2, PUMP, THETA, driver_output, plant_health, rk4
+from ehakit.plant import PUMP, THETA, driver_output, hold, plant_health
 from ehakit.reference import reference_at
 from ehakit.scenario import Scenario
 from ehakit.sim.kernel import measure
@@ -48,15 +48,6 @@ MEMORY_SLOTS = {
 STARTED_SLOT = {0: 2, 1: 3, 2: None}
 PLANT_NAMES = ("theta", "omega", "P1", "P2", "n")
 OBSERVER_NAMES = ("xh1", "xh2", "xh3", "xhe")
-
-
-@njit
-def _hold(x, u_drive, p, h, substeps):
-    """``substeps`` RK4 steps of ``h`` seconds with ``u_drive`` held, as the kernel does."""
-    th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
-    for _ in range(substeps):
-        th, om, pa, pb, n = rk4(th, om, pa, pb, n, u_drive, p, h)
-    x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = th, om, pa, pb, n
 
 
 @njit
@@ -85,7 +76,7 @@ def advance(p, c, m, o, ref, counts, x, cs, xh, queue, k0, n, ts, substeps, idea
         u_drive = driver_output(u_applied, p)
         if ideal_motor:
             x[PUMP] = u_drive
-        _hold(x, u_drive, p, h, substeps)
+        hold(x, u_drive, p, h, substeps)
         status = plant_health(x, p)
         if status == 0 and not (math.isfinite(u) and math.isfinite(xh[1] + xh[2] + xh[3])):
             status = 4
@@ -100,7 +91,7 @@ def plant_advance(p, x, u_applied, ts, substeps, ideal_motor):
     u_drive = driver_output(u_applied, p)
     if ideal_motor:
         x[PUMP] = u_drive
-    _hold(x, u_drive, p, ts / substeps, substeps)
+    hold(x, u_drive, p, ts / substeps, substeps)
 
 
 @njit

@@ -31,9 +31,9 @@ from ehakit.plant import (
     driver_output,
     floor_pressure,
     health,
+    hold,
     rhs,
     rhs_call,
-    rk4_at,
     valve_flows,
 )
 from ehakit.reference import reference_at
@@ -177,15 +177,11 @@ def closed_loop(
     xh = np.array([y0, 0.0, 0.0, 0.0])
     pending = np.zeros(max(int(sensor[DELAY]), 1))
     h = ts / substeps
-    lag = p[TAUM] > 0.0
     for k in range(n_steps):
         u, u_drive = sample_front(
             k, ts, p, c, m, o, sensor, ref, noise[k], cs, xh, pending, x, log, k - log_start, full
         )
-        th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
-        for _ in range(substeps):
-            th, om, pa, pb, n = rk4_at(th, om, pa, pb, n, u_drive, p, 0, 1, lag, h)
-        x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP] = th, om, pa, pb, n
+        hold(x, u_drive, p, h, substeps)
         status = sample_status(x, p, u, xh)
         if status != 0:
             fail_state[:] = x
