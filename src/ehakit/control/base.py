@@ -9,6 +9,7 @@ controller carries an ESMO; for the model-free baselines it only monitors.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
@@ -87,6 +88,14 @@ class Controller:
         """Fresh state for a run whose first measured angle is ``y0`` [rad]."""
         return ControllerState(np.zeros(N_CTRL_STATE), self.observer.initial_estimate(y0))
 
+    @functools.cached_property
+    def _kernel_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Packed (controller, model, observer) vectors, built once per settings object so a
+        real-time loop does not repack them every sample."""
+        from ehakit.model import pack_model
+
+        return self.pack(), pack_model(self.model), self.observer.pack()
+
     def update(
         self, state: ControllerState, y: float, ref: tuple[float, float, float], ts: float
     ) -> tuple[float, ControllerState]:
@@ -94,14 +103,11 @@ class Controller:
         [rad, rad/s, rad/s²], period ``ts`` [s]. Returns the pump command [rad/s] and the
         next state; ``state`` itself is not modified."""
         from ehakit.control.sample import control_sample
-        from ehakit.model import pack_model
 
         memory = state.memory.copy()
         estimate = state.estimate.copy()
         u, _ = control_sample(
-            self.pack(),
-            pack_model(self.model),
-            self.observer.pack(),
+            *self._kernel_vectors,
             memory,
             estimate,
             float(y),
