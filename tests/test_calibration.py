@@ -33,7 +33,7 @@ from ehakit.calibration import (
 )
 from ehakit.calibration.driver import CHECKPOINT, EVALUATIONS, ResumeError
 from ehakit.calibration.objective import plausibility_penalty
-from ehakit.calibration.report import evaluate_outcome, preset_toml, write_outputs
+from ehakit.calibration.report import evaluate_outcome, plausibility, preset_toml, write_outputs
 from ehakit.params.rig import PlantParams
 
 TRUE = {"plant.Dp": 4.0e-8, "plant.Ct": 1.5e-12}
@@ -300,3 +300,15 @@ def test_a_parameter_the_fit_cannot_see_is_reported_and_reset_to_its_start():
     # so the fitted indexes are identical bit for bit; a 20 % different Dp changes them.
     values = {"plant.Dp": 1.2 * TRUE["plant.Dp"], "plant.pump_speed_max": 300.0}
     assert unidentified(setup, "rad-rad/s", values, workers=2) == ["plant.pump_speed_max"]
+
+
+def test_plausibility_flags_the_shipped_twins_limit_cycle_and_not_smooth_tracking():
+    pid = {"pid": ek.make_controller("pid")}
+    slow = {"slow-light": ek.load_scenario("slow-light")}
+    fast = {"fast-light": ek.load_scenario("fast-light")}
+    (twin,) = plausibility(ek.load_rig("paper-rig"), pid, slow, workers=1)
+    assert twin["limit_cycle"] and twin["load_pressure_peaks_per_period"] > 20
+    assert twin["load_pressure_swing_pa"] > 1e6
+    (smooth,) = plausibility(ek.load_rig("default-rig"), pid, fast, workers=1)
+    assert not smooth["limit_cycle"]
+    assert smooth["load_pressure_peaks_per_period"] == pytest.approx(1.0)

@@ -9,7 +9,7 @@ import pytest
 
 import ehakit as ek
 from core_helpers import short
-from ehakit.metrics import INDEXES, all_indexes, effort_indexes, tracking_indexes
+from ehakit.metrics import INDEXES, all_indexes, effort_indexes, oscillation, tracking_indexes
 
 
 def sine_error(amplitude_deg: float, periods: int, samples_per_period: int = 4000):
@@ -102,3 +102,34 @@ def test_a_pinned_command_counts_as_saturated_even_behind_a_driver_deadband():
     u = np.array([200.0, 200.0, 50.0, -10.0])
     u_drive = np.array([185.0, 185.0, 35.0, 0.0])
     assert effort_indexes(u, u_drive, 200.0)["sat_frac"] == pytest.approx(0.5)
+
+
+def test_oscillation_counts_a_limit_cycle_and_not_the_friction_flips():
+    t = np.arange(0.0, 20.0, 1e-3)
+    flips = 1.7e6 * np.tanh(20 * np.sin(2 * np.pi * 0.05 * t))  # friction pressure, one period
+    smooth = oscillation(flips, 1e-3, 20.0, 0.5e6)
+    assert smooth["osc_per_period"] == pytest.approx(1.0)
+    cycling = oscillation(flips + 0.5e6 * np.sin(2 * np.pi * 5.4 * t), 1e-3, 20.0, 0.5e6)
+    # (a ripple peak or two is absorbed by the steep flips)
+    assert cycling["osc_hz"] == pytest.approx(5.4, rel=0.05)
+    assert cycling["osc_swing"] == pytest.approx(1.0e6, rel=0.02)  # peak-to-trough of the ripple
+    # a ripple below the prominence is not counted
+    assert oscillation(flips + 0.1e6 * np.sin(2 * np.pi * 5.4 * t), 1e-3, 20.0, 0.5e6)[
+        "osc_per_period"
+    ] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"dt": 0.0},
+        {"period": -1.0},
+        {"prominence": 0.0},
+        {"signal": np.zeros(2)},
+        {"signal": np.zeros((2, 5))},
+    ],
+)
+def test_oscillation_rejects_bad_input_with_a_clear_error(kwargs):
+    args = {"signal": np.zeros(10), "dt": 1e-3, "period": 1.0, "prominence": 1.0, **kwargs}
+    with pytest.raises(ValueError, match="oscillation needs"):
+        oscillation(**args)

@@ -55,3 +55,29 @@ def all_indexes(
 ) -> dict[str, np.ndarray]:
     """Every index of :data:`INDEXES` over the given (window of) samples."""
     return {**tracking_indexes(e1), **effort_indexes(u, u_drive, u_limit)}
+
+
+def oscillation(
+    signal: np.ndarray, dt: float, period: float, prominence: float
+) -> dict[str, float]:
+    """Limit-cycle measure of a 1-D ``signal`` sampled every ``dt`` [s] over a window.
+
+    Counts the signal's peaks that stand out by at least ``prominence`` (in the signal's unit)
+    from their surroundings (``scipy.signal.find_peaks``). Returns ``osc_per_period``, those
+    peaks per reference ``period`` [s], ``osc_hz``, the same as a frequency [Hz], and
+    ``osc_swing``, their median prominence (NaN if there are none). Smooth tracking of a sine
+    gives about one such peak per period; a limit cycle gives one per cycle of its own.
+    """
+    from scipy.signal import find_peaks
+
+    x = np.asarray(signal, dtype=float)
+    if x.ndim != 1 or len(x) < 3 or not dt > 0 or not period > 0 or not prominence > 0:
+        raise ValueError(
+            "oscillation needs a 1-D signal of >= 3 samples, dt > 0, period > 0 and "
+            f"prominence > 0 (got {x.shape}, dt={dt}, period={period}, prominence={prominence})"
+        )
+    _, props = find_peaks(x, prominence=prominence)
+    span = len(x) * dt
+    count = len(props["prominences"])
+    swing = float(np.median(props["prominences"])) if count else float("nan")
+    return {"osc_per_period": count * period / span, "osc_hz": count / span, "osc_swing": swing}

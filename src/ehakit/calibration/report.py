@@ -22,6 +22,7 @@ from ehakit.calibration.driver import CalibrationSetup, SearchState
 from ehakit.calibration.objective import CellKey, log_ratio, plausibility_penalty, score
 from ehakit.calibration.space import CATALOGUE, FIXED, Parameter
 from ehakit.calibration.targets import INDEX_COLUMNS, Cell, paper_cells
+from ehakit.metrics import oscillation
 from ehakit.params.rig import PlantParams, Rig
 from ehakit.sim.batch import RunSpec, simulate_batch
 from ehakit.sim.kernel import COL
@@ -29,6 +30,12 @@ from ehakit.sim.kernel import COL
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 # Relative step of the sensitivity table; parameters at zero step by this share of their span.
 SENSITIVITY_STEP = 0.10
+# A load-pressure peak counts towards a limit cycle if it stands out by this much [Pa]:
+# about a third of Table 1's friction pressure Af/Da (1.7 MPa).
+LIMIT_CYCLE_PROMINENCE_PA = 0.5e6
+# More such peaks per reference period than this is a limit cycle, not smooth tracking
+# (which gives about one per period: the friction pressure flips at each reversal).
+LIMIT_CYCLE_PEAKS = 4.0
 
 
 @dataclass(frozen=True)
@@ -91,13 +98,23 @@ def at_limit_share(run: RunSpec, log: np.ndarray) -> float:
 
 def plausibility(rig: Rig, controllers: Mapping, scenarios: Mapping, workers: int | None):
     """Peak pump speed, chamber pressures against the relief setting and vapour pressure,
-    valve activity, for every controller and scenario on ``rig`` (whole run)."""
+    valve activity (whole run), and the load pressure's limit-cycle content (evaluation
+    window), for every controller and scenario on ``rig``."""
     pairs = [(s, c) for s in scenarios for c in controllers]
     runs = [RunSpec(controllers[c], scenarios[s], rig) for s, c in pairs]
     p = rig.plant
     relief = p.p_tank + p.relief_setting
 
     def row_of(run: RunSpec, log: np.ndarray, row) -> dict:
+        dt = run.rig.timing.sample_time
+        window = log[run.scenario.eval_start(dt) :]
+        period = run.scenario.reference.period
+        if not math.isfinite(period):  # constant reference: count per window instead
+            period = len(window) * dt
+        cycle = {"osc_per_period": math.nan, "osc_swing": math.nan}
+        if len(window) >= 3:
+            load_pressure = window[:, COL["p1"]] - window[:, COL["p2"]]
+            cycle = oscillation(load_pressure, dt, period, LIMIT_CYCLE_PROMINENCE_PA)
         pmax = float(max(log[:, COL["p1"]].max(), log[:, COL["p2"]].max()))
         pmin = float(min(log[:, COL["p1"]].min(), log[:, COL["p2"]].min()))
         nmax = float(np.abs(log[:, COL["pump_speed"]]).max())
@@ -116,6 +133,9 @@ def plausibility(rig: Rig, controllers: Mapping, scenarios: Mapping, workers: in
             "relief_flow_max_m3_s": float(max(log[:, COL["qv3"]].max(), log[:, COL["qv4"]].max())),
             "makeup_flow_max_m3_s": float(max(log[:, COL["qv5"]].max(), log[:, COL["qv6"]].max())),
             "sat_frac": at_limit_share(run, log),
+            "load_pressure_peaks_per_period": cycle["osc_per_period"],
+            "load_pressure_swing_pa": cycle["osc_swing"],
+            "limit_cycle": bool(cycle["osc_per_period"] > LIMIT_CYCLE_PEAKS),
         }
 
     return reduce_logs(runs, workers, row_of)
@@ -547,8 +567,8 @@ def _plausibility_md(rows: Sequence[dict]) -> list[str]:
         "",
         "| scenario | controller | peak pump speed [rpm] | peak pressure [MPa abs] | "
         "relief cracks at [MPa abs] | min pressure [kPa abs] | vapour [kPa abs] | "
-        "cavitation | at pump limit |",
-        "|---|---|---:|---:|---:|---:|---:|---|---:|",
+        "cavitation | at pump limit | load-pressure peaks per period | their swing [MPa] |",
+        "|---|---|---:|---:|---:|---:|---:|---|---:|---:|---:|",
     ]
     for r in rows:
         if r["diverged"]:
@@ -558,8 +578,16 @@ def _plausibility_md(rows: Sequence[dict]) -> list[str]:
             f"| {r['scenario']} | {r['controller']} | {r['pump_speed_max_rpm']:.0f} | "
             f"{r['pressure_max_pa'] / 1e6:.2f} | {r['relief_crack_pa'] / 1e6:.2f} | "
             f"{r['pressure_min_pa'] / 1e3:.0f} | {r['vapour_pa'] / 1e3:.0f} | "
-            f"{'yes' if r['cavitation'] else 'no'} | {100 * (r['sat_frac'] or 0):.1f} % |"
+            f"{'yes' if r['cavitation'] else 'no'} | {100 * (r['sat_frac'] or 0):.1f} % | "
+            f"{r.get('load_pressure_peaks_per_period', math.nan):.0f} | "
+            f"{r.get('load_pressure_swing_pa', math.nan) / 1e6:.2f} |"
         )
+    lines += [
+        "",
+        f"Load-pressure peaks count if they stand out by {LIMIT_CYCLE_PROMINENCE_PA / 1e6:g} MPa "
+        "(evaluation window). Smooth tracking gives about one per reference period; more than "
+        f"{LIMIT_CYCLE_PEAKS:g} is a limit cycle.",
+    ]
     return lines
 
 
