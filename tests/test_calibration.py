@@ -312,3 +312,22 @@ def test_plausibility_flags_the_shipped_twins_limit_cycle_and_not_smooth_trackin
     (smooth,) = plausibility(ek.load_rig("default-rig"), pid, fast, workers=1)
     assert not smooth["limit_cycle"]
     assert smooth["load_pressure_peaks_per_period"] == pytest.approx(1.0)
+
+
+def test_twin_waveforms_example_writes_its_figure_and_never_overwrites(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "twin_waveforms.py"
+    spec = importlib.util.spec_from_file_location("twin_waveforms", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    out = tmp_path / "waves.png"
+    example.main("paper-rig", str(out))
+    assert out.stat().st_size > 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len([ln for ln in lines if ln.startswith(("slow-light", "fast-light"))]) == 6
+    before = out.read_bytes()
+    with pytest.raises(SystemExit, match="exists"):
+        example.main("paper-rig", str(out))
+    assert out.read_bytes() == before
