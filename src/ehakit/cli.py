@@ -19,12 +19,15 @@ from typing import Annotated, Any
 
 import typer
 
+from ehakit.cli_common import (
+    EXIT_BAD_INPUT,
+    EXIT_DIVERGED,
+    EXIT_INTERNAL,
+    RigOption,
+    fail,
+)
 from ehakit.params.presets import DEFAULT_RIG
 from ehakit.params.spec import ParameterError
-
-EXIT_BAD_INPUT = 2
-EXIT_DIVERGED = 1
-EXIT_INTERNAL = 3
 
 app = typer.Typer(
     name="ehakit",
@@ -44,11 +47,6 @@ class CliError(Exception):
         self.code = code
 
 
-def _fail(message: str, code: int) -> typer.Exit:
-    print(f"error: {message}", file=sys.stderr)
-    return typer.Exit(code)
-
-
 def _run_guarded(body: Callable[[], None]) -> None:
     """Run a command body, turning every failure into ``error: ...`` and an exit code."""
     try:
@@ -56,18 +54,18 @@ def _run_guarded(body: Callable[[], None]) -> None:
     except typer.Exit:
         raise
     except CliError as exc:
-        raise _fail(str(exc), exc.code) from None
+        raise fail(str(exc), exc.code) from None
     except (ParameterError, FileExistsError, FileNotFoundError) as exc:
-        raise _fail(str(exc), EXIT_BAD_INPUT) from None
+        raise fail(str(exc), EXIT_BAD_INPUT) from None
     except Exception as exc:
         sim = sys.modules.get("ehakit.sim.run")
         if sim is not None and isinstance(exc, sim.SimulationError):
-            raise _fail(str(exc), EXIT_DIVERGED) from None
+            raise fail(str(exc), EXIT_DIVERGED) from None
         if isinstance(exc, (ValueError, TypeError, OSError)):
-            raise _fail(str(exc), EXIT_BAD_INPUT) from None
+            raise fail(str(exc), EXIT_BAD_INPUT) from None
         if os.environ.get("EHAKIT_DEBUG"):
             raise
-        raise _fail(
+        raise fail(
             f"internal error ({type(exc).__name__}: {exc}); "
             "set EHAKIT_DEBUG=1 to see the traceback",
             EXIT_INTERNAL,
@@ -170,18 +168,6 @@ def apply_settings(settings: Settings, rig, controller, scenario):
 # ---------------------------------------------------------------------------------------
 # Commands
 # ---------------------------------------------------------------------------------------
-
-RigOption = Annotated[
-    str | None,
-    typer.Option(
-        "--rig",
-        "--plant",
-        metavar="PRESET|FILE",
-        help=f"Truth rig: a preset name (see `ehakit list`) or a rig TOML file. "
-        f"Default: {DEFAULT_RIG}.",
-        show_default=False,
-    ),
-]
 
 
 def _console(stderr: bool = False):

@@ -18,21 +18,14 @@ from typing import Annotated
 
 import typer
 
+from ehakit.cli_common import RigOption
+
 
 def analyze_command(
     controller: Annotated[
         str, typer.Option("--controller", "-c", help="esmobc, pid, pidvff or stw.")
     ] = "esmobc",
-    rig: Annotated[
-        str | None,
-        typer.Option(
-            "--rig",
-            "--plant",
-            metavar="PRESET|FILE",
-            help="Truth rig: a preset name or a rig TOML file. Default: default-rig.",
-            show_default=False,
-        ),
-    ] = None,
+    rig: RigOption = None,
     settings: Annotated[
         list[str] | None,
         typer.Option(

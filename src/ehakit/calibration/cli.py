@@ -12,6 +12,8 @@ from typing import Annotated
 
 import typer
 
+from ehakit.cli_common import fail
+
 BUDGET_HELP = "Search effort: smoke (plumbing check), quick (minutes) or full (the shipped fit)."
 
 
@@ -53,10 +55,6 @@ def calibrate_command(
     from ehakit.calibration import calibrate
     from ehakit.calibration.driver import BUDGETS, ResumeError
     from ehakit.control.base import GAIN_UNITS
-
-    def fail(message: str) -> typer.Exit:
-        print(f"error: {message}", file=sys.stderr)
-        return typer.Exit(2)
 
     if budget not in BUDGETS:
         raise fail(f"--budget {budget!r}; choose from {', '.join(BUDGETS)}")

@@ -7,12 +7,12 @@ and print; the work is in :mod:`ehakit.study.pipeline`.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from ehakit.cli_common import fail
 from ehakit.params.spec import ParameterError
 
 SpecArg = Annotated[Path, typer.Argument(help="Study spec (TOML).", show_default=False)]
@@ -102,9 +102,7 @@ def _run(kind: str, spec, out, workers, scheduler, resume, force, figures):
                 figures=figures,
             )
     except ParameterError as exc:
-        # As everywhere in ehakit's command line: "error: ..." on stderr, exit status 2.
-        print(f"error: {exc}", file=sys.stderr)
-        raise typer.Exit(2) from None
+        raise fail(str(exc)) from None
     report = outcome.report
     console.print(
         f"{report.runs_computed} runs in {report.seconds:.1f} s "

@@ -6,19 +6,15 @@ Register in ``ehakit/cli.py`` with ``app.command("tune")(tune_command)``.
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from ehakit.cli_common import EXIT_INTERNAL, RigOption, fail
+
 ALL = ("esmobc", "pid", "pidvff", "stw")
-
-
-def _fail(message: str, code: int = 2) -> typer.Exit:
-    print(f"error: {message}", file=sys.stderr)
-    return typer.Exit(code)
 
 
 def tune_command(
@@ -26,16 +22,7 @@ def tune_command(
         str,
         typer.Option("--controller", "-c", help="esmobc, pid, pidvff, stw, or all (each in turn)."),
     ],
-    rig: Annotated[
-        str | None,
-        typer.Option(
-            "--rig",
-            "--plant",
-            metavar="PRESET|FILE",
-            help="Truth rig to tune on; default: the default rig.",
-            show_default=False,
-        ),
-    ] = None,
+    rig: RigOption = None,
     budget: Annotated[
         int,
         typer.Option(
@@ -93,7 +80,7 @@ def tune_command(
             )  # fmt: skip
             preflight(settings, out, resume, force)
         except (ParameterError, FileExistsError, FileNotFoundError, ValueError) as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         with Progress(
             TextColumn("[progress.description]{task.description}"),
             BarColumn(),
@@ -124,12 +111,15 @@ def tune_command(
                 outcome = tune(settings, out, resume=resume, force=force, workers=workers,
                                progress=progress, loop_info=loop_info)  # fmt: skip
             except (ParameterError, FileExistsError, FileNotFoundError, ValueError) as exc:
-                raise _fail(str(exc)) from None
+                raise fail(str(exc)) from None
             except Exception as exc:
                 if os.environ.get("EHAKIT_DEBUG"):
                     raise
-                raise _fail(f"internal error ({type(exc).__name__}: {exc}); "
-                            "set EHAKIT_DEBUG=1 to see the traceback", 3) from None  # fmt: skip
+                message = (
+                    f"internal error ({type(exc).__name__}: {exc}); "
+                    "set EHAKIT_DEBUG=1 to see the traceback"
+                )
+                raise fail(message, EXIT_INTERNAL) from None
         h = outcome.report["holdout"]
         con.print(f"[bold]{name}[/bold]: held-out J tuned {_g(h['J'].get('tuned'))}, paper "
                   f"{_g(h['J'].get('paper'))}; target "
