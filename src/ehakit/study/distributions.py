@@ -110,6 +110,11 @@ def _truncated_normal_ppf(u, mean, std, lo, hi):
     return np.clip(mean + std * ndtri(p), lo, hi)
 
 
+def _within(lo: float, hi: float, low: float | None, high: float | None) -> tuple[float, float]:
+    """The truncation interval [lo, hi], cut further to the optional ``low`` / ``high``."""
+    return (lo if low is None else max(lo, low), hi if high is None else min(hi, high))
+
+
 @dataclass(frozen=True)
 class Normal(Distribution):
     """Normal with ``mean`` (default: nominal) and ``std`` (or ``percent`` of the mean),
@@ -132,13 +137,7 @@ class Normal(Distribution):
     def bounds(self, nominal: float) -> tuple[float, float]:
         """Truncation interval [lo, hi]."""
         mean, std = self.moments(nominal)
-        lo = mean - self.truncate * std
-        hi = mean + self.truncate * std
-        if self.low is not None:
-            lo = max(lo, self.low)
-        if self.high is not None:
-            hi = min(hi, self.high)
-        return lo, hi
+        return _within(mean - self.truncate * std, mean + self.truncate * std, self.low, self.high)
 
     def ppf(self, u: np.ndarray, nominal: float) -> np.ndarray:
         mean, std = self.moments(nominal)
@@ -168,11 +167,7 @@ class LogNormal(Distribution):
         med = nominal if self.median is None else self.median
         lo = med * math.exp(-self.truncate * self.sigma)
         hi = med * math.exp(self.truncate * self.sigma)
-        if self.low is not None:
-            lo = max(lo, self.low)
-        if self.high is not None:
-            hi = min(hi, self.high)
-        return lo, hi
+        return _within(lo, hi, self.low, self.high)
 
     def ppf(self, u: np.ndarray, nominal: float) -> np.ndarray:
         med = nominal if self.median is None else self.median
