@@ -11,13 +11,14 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,bench,dask]'
+	$(BIN)/pip install --quiet -e '.[test,bench,dask,rl,rig]'
 	touch $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/ehakit reproduce --out results --force
 
 test: $(STAMP)
+	bash scripts/ensure-chromium.sh
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
