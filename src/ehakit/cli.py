@@ -1,33 +1,26 @@
 """The ``ehakit`` command line: a thin layer over the library.
 
 Heavy modules (numba, numpy, matplotlib) are imported inside the commands, so that
-``ehakit --help`` answers at once. Every expected failure prints ``error: <message>`` on
-stderr and exits non-zero: 2 for bad input or a refused overwrite, 1 for a diverged
-``simulate`` run, 3 for an unexpected internal error (``EHAKIT_DEBUG=1`` shows its
-traceback).
+``ehakit --help`` answers at once. Errors and exit codes: :mod:`ehakit.cli_common`
+(every command body is :func:`~ehakit.cli_common.guarded`); output folders:
+:mod:`ehakit.outdir`; ``--set``: :mod:`ehakit.overrides`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from ehakit.cli_common import (
-    EXIT_BAD_INPUT,
-    EXIT_DIVERGED,
-    EXIT_INTERNAL,
-    RigOption,
-    fail,
-)
+from ehakit.cli_common import CliError, RigOption, guarded, print_warnings
+from ehakit.overrides import SET_HELP, Settings, apply_settings, check_setting, parse_settings
 from ehakit.params.presets import DEFAULT_RIG
-from ehakit.params.spec import ParameterError
+
+__all__ = ["Settings", "app", "apply_settings", "check_setting", "main", "parse_settings"]
 
 app = typer.Typer(
     name="ehakit",
@@ -39,130 +32,30 @@ app = typer.Typer(
 )
 
 
-class CliError(Exception):
-    """A failure the user can fix; ``code`` is the exit status."""
-
-    def __init__(self, message: str, code: int = EXIT_BAD_INPUT):
-        super().__init__(message)
-        self.code = code
 
 
-def _run_guarded(body: Callable[[], None]) -> None:
-    """Run a command body, turning every failure into ``error: ...`` and an exit code."""
-    try:
-        body()
-    except typer.Exit:
-        raise
-    except CliError as exc:
-        raise fail(str(exc), exc.code) from None
-    except (ParameterError, FileExistsError, FileNotFoundError) as exc:
-        raise fail(str(exc), EXIT_BAD_INPUT) from None
-    except Exception as exc:
-        sim = sys.modules.get("ehakit.sim.run")
-        if sim is not None and isinstance(exc, sim.SimulationError):
-            raise fail(str(exc), EXIT_DIVERGED) from None
-        if isinstance(exc, (ValueError, TypeError, OSError)):
-            raise fail(str(exc), EXIT_BAD_INPUT) from None
-        if os.environ.get("EHAKIT_DEBUG"):
-            raise
-        raise fail(
-            f"internal error ({type(exc).__name__}: {exc}); "
-            "set EHAKIT_DEBUG=1 to see the traceback",
-            EXIT_INTERNAL,
-        ) from None
+def _version(value: bool) -> None:
+    if value:
+        from ehakit import __version__
+
+        typer.echo(f"ehakit {__version__}")
+        raise typer.Exit(0)
 
 
-# ---------------------------------------------------------------------------------------
-# --set key=value
-# ---------------------------------------------------------------------------------------
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).
 
-RIG_SECTIONS = ("plant", "sensor", "timing")
-SET_HELP = (
-    "Override one parameter, KEY=VALUE; repeatable. Keys: plant.NAME, sensor.NAME, "
-    "timing.NAME (the rig); controller.NAME, controller.observer.NAME, controller.model.NAME; "
-    "scenario.NAME, scenario.reference.NAME. `ehakit list --params` shows them all."
-)
-
-
-@dataclasses.dataclass
-class Settings:
-    """``--set`` overrides sorted by target, with the dotted key left for each target."""
-
-    rig: dict[str, Any] = dataclasses.field(default_factory=dict)
-    controller: dict[str, Any] = dataclasses.field(default_factory=dict)
-    scenario: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-
-def parse_settings(items: list[str] | None) -> Settings:
-    """Split ``["plant.Af=12", "controller.k1=90"]`` by target; values via ``spec.coerce``."""
-    from ehakit.params.spec import coerce
-
-    out = Settings()
-    for item in items or []:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key or not text.strip():
-            raise CliError(f"malformed --set {item!r}: expected KEY=VALUE, e.g. plant.Af=12")
-        head, _, rest = key.partition(".")
-        if not rest:
-            raise CliError(
-                f"--set key {key!r} names no parameter: use plant.NAME, sensor.NAME, "
-                "timing.NAME, controller.NAME or scenario.NAME"
-            )
-        value = coerce(text)
-        if head in RIG_SECTIONS:
-            if key == "plant.mass":
-                raise CliError(
-                    "plant.mass is replaced by the scenario's load: use scenario.load_mass"
-                )
-            out.rig[key] = value
-        elif head == "controller":
-            out.controller[rest] = value
-        elif head == "scenario":
-            out.scenario[rest] = value
-        else:
-            raise CliError(
-                f"unknown --set key {key!r}: it must start with plant., sensor., timing., "
-                "controller. or scenario."
-            )
-    return out
-
-
-def check_setting(root: Any, path: str, value: Any, label: str) -> None:
-    """Refuse a value that would replace a group (``controller.observer=3``) or change type.
-
-    Unknown names are left to the library, whose message lists the known ones.
+    Exit status: 0 ok, 1 a simulation diverged, 2 bad input, 3 internal error,
+    130 interrupted.
     """
-    obj = root
-    for part in path.split("."):
-        if not dataclasses.is_dataclass(obj) or part not in {
-            f.name for f in dataclasses.fields(obj)
-        }:
-            return
-        obj = getattr(obj, part)
-    if dataclasses.is_dataclass(obj) or isinstance(obj, dict):
-        raise CliError(f"{label} is a group of parameters; set {label}.NAME instead")
-    if isinstance(obj, bool) and not isinstance(value, bool):
-        raise CliError(f"{label} must be true or false, got {value!r}")
-    if isinstance(obj, str) and not isinstance(value, str):
-        raise CliError(f"{label} must be text, got {value!r}")
-
-
-def apply_settings(settings: Settings, rig, controller, scenario):
-    """Return (rig, controller, scenario) with the overrides applied and validated."""
-    for key, value in settings.rig.items():
-        check_setting(rig, key, value, key)
-    for key, value in settings.controller.items():
-        check_setting(controller, key, value, f"controller.{key}")
-    for key, value in settings.scenario.items():
-        check_setting(scenario, key, value, f"scenario.{key}")
-    if settings.rig:
-        rig = rig.with_overrides(settings.rig)
-    if settings.controller:
-        controller = controller.with_overrides(settings.controller)
-    if settings.scenario:
-        scenario = scenario.with_overrides(settings.scenario)
-    return rig, controller, scenario
 
 
 # ---------------------------------------------------------------------------------------
@@ -190,7 +83,11 @@ GainsOption = Annotated[
 ]
 
 
+REPRODUCE_OUTPUTS = ("results.json", "results.md", "logs", "figures")
+
+
 @app.command()
+@guarded
 def reproduce(
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Output directory for results.json, logs, figures.")
@@ -210,16 +107,15 @@ def reproduce(
 
     A diverged run is reported (table and JSON) and the others go on.
     """
-    _run_guarded(lambda: _reproduce(out, rig, seed, gains, force))
+    _reproduce(out, rig, seed, gains, force)
 
 
 def _reproduce(
     out: Path, rig_name: str | None, seed: int, gains: list[Path] | None, force: bool
 ) -> None:
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise CliError(f"--out {out} exists and is not empty; use --force to write into it")
+    from ehakit.outdir import check_output, output_folder
+
+    check_output(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS)
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
@@ -227,6 +123,7 @@ def _reproduce(
     from ehakit.control import CONTROLLERS, make_controller
     from ehakit.params.presets import load_rig
     from ehakit.scenario import load_scenario, scenario_names
+    from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError, simulate
     from ehakit.tuning.gains import load_gains
 
@@ -235,6 +132,7 @@ def _reproduce(
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
+    warnings: list[str] = []
     started = time.perf_counter()
     n_runs = len(scenarios) * len(CONTROLLERS)
     with Progress(
@@ -248,33 +146,37 @@ def _reproduce(
         for scenario in scenarios:
             for name in CONTROLLERS:
                 progress.update(runs, description=f"simulating {scenario.name} / {name}")
+                ctrl = tuned.get(name) or make_controller(name)
+                case = f"{scenario.name}/{name}"
+                warnings += [f"{case}: {w}" for w in check_run(ctrl, scenario, the_rig)]
                 try:
-                    ctrl = tuned.get(name) or make_controller(name)
                     result = simulate(ctrl, scenario, the_rig, seed=seed)
                     outcomes.append(report.Outcome(scenario, name, result=result))
+                    warnings += [f"{case}: {w}" for w in check_result(result)]
                 except SimulationError as exc:
                     outcomes.append(report.Outcome(scenario, name, failure=exc))
                 progress.advance(runs)
         sim_seconds = time.perf_counter() - started
 
-        out.mkdir(parents=True, exist_ok=True)
-        logs = out / "logs"
-        logs.mkdir(exist_ok=True)
-        writing = progress.add_task("writing logs", total=len(outcomes))
-        for oc in outcomes:
-            if oc.result is not None:
-                oc.result.to_csv(logs / f"{oc.scenario.name}_{oc.controller}.csv")
-            progress.advance(writing)
-        document = report.results_document(outcomes, the_rig, seed)
-        report.dump_json(document, out / "results.json")
-        (out / "results.md").write_text(report.results_markdown(document))
-        drawing = progress.add_task("drawing figures", total=len(report.FIGURES))
-        report.write_figures(outcomes, out / "figures", lambda _: progress.advance(drawing))
+        with output_folder(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS) as folder:
+            logs = folder.path("logs/x").parent
+            writing = progress.add_task("writing logs", total=len(outcomes))
+            for oc in outcomes:
+                if oc.result is not None:
+                    oc.result.to_csv(logs / f"{oc.scenario.name}_{oc.controller}.csv")
+                progress.advance(writing)
+            document = report.results_document(outcomes, the_rig, seed)
+            document["warnings"] = warnings
+            report.dump_json(document, out / "results.json")
+            (out / "results.md").write_text(report.results_markdown(document))
+            drawing = progress.add_task("drawing figures", total=len(report.FIGURES))
+            report.write_figures(outcomes, out / "figures", lambda _: progress.advance(drawing))
 
     for scenario in scenarios:
         rows = [oc for oc in outcomes if oc.scenario.name == scenario.name]
         out_con.print(report.comparison_table(scenario, rows, the_rig.name))
         out_con.print()
+    print_warnings(warnings)
     diverged = [f"{oc.scenario.name}/{oc.controller}" for oc in outcomes if oc.diverged]
     if diverged:
         out_con.print(f"diverged: {', '.join(diverged)} (see results.json)", style="red")
@@ -286,6 +188,7 @@ def _reproduce(
 
 
 @app.command()
+@guarded
 def simulate(
     controller: Annotated[
         str, typer.Option("--controller", "-c", help="esmobc, pid, pidvff or stw.")
@@ -316,9 +219,7 @@ def simulate(
 
     Exit status: 0 ok, 1 the run diverged, 2 bad input.
     """
-    _run_guarded(
-        lambda: _simulate(controller, scenario, rig, settings, seed, gains, as_json, csv, force)
-    )
+    _simulate(controller, scenario, rig, settings, seed, gains, as_json, csv, force)
 
 
 def _simulate(
@@ -334,15 +235,13 @@ def _simulate(
 ) -> None:
     parsed = parse_settings(items)
     if csv is not None:
-        if csv.exists() and not force:
-            raise CliError(f"--csv {csv} exists; use --force to overwrite it")
-        if not csv.parent.is_dir():
-            raise CliError(f"--csv {csv}: directory {csv.parent} does not exist")
+        _check_csv(csv, force)
 
     from ehakit import __version__, report
     from ehakit.control import make_controller
     from ehakit.params.presets import load_rig
     from ehakit.scenario import load_scenario
+    from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError
     from ehakit.sim.run import simulate as run
     from ehakit.tuning.gains import controller_from_gains
@@ -362,13 +261,18 @@ def _simulate(
         "seed": seed,
         "settings": {item.partition("=")[0]: item.partition("=")[2] for item in items or []},
     }
+    warnings = check_run(ctrl, scen, the_rig)
     try:
         result = run(ctrl, scen, the_rig, seed=seed)
     except SimulationError as exc:
         if as_json:
-            doc = {**head, "diverged": True, "diverged_at_s": exc.time, "divergence": str(exc)}
+            doc = {**head, "diverged": True, "diverged_at_s": exc.time, "divergence": str(exc),
+                   "warnings": warnings}  # fmt: skip
             print(report.dump_json(doc), end="")
+        print_warnings(warnings)
         raise
+    warnings += check_result(result)
+    print_warnings(warnings)
     metrics = result.metrics()
     if csv is not None:
         result.to_csv(csv)
@@ -379,6 +283,7 @@ def _simulate(
             "metrics": metrics,
             "paper": report.paper_values(scen, ctrl.name),
             "metadata": result.metadata(),
+            "warnings": warnings,
         }
         print(report.dump_json(doc), end="")
         return
@@ -388,7 +293,30 @@ def _simulate(
         con.print(f"wrote {csv}")
 
 
+def _check_csv(csv: Path, force: bool) -> None:
+    """--csv FILE: a new file in an existing folder, or (``force``) an ehakit log to replace."""
+    if csv.is_dir():
+        raise CliError(f"--csv {csv} is a folder; give a file name")
+    if not csv.parent.is_dir():
+        raise CliError(f"--csv {csv}: folder {csv.parent} does not exist")
+    if not os.access(csv.parent, os.W_OK):
+        raise CliError(f"--csv {csv}: folder {csv.parent} is not writable")
+    if csv.exists():
+        if not force:
+            raise CliError(f"--csv {csv} exists; use --force to replace it")
+        from ehakit.sim.kernel import FULL_COLUMNS
+
+        with open(csv, "rb") as fh:
+            first = fh.readline(4096).decode("utf-8", "replace")
+        if not first.startswith(f"{FULL_COLUMNS[0]} ["):
+            raise CliError(
+                f"--csv {csv} exists and is not an ehakit log; refusing to replace it, "
+                "even with --force"
+            )
+
+
 @app.command("list")
+@guarded
 def list_(
     params: Annotated[
         bool,
@@ -396,7 +324,7 @@ def list_(
     ] = False,
 ) -> None:
     """List the controllers (with their gains), scenarios and rig presets."""
-    _run_guarded(lambda: _list(params))
+    _list(params)
 
 
 def _gains(obj: Any) -> str:

@@ -1,21 +1,42 @@
-"""What every ``ehakit`` command shares: exit codes, the error line and the ``--rig`` option.
+"""What every ``ehakit`` command shares: exit codes, the one error mapping, ``--rig``.
 
 A leaf module (typer and the preset name only), so the subsystem commands can use it at
 import time without importing ``ehakit.cli``, which registers them.
+
+Exit codes (README "Exit status"):
+
+- 0  success (warnings, if any, are printed and stored in the results)
+- 1  a simulation diverged (``simulate``; the run's time and state are printed)
+- 2  bad input: an option, parameter, file or output folder (one ``error: ...`` line)
+- 3  internal error: a bug in ehakit (``EHAKIT_DEBUG=1`` shows the traceback)
+- 130 interrupted (Ctrl-C); the line after ``error:`` says how to continue, if one can
+
+A command body runs inside :func:`guarded` (decorator) or :func:`error_exit` (context
+manager); nothing else catches exceptions to print them. Raise :class:`CliError` for an
+input problem found in the command itself; library code raises
+:class:`~ehakit.params.ParameterError` (or any ``ValueError``/``OSError``), which map to 2.
+Call :func:`set_interrupt_hint` to say how to resume if the user presses Ctrl-C.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import functools
+import os
 import sys
-from typing import Annotated
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any, TypeVar
 
 import typer
 
 from ehakit.params.presets import DEFAULT_RIG
 
-EXIT_BAD_INPUT = 2
+EXIT_OK = 0
 EXIT_DIVERGED = 1
+EXIT_BAD_INPUT = 2
 EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130
 
 RigOption = Annotated[
     str | None,
@@ -23,14 +44,120 @@ RigOption = Annotated[
         "--rig",
         "--plant",
         metavar="PRESET|FILE",
-        help=f"Truth rig: a preset name (see `ehakit list`) or a rig TOML file. "
-        f"Default: {DEFAULT_RIG}.",
+        help=f"Truth rig: a preset name (see `ehakit list`) or a rig TOML file "
+        f"(base = PRESET plus changes). Default: {DEFAULT_RIG}.",
         show_default=False,
     ),
 ]
 
 
+class CliError(Exception):
+    """A failure the user can fix; ``code`` is the exit status."""
+
+    def __init__(self, message: str, code: int = EXIT_BAD_INPUT):
+        super().__init__(message)
+        self.code = code
+
+
+_HINT: contextvars.ContextVar[Any] = contextvars.ContextVar("ehakit_hint", default=None)
+
+
+def set_interrupt_hint(text: str | Callable[[], str | None] | None) -> None:
+    """What to print after ``error: interrupted`` if Ctrl-C stops the current command
+    (a callable is asked at that moment, e.g. to mention --resume only if there is a run)."""
+    _HINT.set(text)
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    """Print ``error: <message>`` on stderr and return the ``typer.Exit`` to raise."""
-    print(f"error: {message}", file=sys.stderr)
+    """Print ``error: <message>`` (one line) on stderr and return the ``typer.Exit`` to raise."""
+    text = " ".join(str(message).split())
+    print(f"error: {text}", file=sys.stderr, flush=True)
     return typer.Exit(code)
+
+
+def exit_code(exc: BaseException) -> int:
+    """The exit status of an exception raised by a command body."""
+    if isinstance(exc, CliError):
+        return exc.code
+    if isinstance(exc, KeyboardInterrupt):
+        return EXIT_INTERRUPTED
+    sim = sys.modules.get("ehakit.sim.run")
+    if sim is not None and isinstance(exc, sim.SimulationError):
+        return EXIT_DIVERGED
+    if isinstance(exc, (ValueError, OSError, KeyError)):
+        return EXIT_BAD_INPUT
+    return EXIT_INTERNAL
+
+
+def _message(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        hint = _HINT.get()
+        hint = hint() if callable(hint) else hint
+        return "interrupted" + (f"; {hint}" if hint else "")
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    if isinstance(exc, KeyError):
+        return f"unknown name {exc.args[0]!r}" if exc.args else "unknown name"
+    if exit_code(exc) == EXIT_INTERNAL:
+        return (
+            f"internal error ({type(exc).__name__}: {exc}); set EHAKIT_DEBUG=1 to see the "
+            "traceback, and please report it"
+        )
+    return str(exc) or type(exc).__name__
+
+
+@contextlib.contextmanager
+def error_exit() -> Iterator[None]:
+    """Turn every exception of the block into one ``error: ...`` line and its exit code."""
+    token = _HINT.set(None)
+    try:
+        yield
+    except (typer.Exit, typer.Abort, SystemExit):
+        raise
+    except BaseException as exc:
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            raise
+        if os.environ.get("EHAKIT_DEBUG") and exit_code(exc) == EXIT_INTERNAL:
+            raise
+        raise fail(_message(exc), exit_code(exc)) from None
+    finally:
+        _HINT.reset(token)
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def guarded(fn: F) -> F:
+    """Decorator for a typer command: its body runs inside :func:`error_exit`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with error_exit():
+            return fn(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def print_warnings(warnings: list[str]) -> None:
+    """Print each warning as ``warning: ...`` on stderr (results files carry them too)."""
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr, flush=True)
+
+
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "EXIT_DIVERGED",
+    "EXIT_INTERNAL",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "CliError",
+    "RigOption",
+    "error_exit",
+    "exit_code",
+    "fail",
+    "guarded",
+    "print_warnings",
+    "set_interrupt_hint",
+]

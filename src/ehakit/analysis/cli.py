@@ -6,9 +6,9 @@ Register it in ``ehakit/cli.py`` with::
 
     app.command("analyze")(analyze_command)
 
-It follows the conventions of ``ehakit.cli`` (``--set`` keys, ``--rig``, ``--out`` and
-``--force``, ``error: ...`` and exit status 2 on bad input) by calling its helpers, which
-are imported when the command runs (so registering it causes no import cycle).
+It follows the conventions of every command: ``--set`` keys (:mod:`ehakit.overrides`),
+``--rig``, errors and exit codes (:mod:`ehakit.cli_common`), the output-folder rule
+(:mod:`ehakit.outdir`).
 """
 
 from __future__ import annotations
@@ -18,9 +18,12 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import RigOption
+from ehakit.cli_common import CliError, RigOption, guarded
+
+ANALYZE_OUTPUTS = ("report.md", "report.json", "statespace.npz")
 
 
+@guarded
 def analyze_command(
     controller: Annotated[
         str, typer.Option("--controller", "-c", help="esmobc, pid, pidvff or stw.")
@@ -70,14 +73,8 @@ def analyze_command(
 
     Example: ehakit analyze -c esmobc --rig table1 --set controller.observer.eta=3
     """
-    from ehakit.cli import _run_guarded
-
-    _run_guarded(
-        lambda: _analyze(
-            controller, rig, settings, scenario, points, sweep, scan, q_scale, out, figures,
-            force,
-        )
-    )  # fmt: skip
+    _analyze(controller, rig, settings, scenario, points, sweep, scan, q_scale, out, figures,
+             force)  # fmt: skip
 
 
 def _analyze(
@@ -93,13 +90,11 @@ def _analyze(
     figures: bool,
     force: bool,
 ) -> None:
-    from ehakit.cli import CliError, apply_settings, parse_settings
+    from ehakit.outdir import check_output, output_folder
+    from ehakit.overrides import apply_settings, parse_settings
 
     parsed = parse_settings(items)
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise CliError(f"--out {out} exists and is not empty; use --force to write into it")
+    check_output(out, "analyze", force=force, planned=_planned(figures))
     if points < 0:
         raise CliError(f"--points {points}: must be 0 or more")
     if not q_scale > 0:
@@ -127,7 +122,22 @@ def _analyze(
         scan=scan,
         Q=q_scale * np.eye(3),
     )
-    out.mkdir(parents=True, exist_ok=True)
+    with output_folder(out, "analyze", force=force, planned=_planned(figures)):
+        _write(report, out, figures)
+
+
+def _planned(figures: bool) -> tuple[str, ...]:
+    """Top-level names analyze writes (the figures are PNG files in OUT)."""
+    if not figures:
+        return ANALYZE_OUTPUTS
+    from ehakit.analysis.figures import FIGURES
+
+    return ANALYZE_OUTPUTS + tuple(f"{name}.png" for name in FIGURES)
+
+
+def _write(report, out: Path, figures: bool) -> None:
+    import numpy as np
+
     text = report.to_markdown()
     (out / "report.md").write_text(text)
     report.write_json(out / "report.json")

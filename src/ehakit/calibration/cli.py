@@ -12,11 +12,12 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import fail
+from ehakit.cli_common import CliError, guarded, set_interrupt_hint
 
 BUDGET_HELP = "Search effort: smoke (plumbing check), quick (minutes) or full (the shipped fit)."
 
 
+@guarded
 def calibrate_command(
     out: Annotated[
         Path,
@@ -53,15 +54,24 @@ def calibrate_command(
     OUT/checkpoint.pkl and OUT/evaluations.jsonl so --resume loses no finished generation.
     """
     from ehakit.calibration import calibrate
-    from ehakit.calibration.driver import BUDGETS, ResumeError
+    from ehakit.calibration.driver import BUDGETS
+    from ehakit.calibration.pipeline import CALIBRATE_OUTPUTS
     from ehakit.control.base import GAIN_UNITS
+    from ehakit.outdir import check_output
 
     if budget not in BUDGETS:
-        raise fail(f"--budget {budget!r}; choose from {', '.join(BUDGETS)}")
+        raise CliError(f"--budget {budget!r}; choose from {', '.join(BUDGETS)}")
     chosen = tuple(r.strip() for r in readings.split(",")) if readings else tuple(GAIN_UNITS)
     bad = [r for r in chosen if r not in GAIN_UNITS]
     if bad:
-        raise fail(f"--readings {bad[0]!r}; allowed: {', '.join(GAIN_UNITS)}")
+        raise CliError(f"--readings {bad[0]!r}; allowed: {', '.join(GAIN_UNITS)}")
+    check_output(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS)
+    set_interrupt_hint(
+        lambda: f"finished generations are kept; continue with: ehakit calibrate --out {out} "
+        f"--seed {seed} --budget {budget} --resume"
+        if (out / "checkpoint.pkl").is_file()
+        else None
+    )
     keys = tuple(k.strip() for k in params.split(",")) if params else None
     command = "ehakit calibrate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
     if not command:
@@ -91,21 +101,18 @@ def calibrate_command(
                 ),
             )
 
-        try:
-            doc = calibrate(
-                out,
-                seed=seed,
-                budget=budget,
-                resume=resume,
-                force=force,
-                workers=workers,
-                readings=chosen,
-                params=keys,
-                progress=progress,
-                command=command,
-            )
-        except (ResumeError, ValueError, KeyError) as exc:
-            raise fail(str(exc)) from None
+        doc = calibrate(
+            out,
+            seed=seed,
+            budget=budget,
+            resume=resume,
+            force=force,
+            workers=workers,
+            readings=chosen,
+            params=keys,
+            progress=progress,
+            command=command,
+        )
     fit = [c for c in doc["cells"] if c["role"] == "fit"]
     worst = max((abs(c["error_pct"]) for c in fit if c["error_pct"] is not None), default=None)
     print(

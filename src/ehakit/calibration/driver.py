@@ -242,8 +242,7 @@ def prepare_out(out: Path, setup: CalibrationSetup, resume: bool, force: bool) -
         return state
     if (has_state or (out / EVALUATIONS).is_file()) and not force:
         raise ResumeError(f"{out} already holds a calibration; use --resume or --force")
-    for name in (CHECKPOINT, EVALUATIONS):
-        (out / name).unlink(missing_ok=True)
+    # --force: the output-folder rule (ehakit.outdir) already deleted what ehakit wrote.
     stages = {u: _new_stage(setup, i, u) for i, u in enumerate(setup.readings)}
     return SearchState(config=setup.config(), stages=stages)
 

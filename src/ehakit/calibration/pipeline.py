@@ -7,12 +7,18 @@ from pathlib import Path
 
 from ehakit.calibration.driver import (
     BUDGETS,
+    CHECKPOINT,
+    EVALUATIONS,
     Budget,
     CalibrationSetup,
     ProgressFn,
     run_search,
 )
 from ehakit.calibration.space import CATALOGUE, DEFAULT_FIT, FIXED, ParameterSpace
+
+#: What ``ehakit calibrate`` writes into OUT (the output-folder rule's ``planned``).
+CALIBRATE_OUTPUTS = ("calibration.json", "report.md", "cells.png", "paper-rig.toml",
+                     CHECKPOINT, EVALUATIONS)  # fmt: skip
 
 
 def calibrate(
@@ -71,7 +77,13 @@ def calibrate(
         budget=the_budget,
         seed=seed,
     )
-    state = run_search(out, setup, resume=resume, force=force, workers=workers, progress=progress)
-    outcome = evaluate_outcome(setup, state, workers)
-    cmd = command or f"ehakit calibrate --out {out} --seed {seed} --budget {the_budget.name}"
-    return write_outputs(out, setup, state, outcome, cmd)
+    from ehakit.outdir import output_folder
+
+    if resume and force:
+        raise ValueError("--resume and --force exclude each other")
+    with output_folder(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS):
+        state = run_search(out, setup, resume=resume, force=force, workers=workers,
+                           progress=progress)  # fmt: skip
+        outcome = evaluate_outcome(setup, state, workers)
+        cmd = command or f"ehakit calibrate --out {out} --seed {seed} --budget {the_budget.name}"
+        return write_outputs(out, setup, state, outcome, cmd)

@@ -658,6 +658,7 @@ def preset_toml(doc: dict, rig: Rig) -> str:
     summary = {role: _counts(doc["cells"], role) for role in ROLE_ORDER}
     lines = [
         'name = "paper-rig"',
+        'base = "table1"  # values not listed: the built-in defaults (Table 1)',
         'description = """Virtual twin of the paper\'s rig: truth-plant values fitted by '
         "`ehakit calibrate` to the model-free baselines (PID, PIDVFF, STW, gains read as "
         f"{doc['gain_units']}) of Tables 2 and 4: J = {doc['objective']:.3f}, "

@@ -28,10 +28,37 @@ def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
     text = str(name_or_path)
     candidate = _preset_dir() / f"{text}.toml"
     if candidate.is_file():
-        return Rig.from_dict(read_toml(candidate), name=text, source=f"preset {text}")
+        data = read_toml(candidate, "rig preset")
+        base = load_rig(data["base"]) if data.get("base") not in (None, text) else None
+        return Rig.from_dict(data, name=text, source=f"preset {text}", base=base)
     path = Path(text)
     if path.suffix == ".toml" or path.exists():
-        return Rig.from_toml(path)
+        return load_rig_file(path)
     raise ParameterError(
         f"unknown rig {text!r}: not a preset ({', '.join(preset_names())}) and not a file"
     )
+
+
+def load_rig_file(path: str | Path) -> Rig:
+    """Load a user's rig TOML: ``base`` (a preset name, default ``default-rig``) plus changes.
+
+    The file may give ``base = "table1"`` (or any preset of :func:`preset_names`), then only
+    the values that differ from it in ``[plant]``, ``[sensor]`` and ``[timing]``. An empty
+    file is refused (it would silently mean the base rig); every error names the file.
+    """
+    p = Path(path)
+    data = read_toml(p, "rig file")
+    if not data:
+        raise ParameterError(
+            f"rig file {p} is empty; give at least base = \"{DEFAULT_RIG}\" or a [plant] table"
+        )
+    base_name = data.get("base", DEFAULT_RIG)
+    if not isinstance(base_name, str) or base_name not in preset_names():
+        raise ParameterError(
+            f"rig file {p}: base = {base_name!r} is not a preset; allowed: "
+            f"{', '.join(preset_names())}"
+        )
+    base = load_rig(base_name)
+    if "description" not in data:
+        data = {**data, "description": f"{base_name} with the changes in {p.name}"}
+    return Rig.from_dict(data, name=p.stem, source=f"rig file {p}", base=base)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ehakit.params.spec import ParameterError, read_toml, replace_checked, spec, validate
+from ehakit.params.spec import ParameterError, replace_checked, spec, validate
 
 INF = float("inf")
 
@@ -192,13 +192,16 @@ class Rig:
             validate(getattr(self, section), f"{section}.")
 
     @classmethod
-    def from_dict(cls, data: dict, name: str = "custom", source: str = "") -> Rig:
+    def from_dict(
+        cls, data: dict, name: str = "custom", source: str = "", base: Rig | None = None
+    ) -> Rig:
         """Build a rig from ``{"plant": {...}, "sensor": {...}, "timing": {...}}``.
 
-        Unknown sections or keys raise :class:`ParameterError` naming them.
+        Values not given come from ``base`` (default: the built-in field defaults, i.e.
+        Table 1). Unknown sections or keys raise :class:`ParameterError` naming them.
         """
         where = f"{source}: " if source else ""
-        meta_keys = {"name", "description", "provenance"}
+        meta_keys = {"name", "description", "provenance", "base"}
         unknown = sorted(set(data) - set(SECTIONS) - meta_keys)
         if unknown:
             raise ParameterError(
@@ -210,7 +213,8 @@ class Rig:
             if not isinstance(values, dict):
                 raise ParameterError(f"{where}[{section}] must be a table")
             try:
-                parts[section] = replace_checked(section_cls(), f"{section}.", **values)
+                start = getattr(base, section) if base is not None else section_cls()
+                parts[section] = replace_checked(start, f"{section}.", **values)
             except ParameterError as exc:
                 raise ParameterError(f"{where}{exc}") from None
         return cls(
@@ -221,9 +225,13 @@ class Rig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Rig:
-        """Load a rig from a TOML file with ``[plant]``, ``[sensor]``, ``[timing]`` tables."""
-        p = Path(path)
-        return cls.from_dict(read_toml(p), name=p.stem, source=str(p))
+        """Load a rig TOML file (``base`` preset plus ``[plant]``/``[sensor]``/``[timing]``).
+
+        See :func:`ehakit.params.presets.load_rig_file`.
+        """
+        from ehakit.params.presets import load_rig_file
+
+        return load_rig_file(path)
 
     def to_dict(self) -> dict:
         """Plain-data form, as written to ``results.json`` and TOML."""

@@ -103,15 +103,36 @@ def coerce(value: str) -> Any:
     return int(number) if number.is_integer() and "." not in text and "e" not in lowered else number
 
 
-def read_toml(path: str | Path) -> dict:
-    """Read a TOML file, turning every failure into a :class:`ParameterError`."""
+def read_text(path: str | Path, what: str = "file") -> str:
+    """The UTF-8 text of a user's file; every failure is a :class:`ParameterError` naming it.
+
+    ``what`` names the file's role in the message ("rig file", "study spec", ...).
+    """
     p = Path(path)
-    if not p.is_file():
-        raise ParameterError(f"no such file: {p}")
+    if p.is_dir():
+        raise ParameterError(f"{what} {p} is a directory, not a file")
+    if not p.exists():
+        raise ParameterError(f"{what} {p}: no such file")
     try:
-        return tomllib.loads(p.read_text())
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ParameterError(f"{what} {p}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"{what} {p} is not UTF-8 text (byte {exc.start} is 0x{data[exc.start]:02x})"
+        ) from None
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict:
+    """Read a TOML file, turning every failure into a :class:`ParameterError` naming it."""
+    p = Path(path)
+    text = read_text(p, what)
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{p}: invalid TOML: {exc}") from None
+        raise ParameterError(f"{what} {p}: invalid TOML: {exc}") from None
 
 
 def field_table(cls: type) -> list[dict]:

@@ -16,6 +16,7 @@ from ehakit.params.spec import ParameterError
 from ehakit.plant import HEALTH_MESSAGES, MIN_VOLUME_SHARE, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import FULL_COLUMNS, METRIC_COLUMNS, closed_loop
+from ehakit.sim.preflight import check_memory, check_run
 
 
 class SimulationError(RuntimeError):
@@ -73,6 +74,7 @@ def prepare(
             f"scenario starts at {math.degrees(theta0):.1f} deg, outside the actuator's range "
             f"({math.degrees(lo):.1f}, {math.degrees(hi):.1f}) deg set by plant.V01/V02/Da"
         )
+    check_memory(n, len(FULL_COLUMNS), rig.sensor.noise_std > 0, ts)  # before allocating
     noise = np.zeros(n)
     if rig.sensor.noise_std > 0:
         noise = np.random.default_rng(seed).normal(0.0, rig.sensor.noise_std, n)
@@ -145,11 +147,15 @@ def simulate(
     ------
     SimulationError
         If the run diverges; the message gives the time [s] and the state.
+    PreflightError
+        If the answer would be meaningless or the run too large
+        (:mod:`ehakit.sim.preflight`).
     """
     from ehakit.result import RunResult
 
     scen = load_scenario(scenario) if isinstance(scenario, str) else scenario
     the_rig = load_rig() if rig is None else (load_rig(rig) if isinstance(rig, str) else rig)
+    check_run(controller, scen, the_rig)  # refuses a meaningless run (RK4 bound, Nyquist)
     inputs = prepare(controller, scen, the_rig, seed)
     log = execute(inputs, full=True)
     return RunResult(

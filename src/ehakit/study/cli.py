@@ -12,8 +12,7 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import fail
-from ehakit.params.spec import ParameterError
+from ehakit.cli_common import guarded, set_interrupt_hint
 
 SpecArg = Annotated[Path, typer.Argument(help="Study spec (TOML).", show_default=False)]
 OutOpt = Annotated[
@@ -35,7 +34,10 @@ ResumeOpt = Annotated[
     bool, typer.Option("--resume", help="Continue the study in --out; skip finished chunks.")
 ]
 ForceOpt = Annotated[
-    bool, typer.Option("--force", help="Delete the study already in --out and start again.")
+    bool,
+    typer.Option(
+        "--force", help="Replace the study ehakit wrote in --out (other files are kept)."
+    ),
 ]
 FiguresOpt = Annotated[bool, typer.Option("--figures/--no-figures", help="Write PNG figures.")]
 
@@ -78,31 +80,34 @@ def _run(kind: str, spec, out, workers, scheduler, resume, force, figures):
     from ehakit.study.pipeline import run_study_file
 
     console = Console()
-    try:
-        with _progress() as bar:
-            task = bar.add_task(kind, total=None)
-            started: dict[str, int] = {}
+    set_interrupt_hint(
+        lambda: f"finished chunks are kept; continue with: ehakit {kind} {spec} --out {out} "
+        "--resume"
+        if (Path(out) / "manifest.json").is_file()
+        else "nothing was written"
+    )
+    with _progress() as bar:
+        task = bar.add_task(kind, total=None)
+        started: dict[str, int] = {}
 
-            def progress(done: int, total: int) -> None:
-                if "first" not in started:
-                    # Runs already on disk do not count towards the rate.
-                    started["first"] = done
-                    bar.update(task, total=total - done, completed=0)
-                bar.update(task, completed=done - started["first"])
+        def progress(done: int, total: int) -> None:
+            if "first" not in started:
+                # Runs already on disk do not count towards the rate.
+                started["first"] = done
+                bar.update(task, total=total - done, completed=0)
+            bar.update(task, completed=done - started["first"])
 
-            outcome = run_study_file(
-                spec,
-                out,
-                kind=kind,
-                workers=workers,
-                scheduler=scheduler,
-                resume=resume,
-                force=force,
-                progress=progress,
-                figures=figures,
-            )
-    except ParameterError as exc:
-        raise fail(str(exc)) from None
+        outcome = run_study_file(
+            spec,
+            out,
+            kind=kind,
+            workers=workers,
+            scheduler=scheduler,
+            resume=resume,
+            force=force,
+            progress=progress,
+            figures=figures,
+        )
     report = outcome.report
     console.print(
         f"{report.runs_computed} runs in {report.seconds:.1f} s "
@@ -113,6 +118,7 @@ def _run(kind: str, spec, out, workers, scheduler, resume, force, figures):
     return console, outcome
 
 
+@guarded
 def montecarlo_command(
     spec: SpecArg,
     out: OutOpt,
@@ -131,6 +137,7 @@ def montecarlo_command(
     console.print(f"results in {out}/ (summary.json, summary.csv, chunks/, worst/, figures/)")
 
 
+@guarded
 def sweep_command(
     spec: SpecArg,
     out: OutOpt,

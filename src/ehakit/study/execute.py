@@ -25,7 +25,7 @@ from typing import Any
 from ehakit.params.spec import ParameterError
 from ehakit.study.runs import chunk_points, run_chunk
 from ehakit.study.spec import Study
-from ehakit.study.store import StudyFolder
+from ehakit.study.store import StudyFolder, open_study_folder
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 RETRIES = 2
@@ -55,6 +55,30 @@ def scheduler_address(scheduler: str | None) -> str | None:
     return scheduler or os.environ.get(SCHEDULER_ENV) or None
 
 
+def check_scheduler(address: str | None) -> None:
+    """Refuse a Dask scheduler address that is not ``[tcp|tls|inproc|ucx|ws|wss]://HOST:PORT``.
+
+    Checked before anything is written; ``$DASK_SCHEDULER_ADDRESS`` is named when it is
+    the source.
+    """
+    if address is None:
+        return
+    import re
+
+    source = "--scheduler" if os.environ.get(SCHEDULER_ENV) != address else f"${SCHEDULER_ENV}"
+    ok = re.fullmatch(
+        r"(tcp|tls|ucx|ws|wss)://(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.\-]+):\d{1,5}|inproc://\S+",
+        address.strip(),
+    )
+    if not ok:
+        raise ParameterError(
+            f"{source} {address!r} is not a Dask scheduler address; expected "
+            "tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786)"
+        )
+    if not address.startswith("inproc") and not 0 < int(address.rsplit(":", 1)[1]) < 65536:
+        raise ParameterError(f"{source} {address!r}: port must be in 1..65535")
+
+
 def _runs_in(study: Study, chunk: int) -> int:
     start, stop = chunk_points(study, chunk)
     return (stop - start) * study.runs_per_point
@@ -72,6 +96,7 @@ def execute_study(
     spec_text: str | None = None,
     progress: Progress | None = None,
     on_chunk: Callable[[int], None] | None = None,
+    folder: StudyFolder | None = None,
 ) -> ExecutionReport:
     """Run every unfinished chunk of ``study`` into the folder ``out``.
 
@@ -96,37 +121,46 @@ def execute_study(
         ``progress(runs_done, runs_total)`` after each chunk (finished ones count as done).
     on_chunk : callable, optional
         Called with the chunk number after each chunk is safely on disk.
+    folder : StudyFolder, optional
+        The folder ``out`` already opened with :func:`~ehakit.study.store.open_study_folder`
+        (so later outputs are recorded too); else it is opened here.
     """
-    folder = StudyFolder(out)
     address = None if client is not None else scheduler_address(scheduler)
+    check_scheduler(address)
+    if folder is None:
+        with open_study_folder(out, study.kind, force=force, resume=resume) as opened:
+            return execute_study(
+                study, out, workers=workers, scheduler=scheduler, client=client,
+                resume=resume, force=force, spec_text=spec_text, progress=progress,
+                on_chunk=on_chunk, folder=opened,
+            )  # fmt: skip
     report = ExecutionReport(folder=folder, backend="dask" if (client or address) else "local")
-    with folder.lock():
-        folder.prepare(study, resume=resume, force=force, spec_text=spec_text)
-        finished = folder.finished()
-        todo = [c for c in range(study.n_chunks) if c not in finished]
-        report.skipped = sorted(finished)
-        done = sum(_runs_in(study, c) for c in finished)
+    folder.prepare(study, resume=resume, force=force, spec_text=spec_text)
+    finished = folder.finished()
+    todo = [c for c in range(study.n_chunks) if c not in finished]
+    report.skipped = sorted(finished)
+    done = sum(_runs_in(study, c) for c in finished)
+    if progress is not None:
+        progress(done, study.n_runs)
+
+    def store(chunk: int, table) -> None:
+        nonlocal done
+        folder.write_chunk(chunk, table)
+        report.computed.append(chunk)
+        report.runs_computed += table.num_rows
+        done += table.num_rows
         if progress is not None:
             progress(done, study.n_runs)
+        if on_chunk is not None:
+            on_chunk(chunk)
 
-        def store(chunk: int, table) -> None:
-            nonlocal done
-            folder.write_chunk(chunk, table)
-            report.computed.append(chunk)
-            report.runs_computed += table.num_rows
-            done += table.num_rows
-            if progress is not None:
-                progress(done, study.n_runs)
-            if on_chunk is not None:
-                on_chunk(chunk)
-
-        start = time.perf_counter()
-        if report.backend == "local":
-            for chunk in todo:
-                store(chunk, run_chunk(study, chunk, threads=workers))
-        else:
-            _run_dask(study, todo, store, client=client, address=address)
-        report.seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    if report.backend == "local":
+        for chunk in todo:
+            store(chunk, run_chunk(study, chunk, threads=workers))
+    else:
+        _run_dask(study, todo, store, client=client, address=address)
+    report.seconds = time.perf_counter() - start
     return report
 
 

@@ -45,21 +45,29 @@ def run_study_file(
 
     See :func:`ehakit.study.execute.execute_study` for the execution arguments.
     """
+    from ehakit.params.spec import read_text
+    from ehakit.study.execute import check_scheduler, scheduler_address
+    from ehakit.study.store import open_study_folder
+
     study = load_study(spec, kind=kind)
-    report = execute_study(
-        study,
-        out,
-        workers=workers,
-        scheduler=scheduler,
-        client=client,
-        resume=resume,
-        force=force,
-        spec_text=Path(spec).read_text(),
-        progress=progress,
-    )
-    if kind == MONTECARLO:
-        return finish_montecarlo(study, report, figures=figures)
-    return finish_sweep(study, report, figures=figures)
+    if client is None:
+        check_scheduler(scheduler_address(scheduler))
+    with open_study_folder(out, kind, force=force, resume=resume) as folder:
+        report = execute_study(
+            study,
+            out,
+            workers=workers,
+            scheduler=scheduler,
+            client=client,
+            resume=resume,
+            force=force,
+            spec_text=read_text(spec, "study spec"),
+            progress=progress,
+            folder=folder,
+        )
+        if kind == MONTECARLO:
+            return finish_montecarlo(study, report, figures=figures)
+        return finish_sweep(study, report, figures=figures)
 
 
 def finish_montecarlo(study: Study, report: ExecutionReport, figures: bool = True) -> StudyOutcome:

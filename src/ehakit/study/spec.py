@@ -268,10 +268,10 @@ def load_study(path: str | Path, kind: str | None = None) -> Study:
 
     Raises :class:`ParameterError` naming the file, line, table and key of the problem.
     """
+    from ehakit.params.spec import read_text
+
     p = Path(path)
-    if not p.is_file():
-        raise ParameterError(f"no such study spec: {p}")
-    text = p.read_text()
+    text = read_text(p, "study spec")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -9,8 +9,10 @@ Layout::
 
 A chunk is written to a hidden temporary name in ``chunks/``, flushed and fsync'd, then
 renamed over its final name (atomic on POSIX) and the directory fsync'd: a writer killed at
-any moment leaves either no file or a complete one. A folder is never overwritten without
-``force``; ``resume`` needs the same study fingerprint and skips the finished chunks.
+any moment leaves either no file or a complete one. The folder follows the output-folder
+rule of :mod:`ehakit.outdir` (:func:`open_study_folder`): never overwritten without
+``force``, and ``force`` deletes only what ehakit wrote; ``resume`` needs the same study
+fingerprint and skips the finished chunks.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import fcntl
 import json
 import os
 import re
-import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,12 +31,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ehakit import __version__
+from ehakit.outdir import LOCK_FILE, check_output, output_folder
 from ehakit.params.spec import ParameterError
 from ehakit.study.spec import Study
 
 FORMAT = 1
 _CHUNK = re.compile(r"^chunk-(\d+)\.parquet$")
-LOCK = ".lock"
+LOCK = LOCK_FILE
+#: Top-level names a study writes (the output-folder rule's ``planned``).
+STUDY_OUTPUTS = ("manifest.json", "spec.toml", "chunks", "summary.json", "summary.csv",
+                 "worst", "figures", "sweep.csv")  # fmt: skip
 
 
 class StudyFolderError(ParameterError):
@@ -80,42 +85,33 @@ class StudyFolder:
     ) -> None:
         """Make the folder ready for ``study`` (call while holding :meth:`lock`).
 
-        Raises :class:`StudyFolderError` if the folder holds anything and neither flag
-        allows it, if ``resume`` meets a different study, or if ``force`` would delete a
-        folder that is not a study folder.
+        Call it inside :func:`open_study_folder`, which applies the output-folder rule
+        (what ``force`` deletes). Raises :class:`StudyFolderError` if ``resume`` meets no
+        study or a different one.
         """
         if resume and force:
             raise StudyFolderError("--resume and --force exclude each other")
         if self.root.exists() and not self.root.is_dir():
             raise StudyFolderError(f"{self.root} exists and is not a folder")
-        content = [p for p in self.root.iterdir() if p.name != LOCK] if self.root.exists() else []
-        if content:
+        if resume:
             if not self.manifest_path.is_file():
                 raise StudyFolderError(
-                    f"{self.root} is not empty and holds no study (no manifest.json); "
-                    "refusing to write into or delete it, even with --force"
+                    f"nothing to resume: {self.root} holds no study (no manifest.json)"
                 )
-            if force:
-                for path in content:
-                    if path.is_dir() and not path.is_symlink():
-                        shutil.rmtree(path)
-                    else:
-                        path.unlink()
-            elif resume:
-                manifest = self.manifest()
-                if manifest.get("fingerprint") != study.fingerprint():
-                    raise StudyFolderError(
-                        f"{self.root} holds a different study (its spec, rig, scenarios or "
-                        "the ehakit version changed); use --force to start it again"
-                    )
-                self.chunks.mkdir(exist_ok=True)
-                self._clean_temporaries()
-                return
-            else:
+            manifest = self.manifest()
+            if manifest.get("fingerprint") != study.fingerprint():
                 raise StudyFolderError(
-                    f"{self.root} already holds a study; use --resume to continue it or "
-                    "--force to delete it and start again"
+                    f"{self.root} holds a different study (its spec, rig, scenarios or "
+                    "the ehakit version changed); use --force to start it again"
                 )
+            self.chunks.mkdir(exist_ok=True)
+            self._clean_temporaries()
+            return
+        if self.manifest_path.exists():  # the output-folder rule removed an earlier one
+            raise StudyFolderError(
+                f"{self.root} already holds a study; use --resume to continue it or "
+                "--force to replace it"
+            )
         self.chunks.mkdir(parents=True, exist_ok=True)
         if spec_text is not None:
             atomic_write_bytes(self.root / "spec.toml", spec_text.encode())
@@ -147,17 +143,8 @@ class StudyFolder:
     def lock(self) -> Iterator[None]:
         """Hold an exclusive lock on the folder (released even if the process is killed).
 
-        The lock file ``DIR/.lock`` is only created in a new, empty or study folder.
+        The lock file is ``DIR/.ehakit.lock``.
         """
-        if (
-            self.root.is_dir()
-            and not self.manifest_path.is_file()
-            and any(p.name != LOCK for p in self.root.iterdir())
-        ):
-            raise StudyFolderError(
-                f"{self.root} is not empty and holds no study (no manifest.json); "
-                "refusing to write into or delete it, even with --force"
-            )
         self.root.mkdir(parents=True, exist_ok=True)
         fh = open(self.root / LOCK, "w")  # noqa: SIM115
         try:
@@ -226,6 +213,26 @@ class StudyFolder:
     def read(self, columns: list[str] | None = None) -> pd.DataFrame:
         """Rows of all finished chunks in run order (nulls read back as NaN / None)."""
         return self.read_arrow(columns).to_pandas()
+
+
+@contextlib.contextmanager
+def open_study_folder(
+    root: str | Path, kind: str, *, force: bool = False, resume: bool = False
+) -> Iterator[StudyFolder]:
+    """Lock ``root`` and open it under the output-folder rule for a ``kind`` study.
+
+    Everything written under :data:`STUDY_OUTPUTS` inside the block is recorded as
+    ehakit's; ``force`` first deletes what an earlier run recorded (and nothing else).
+    """
+    if resume and force:
+        raise StudyFolderError("--resume and --force exclude each other")
+    check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS)
+    folder = StudyFolder(root)
+    with (
+        folder.lock(),
+        output_folder(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS),
+    ):
+        yield folder
 
 
 def read_results(root: str | Path, columns: list[str] | None = None) -> pd.DataFrame:

@@ -5,18 +5,18 @@ Register in ``ehakit/cli.py`` with ``app.command("tune")(tune_command)``.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import EXIT_INTERNAL, RigOption, fail
+from ehakit.cli_common import RigOption, guarded, set_interrupt_hint
 
 ALL = ("esmobc", "pid", "pidvff", "stw")
 
 
+@guarded
 def tune_command(
     controller: Annotated[
         str,
@@ -63,7 +63,6 @@ def tune_command(
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from ehakit.params.spec import ParameterError
     from ehakit.tuning.driver import TuneSettings, preflight
     from ehakit.tuning.pipeline import tune
 
@@ -72,15 +71,18 @@ def tune_command(
     con = Console(highlight=False)
     started = time.perf_counter()
     for name in names:
-        try:
-            settings = TuneSettings(
-                controller=name, rig=rig or "", budget=budget, seed=seed,
-                n_variations=variations, spread=spread, holdout=holdout, popsize=popsize,
-                tune_duration=tune_duration,
-            )  # fmt: skip
-            preflight(settings, out, resume, force)
-        except (ParameterError, FileExistsError, FileNotFoundError, ValueError) as exc:
-            raise fail(str(exc)) from None
+        settings = TuneSettings(
+            controller=name, rig=rig or "", budget=budget, seed=seed,
+            n_variations=variations, spread=spread, holdout=holdout, popsize=popsize,
+            tune_duration=tune_duration,
+        )  # fmt: skip
+        preflight(settings, out, resume, force)
+        set_interrupt_hint(
+            lambda name=name: f"finished generations are kept; continue with: ehakit tune -c "
+            f"{name} --out {out} --budget {budget} --seed {seed} --resume"
+            if (out / f"{name}-checkpoint.pkl").is_file()
+            else None
+        )
         with Progress(
             TextColumn("[progress.description]{task.description}"),
             BarColumn(),
@@ -107,19 +109,8 @@ def tune_command(
                 elif ev["event"] == "holdout":
                     bar.update(search, description=f"held-out runs {name}")
 
-            try:
-                outcome = tune(settings, out, resume=resume, force=force, workers=workers,
-                               progress=progress, loop_info=loop_info)  # fmt: skip
-            except (ParameterError, FileExistsError, FileNotFoundError, ValueError) as exc:
-                raise fail(str(exc)) from None
-            except Exception as exc:
-                if os.environ.get("EHAKIT_DEBUG"):
-                    raise
-                message = (
-                    f"internal error ({type(exc).__name__}: {exc}); "
-                    "set EHAKIT_DEBUG=1 to see the traceback"
-                )
-                raise fail(message, EXIT_INTERNAL) from None
+            outcome = tune(settings, out, resume=resume, force=force, workers=workers,
+                           progress=progress, loop_info=loop_info)  # fmt: skip
         h = outcome.report["holdout"]
         con.print(f"[bold]{name}[/bold]: held-out J tuned {_g(h['J'].get('tuned'))}, paper "
                   f"{_g(h['J'].get('paper'))}; target "

@@ -14,6 +14,7 @@ search. The budget may be raised on resume; every other setting must match.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -306,11 +307,24 @@ def preflight(settings: TuneSettings, out: Path, resume: bool, force: bool) -> N
             f"{present[0]} exists (an earlier tuning of {settings.controller}); use --resume "
             "to continue it or --force to start afresh"
         )
+    from ehakit.outdir import check_output
+
+    names = tuple(p.name for p in files.values())
+    check_output(out, "tune", force=force, resume=resume, accumulate=True,
+                 planned=names + SUMMARY_FILES)  # fmt: skip
+    lam = popsize_of(settings, default_space(settings.controller).dim)
+    if settings.budget < 1 + lam:
+        raise ValueError(
+            f"--budget {settings.budget} is below one CMA-ES population ({lam} candidates "
+            f"for {settings.controller}, after the start point): the search would evaluate "
+            f"only the start point; give --budget {1 + lam} or more"
+        )
 
 
 def prepare_out(out: Path, controller: str, resume: bool, force: bool) -> None:
     """Refuse to overwrite an earlier run of ``controller`` in ``out`` unless ``force``
-    (which deletes it) or ``resume`` (which needs its checkpoint); create ``out``."""
+    or ``resume`` (which needs its checkpoint); create ``out``. Run it inside
+    :func:`tune_folder`, whose output-folder rule deletes (``force``) only ehakit's files."""
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} exists and is not a directory")
     files = paths(out, controller)
@@ -324,9 +338,25 @@ def prepare_out(out: Path, controller: str, resume: bool, force: bool) -> None:
             f"{present[0]} exists (an earlier tuning of {controller}); use --resume to "
             "continue it or --force to start afresh"
         )
-    for p in present:
-        p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)  # --force: the output-folder rule deleted them
+
+
+SUMMARY_FILES = ("summary.md", "summary.json")
+
+
+@contextlib.contextmanager
+def tune_folder(out: Path, controller: str, resume: bool, force: bool):
+    """The output-folder rule for ``tune``: OUT collects one tuning per controller (runs of
+    other controllers are kept); ``force`` replaces only this controller's files that
+    ehakit wrote, and a file of that name that ehakit did not write is refused."""
+    from ehakit.outdir import output_folder
+
+    names = tuple(p.name for p in paths(Path(out), controller).values())
+    with output_folder(
+        out, "tune", force=force, resume=resume, accumulate=True,
+        planned=names + SUMMARY_FILES, replace=names if force else (),
+    ) as folder:  # fmt: skip
+        yield folder
 
 
 def run_search(

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ehakit.control import Controller, make_controller
-from ehakit.tuning.driver import TuneSettings, paths, prepare_out, run_search
+from ehakit.tuning.driver import TuneSettings, paths, prepare_out, run_search, tune_folder
 from ehakit.tuning.gains import write_gains
 from ehakit.tuning.report import (
     holdout_variations,
@@ -49,47 +49,49 @@ def tune(
     held-out runs. ``loop_info`` adds the linearised loop radii to the report.
     """
     out = Path(out)
-    prepare_out(out, settings.controller, resume, force)
-    t0 = time.perf_counter()
-    state, problem, _ = run_search(settings, out, resume=resume, workers=workers,
-                                   progress=progress)  # fmt: skip
-    t_search = time.perf_counter() - t0
-    s = problem.settings
-    best = state.best
-    tuned = problem.space.build(problem.paper, best["z"]) if best else problem.paper
-    files = paths(out, s.controller)
-    meta = {
-        "tool": "ehakit tune",
-        "controller": s.controller,
-        "rig": problem.rig.name,
-        "seed": s.seed,
-        "evaluations": state.evaluations,
-        "objective_J": best["J"] if best else None,
-        "start_J": (state.start or {}).get("J"),
-        "report": files["report_md"].name,
-    }
-    write_gains(files["gains"], tuned, meta, force=True)  # this run's own output
-    if progress:
-        progress({"event": "holdout"})
-    t1 = time.perf_counter()
-    variations = holdout_variations(s.seed, s.holdout, s.spread)
-    ctrls = {"tuned": tuned, "paper": problem.paper}
-    if s.controller != "esmobc":
-        ctrls["yardstick"] = make_controller("esmobc")
-    rows = run_holdout(ctrls, problem.rig, problem.scenarios, variations, workers)
-    yard = "yardstick" if "yardstick" in ctrls else "paper"
-    holdout = summarize_holdout(rows, [x.name for x in problem.scenarios], s.weights, yard)
-    stab = stability_info(tuned, problem.paper, problem.rig, problem.scenarios, s.rules, loop_info)
-    t_hold = time.perf_counter() - t1
-    doc = report_document(
-        state=state, problem=problem, tuned=tuned, holdout=holdout, holdout_rows=rows,
-        variations=variations, stability=stab,
-        seconds={"search": t_search, "holdout": t_hold, "search_total": state.elapsed},
-    )  # fmt: skip
-    write_report(doc, files["report_md"], files["report_json"])
-    summary = write_summary(out)
-    if summary is not None:
-        files = {**files, "summary": summary}
+    with tune_folder(out, settings.controller, resume, force):
+        prepare_out(out, settings.controller, resume, force)
+        t0 = time.perf_counter()
+        state, problem, _ = run_search(settings, out, resume=resume, workers=workers,
+                                       progress=progress)  # fmt: skip
+        t_search = time.perf_counter() - t0
+        s = problem.settings
+        best = state.best
+        tuned = problem.space.build(problem.paper, best["z"]) if best else problem.paper
+        files = paths(out, s.controller)
+        meta = {
+            "tool": "ehakit tune",
+            "controller": s.controller,
+            "rig": problem.rig.name,
+            "seed": s.seed,
+            "evaluations": state.evaluations,
+            "objective_J": best["J"] if best else None,
+            "start_J": (state.start or {}).get("J"),
+            "report": files["report_md"].name,
+        }
+        write_gains(files["gains"], tuned, meta, force=True)  # this run's own output
+        if progress:
+            progress({"event": "holdout"})
+        t1 = time.perf_counter()
+        variations = holdout_variations(s.seed, s.holdout, s.spread)
+        ctrls = {"tuned": tuned, "paper": problem.paper}
+        if s.controller != "esmobc":
+            ctrls["yardstick"] = make_controller("esmobc")
+        rows = run_holdout(ctrls, problem.rig, problem.scenarios, variations, workers)
+        yard = "yardstick" if "yardstick" in ctrls else "paper"
+        holdout = summarize_holdout(rows, [x.name for x in problem.scenarios], s.weights, yard)
+        stab = stability_info(tuned, problem.paper, problem.rig, problem.scenarios, s.rules,
+                              loop_info)  # fmt: skip
+        t_hold = time.perf_counter() - t1
+        doc = report_document(
+            state=state, problem=problem, tuned=tuned, holdout=holdout, holdout_rows=rows,
+            variations=variations, stability=stab,
+            seconds={"search": t_search, "holdout": t_hold, "search_total": state.elapsed},
+        )  # fmt: skip
+        write_report(doc, files["report_md"], files["report_json"])
+        summary = write_summary(out)
+        if summary is not None:
+            files = {**files, "summary": summary}
     return TuneOutcome(tuned, doc, files)
 
 

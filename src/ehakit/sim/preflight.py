@@ -1,0 +1,280 @@
+"""Checks before (and right after) a run: refuse what would be meaningless, warn the rest.
+
+- **Memory** (:func:`check_memory`): the arrays a run allocates (log, noise) are estimated
+  from the sample count before anything is allocated; a run that needs more than
+  :data:`MEMORY_LIMIT` bytes is refused with the number.
+- **RK4 stability** (:func:`rk4_bound`): the plant's fixed-step RK4 at h = Ts/substeps is
+  stable only if |R(h λ)| <= 1 for every mode λ of the plant, R(z) = 1 + z + z²/2 + z³/6 +
+  z⁴/24 (|h λ| <= 2.79 on the negative real axis, 2.83 on the imaginary axis). The modes are
+  the eigenvalues of the plant's Jacobian at the states a scenario visits (rest and moving
+  at the reference's top speed, at its angle extremes, with the load held): the hydraulic
+  resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V),
+  friction. A rig below the bound is refused with the smallest stable substeps; RK4 there
+  gives a wrong answer with exit 0 (``beta = 1e10, substeps = 1``: Me 37.7° against 0.46°).
+  The friction slope inside the stick band |ω| < 3/tau1 is left out: it lasts only while
+  the speed crosses zero and does not change the indexes (measured, docs/reliability.md).
+- **Nyquist**: a reference at or above half the controller's sampling rate aliases (the
+  controller sees a constant or a slower sine) and is refused; above a tenth, a warning.
+- **ESMO** (ESMOBC only): inside the tanh boundary layer the observer is linear with fast
+  gain L = eta/eps; its error polynomial s⁴ + L (s + ω)³ is Hurwitz only for L > 9ω/8, and
+  its forward-Euler discretisation at h = Ts/observer.substeps is stable only if
+  |1 + h λ| < 1 for its poles (:mod:`ehakit.analysis.boundary_layer`). Either failing is
+  a warning: it is the controller as configured (on a rig it would behave the same).
+- **Saturation** (:func:`check_result`, after a run): a command pinned at the pump limit
+  for the whole evaluation window gets a warning: the indexes then measure the pump, not
+  the controller.
+
+:func:`check_run` raises :class:`PreflightError` (a ParameterError, exit 2) for a refusal
+and returns the warnings (strings) for ``results.json`` / ``--json`` ``"warnings"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ehakit.params.spec import ParameterError
+
+#: Largest memory [bytes] one run may need (log, noise and the index temporaries).
+MEMORY_LIMIT = 2 * 2**30
+#: Share of the evaluation window at the pump limit above which the command counts as pinned.
+PINNED_SHARE = 0.99
+
+
+class PreflightError(ParameterError):
+    """A run refused before it starts because its answer would be meaningless."""
+
+
+# ----------------------------------------------------------------------------- memory
+def run_bytes(n_steps: int, log_columns: int, noise: bool) -> int:
+    """Bytes one run allocates for ``n_steps`` samples: the float64 log of ``log_columns``,
+    the noise stream, and about three columns of temporaries for the indexes."""
+    return int(n_steps) * 8 * (int(log_columns) + (1 if noise else 0) + 3)
+
+
+def check_memory(n_steps: int, log_columns: int, noise: bool, sample_time: float) -> None:
+    """Refuse (before allocating) a run whose arrays would exceed :data:`MEMORY_LIMIT`."""
+    need = run_bytes(n_steps, log_columns, noise)
+    if need > MEMORY_LIMIT:
+        longest = MEMORY_LIMIT // run_bytes(1, log_columns, noise) * sample_time
+        raise PreflightError(
+            f"this run would need {need / 2**30:.1f} GiB of memory ({n_steps:,} samples x "
+            f"{log_columns} logged columns at Ts = {sample_time:g} s); the limit is "
+            f"{MEMORY_LIMIT / 2**30:.0f} GiB: keep scenario.duration <= {longest:,.0f} s or "
+            "raise timing.sample_time"
+        )
+
+
+# ----------------------------------------------------------------------------- RK4
+def rk4_gain(z: np.ndarray) -> np.ndarray:
+    """|R(z)| of the classical RK4 step for z = h λ."""
+    return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+
+
+@dataclasses.dataclass(frozen=True)
+class RK4Bound:
+    """The plant's stiffest mode and the RK4 substeps it needs at the rig's sample time."""
+
+    eigenvalue: complex  # [1/s]
+    mode: str  # the state that dominates the mode
+    state: tuple[float, ...]  # where (theta, omega, P1, P2, n)
+    min_substeps: int  # smallest stable substeps at timing.sample_time (0: none <= 10000)
+    hydraulic_natural_frequency: float  # ωh at the start position [rad/s]
+
+
+_PRESSURE = "pressure (oil compliance, leakage, valves)"
+_MODE_NAMES = ("angle", "speed (friction, hydraulic resonance)", f"chamber 1 {_PRESSURE}",
+               f"chamber 2 {_PRESSURE}", "pump speed")  # fmt: skip
+
+
+def _jacobian(x: np.ndarray, u: float, p: np.ndarray) -> np.ndarray:
+    from ehakit.plant import plant_rhs
+
+    J = np.zeros((5, 5))
+    f_plus, f_minus = np.zeros(5), np.zeros(5)
+    for j in range(5):
+        step = 1e-6 * max(abs(x[j]), 1.0 if j < 2 else 1e3)
+        xp, xm = x.copy(), x.copy()
+        xp[j] += step
+        xm[j] -= step
+        plant_rhs(xp, u, p, f_plus)
+        plant_rhs(xm, u, p, f_minus)
+        J[:, j] = (f_plus - f_minus) / (2 * step)
+    return J
+
+
+def _visited_states(plant, scenario) -> list[tuple[np.ndarray, float]]:
+    """(state, held command) at rest and moving, at the start and the reference extremes."""
+    from ehakit.plant import initial_state
+
+    ref = scenario.reference
+    t = np.linspace(0.0, min(scenario.duration, ref.period if math.isfinite(ref.period)
+                                                 else scenario.duration), 257)  # fmt: skip
+    angle, rate, _ = ref(t)
+    lo = -(1 - 0.05) * plant.V01 / plant.Da
+    hi = (1 - 0.05) * plant.V02 / plant.Da
+    angles = {float(np.clip(a, lo, hi)) for a in (angle[0], angle.min(), angle.max())}
+    top = float(np.max(np.abs(rate))) if rate.size else 0.0
+    creep = 3.0 / max(plant.tau1, 1e-9)  # just outside the friction stick band
+    gate = 1.5 * plant.pocv_speed_open  # pump turning: V1/V2 open, pump leakage acting
+    # The lower chamber from its preset up to half the relief setting: entrained air
+    # stiffens towards beta as the pressure rises, so the stiffest modes sit high.
+    lows = {plant.p_low_initial, 2e6, 0.5 * plant.relief_setting}
+    states = []
+    for a in sorted(angles):
+        x0 = initial_state(plant, a)
+        for w in {creep, -creep, top, -top} - {0.0}:
+            n = plant.Da * w / plant.Dp
+            n = math.copysign(max(abs(n), gate), w)
+            n = max(-plant.pump_speed_max, min(plant.pump_speed_max, n))
+            # Pressure difference that moves the load at w: viscous, Coulomb and gravity.
+            pl = (plant.Ba * w + math.copysign(plant.Af, w) + plant.load_torque) / plant.Da
+            for low in sorted(v for v in lows if v < plant.relief_setting):
+                x = x0.copy()
+                x[1], x[4] = w, n
+                x[2], x[3] = (low + pl, low) if pl >= 0 else (low, low - pl)
+                states.append((x, n))
+    return states
+
+
+def rk4_bound(rig, scenario, max_substeps: int = 10000) -> RK4Bound:
+    """The plant's stiffest mode over the scenario's states and the substeps RK4 needs."""
+    from ehakit.plant import pack_plant
+
+    plant = dataclasses.replace(rig.plant, mass=scenario.load_mass)
+    p = pack_plant(plant)
+    ts = rig.timing.sample_time
+    lams, where = [], []
+    for x, u in _visited_states(plant, scenario):
+        ev, vec = np.linalg.eig(_jacobian(x, u, p))
+        for k in range(ev.size):
+            if np.isfinite(ev[k]) and ev[k].real < 0:
+                lams.append(ev[k])
+                scale = np.array([1.0, 1.0, 1e-6, 1e-6, 1e-2])  # compare rad, rad/s, MPa, 100 rad/s
+                where.append((x, int(np.argmax(np.abs(vec[:, k]) * scale))))
+    lam = np.array(lams, dtype=complex)
+    min_m, lo = 0, 1
+    while lo <= max_substeps:  # blocks of candidates; usually the first block decides
+        ms = np.arange(lo, min(lo * 4, max_substeps + 1))
+        ok = np.all(rk4_gain(ts * lam[None, :] / ms[:, None]) <= 1.0 + 1e-9, axis=1)
+        if ok.any():
+            min_m = int(ms[np.argmax(ok)])
+            break
+        lo = int(ms[-1]) + 1
+    k = int(np.argmax(np.abs(lam))) if lam.size else 0
+    x, state = where[k] if where else (np.zeros(5), 0)
+    x0 = dataclasses.replace(plant)
+    v1, v2 = x0.V01 + x0.Da * scenario.start_angle, x0.V02 - x0.Da * scenario.start_angle
+    wh = math.sqrt(plant.beta * plant.Da**2 * (1 / v1 + 1 / v2) / plant.inertia)
+    return RK4Bound(
+        eigenvalue=complex(lam[k]) if lam.size else 0j,
+        mode=_MODE_NAMES[state],
+        state=tuple(float(v) for v in x),
+        min_substeps=min_m,
+        hydraulic_natural_frequency=wh,
+    )
+
+
+def check_rk4(rig, scenario) -> None:
+    """Refuse a rig whose ``timing.substeps`` is below the RK4 stability bound."""
+    b = rk4_bound(rig, scenario)
+    sub = int(rig.timing.substeps)
+    ts = rig.timing.sample_time
+    if b.min_substeps and sub >= b.min_substeps:
+        return
+    lam = b.eigenvalue
+    need = (
+        f"timing.substeps >= {b.min_substeps}"
+        if b.min_substeps
+        else "more than 10000 substeps (a smaller timing.sample_time)"
+    )
+    raise PreflightError(
+        f"timing.substeps = {sub} (RK4 step {ts / sub:.3g} s) is too few: the plant's RK4 "
+        f"integration would be unstable; its stiffest mode ({b.mode}, eigenvalue "
+        f"{lam.real:.4g}{lam.imag:+.4g}j 1/s, |h lambda| = {abs(lam) * ts / sub:.2f}; "
+        f"hydraulic natural frequency {b.hydraulic_natural_frequency:.0f} rad/s) needs "
+        f"{need} at timing.sample_time = {ts:g} s; the run would give a wrong answer"
+    )
+
+
+# ----------------------------------------------------------------------------- the rest
+def check_nyquist(rig, scenario) -> list[str]:
+    """Refuse a reference at or above the Nyquist frequency; warn above a tenth of fs."""
+    f = float(getattr(scenario.reference, "frequency_hz", 0.0))
+    fs = 1.0 / rig.timing.sample_time
+    if f >= fs / 2:
+        raise PreflightError(
+            f"scenario.reference.frequency_hz = {f:g} Hz is at or above the controller's "
+            f"Nyquist frequency {fs / 2:g} Hz (timing.sample_time = {rig.timing.sample_time:g}"
+            " s): the sampled reference aliases and the indexes mean nothing"
+        )
+    if f > fs / 10:
+        return [
+            f"scenario.reference.frequency_hz = {f:g} Hz leaves fewer than 10 controller "
+            f"samples per period (fs = {fs:g} Hz): expect large sampling errors"
+        ]
+    return []
+
+
+def check_observer(controller, rig) -> list[str]:
+    """Warnings for ESMO settings outside its stable range (ESMOBC only)."""
+    if getattr(controller, "name", "") != "esmobc":
+        return []
+    from ehakit.analysis.boundary_layer import REDUCED, is_stable, max_stable_sample_time
+
+    o = controller.observer
+    L = o.eta / o.eps
+    out = []
+    if 9 * o.omega / 8 >= L:
+        out.append(
+            f"observer eta/eps = {L:.4g} 1/s is at or below 9*omega/8 = {9 * o.omega / 8:.4g} "
+            "1/s: inside the boundary layer the ESMO's error polynomial s^4 + L(s+omega)^3 is "
+            "not Hurwitz (raise eta or lower eps)"
+        )
+    ts, sub = rig.timing.sample_time, int(o.substeps)
+    if not out and not is_stable(o.omega, L, REDUCED, ts, sub):
+        limit = max_stable_sample_time(o.omega, L, sub, REDUCED)
+        out.append(
+            f"the ESMO's forward-Euler step h = Ts/observer.substeps = {ts / sub:.3g} s is "
+            f"unstable for eta/eps = {L:.4g} 1/s, omega = {o.omega:g} rad/s (stable for "
+            f"Ts <= {limit:.3g} s at {sub} substeps): raise controller.observer.substeps"
+        )
+    return out
+
+
+def check_run(controller, scenario, rig) -> list[str]:
+    """Every check that needs no simulation: raises :class:`PreflightError` for a
+    refusal, returns the warnings."""
+    warnings = check_nyquist(rig, scenario)
+    check_rk4(rig, scenario)
+    warnings += check_observer(controller, rig)
+    return warnings
+
+
+def check_result(result) -> list[str]:
+    """Warnings about a finished run (a command pinned at the pump limit)."""
+    share = result.metrics().get("sat_frac")
+    if share is not None and share >= PINNED_SHARE:
+        return [
+            f"the command sat at the pump limit ({result.u_limit:g} rad/s) for "
+            f"{100 * share:.0f} % of the evaluation window: the indexes measure the pump "
+            "limit, not the controller"
+        ]
+    return []
+
+
+__all__ = [
+    "MEMORY_LIMIT",
+    "PreflightError",
+    "RK4Bound",
+    "check_memory",
+    "check_nyquist",
+    "check_observer",
+    "check_result",
+    "check_rk4",
+    "check_run",
+    "rk4_bound",
+    "run_bytes",
+]
