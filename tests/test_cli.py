@@ -28,7 +28,9 @@ SHORT = ["--set", "scenario.duration=1.0", "--set", "scenario.eval_window=0.5"]
 INDEX_KEYS = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv")
 FIGURES = [f"{stem}.png" for stem in report.FIGURES]
 # A rig too coarse to integrate: RK4 with one 20 ms step per sample diverges at once.
-COARSE_RIG = 'name = "coarse"\n[timing]\nsample_time = 0.02\nsubsteps = 1\n'
+# A short stroke (about +-29 deg): most references run into the end stop, so runs diverge
+# physically. (A coarse RK4 step would diverge too, but is refused before running.)
+COARSE_RIG = 'name = "coarse"\n[plant]\nV01 = 3e-6\nV02 = 3e-6\n'
 
 
 def invoke(*args: str):
@@ -156,12 +158,17 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     assert "diverged" in result.stdout
     doc = strict_json((out / "results.json").read_text())
     assert doc["plant"]["name"] == "coarse"
+    flags = []
     for runs in doc["scenarios"].values():
         assert len(runs) == len(ek.CONTROLLERS)
         for entry in runs.values():
-            assert entry["diverged"] is True
-            assert entry["Me_deg"] is None and entry["u_tv"] is None
-            assert entry["diverged_at_s"] > 0
+            flags.append(entry["diverged"])
+            if entry["diverged"]:
+                assert entry["Me_deg"] is None and entry["u_tv"] is None
+                assert entry["diverged_at_s"] > 0
+            else:
+                assert entry["Me_deg"] > 0
+    assert any(flags) and not all(flags)  # diverged runs reported, the others went on
     # Figures are still written (with a note), so the output set does not depend on luck.
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(FIGURES)
 

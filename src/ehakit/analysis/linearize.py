@@ -359,7 +359,11 @@ class Margins:
     lowering the gain never destabilises); ``phase_margin`` [deg] at the gain crossover
     with the smallest margin, ``w_gain`` [rad/s] there; ``w_phase`` [rad/s] where the upper
     gain margin is taken; ``stability_margin`` [-] = min |1 + Lu| (the distance of the
-    Nyquist curve from -1). Computed on :func:`default_frequencies`.
+    Nyquist curve from -1). ``phase_crossings`` lists every (w [rad/s], gain margin [-])
+    where the curve crosses the negative real axis, ``gain_crossings`` every (w [rad/s],
+    phase margin [deg]) where |Lu| = 1. All from python-control's ``stability_margins`` on
+    the frequency response over :func:`default_frequencies` (docs/reliability.md says why
+    not on the state space).
     """
 
     gain_margin: float
@@ -370,41 +374,63 @@ class Margins:
     w_phase: float
     w_gain: float
     closed_loop_stable: bool
+    phase_crossings: tuple[tuple[float, float], ...] = ()
+    gain_crossings: tuple[tuple[float, float], ...] = ()
 
 
 def margins(lin: Linearization, w: np.ndarray | None = None) -> Margins:
-    """Margins of ``lin``'s loop at the plant input from its frequency response."""
+    """Margins of ``lin``'s loop at the plant input from its frequency response.
+
+    The frequency response Lu(e^{jωTs}) is exact (it equals ``loop_ss()``'s to 1e-13);
+    python-control's ``stability_margins`` then finds every crossing on it. On the state
+    space itself that routine fails for these loops: they hold integrators at z = 1 and a
+    nearly cancelled pole-zero pair next to them, its polynomial method loses the digits,
+    and its fallback grid reports crossings where |1 + Lu| is 1000 (PID sliding point of
+    the default rig: gain margin 0.98 and phase margin -97 deg, which the closed-loop
+    eigenvalues under gain and phase perturbation refute; they confirm 254.9 and 87 deg).
+    """
+    import warnings
+
+    ct = require_control()
     w = default_frequencies(lin.ts) if w is None else np.asarray(w, dtype=float)
     L = loop_frequency_response(lin, w)
-    # phase crossings: Im L changes sign with Re L < 0
-    gms: list[tuple[float, float]] = []
-    im = L.imag
-    for i in np.nonzero(np.sign(im[:-1]) != np.sign(im[1:]))[0]:
-        f = im[i] / (im[i] - im[i + 1])
-        re = L.real[i] + f * (L.real[i + 1] - L.real[i])
-        if re < 0:
-            gms.append((-1.0 / re, w[i] + f * (w[i + 1] - w[i])))
-    up = [g for g in gms if g[0] > 1]
-    low = [g for g in gms if g[0] < 1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gms, pms, sms, wpcs, wgcs, _ = ct.stability_margins(
+            ct.frd(L, w, dt=lin.ts), returnall=True
+        )
+    phase_x = tuple((float(x), float(g)) for g, x in zip(gms, wpcs, strict=True))
+    gain_x = tuple((float(x), float(p)) for p, x in zip(pms, wgcs, strict=True))
+    up = [(g, x) for x, g in phase_x if g > 1]
+    low = [(g, x) for x, g in phase_x if g < 1]
     gm, wpc = min(up) if up else (math.inf, math.nan)
     gml = max(low)[0] if low else 0.0
-    # gain crossings: |L| = 1
-    mag = np.abs(L) - 1.0
-    pms: list[tuple[float, float]] = []
-    for i in np.nonzero(np.sign(mag[:-1]) != np.sign(mag[1:]))[0]:
-        f = mag[i] / (mag[i] - mag[i + 1])
-        ph = np.angle(L[i]) + f * np.angle(L[i + 1] / L[i])
-        pm = math.degrees((ph + math.pi) % (2 * math.pi)) - 0.0
-        pm = pm - 360.0 if pm > 180.0 else pm
-        pms.append((pm, w[i] + f * (w[i + 1] - w[i])))
-    pm, wgc = min(pms, key=lambda p: abs(p[0])) if pms else (math.inf, math.nan)
+    pm, wgc = min(((p, x) for x, p in gain_x), key=lambda t: abs(t[0]), default=(math.inf,
+                                                                                   math.nan))
+    sm = float(np.min(sms)) if len(sms) else float(np.min(np.abs(1.0 + L)))
     return Margins(
         gain_margin=float(gm),
         gain_margin_db=float(20 * math.log10(gm)) if math.isfinite(gm) else math.inf,
         gain_margin_low=float(gml),
         phase_margin=float(pm),
-        stability_margin=float(np.min(np.abs(1.0 + L))),
+        stability_margin=sm,
         w_phase=float(wpc),
         w_gain=float(wgc),
         closed_loop_stable=lin.spectral_radius < 1.0,
+        phase_crossings=phase_x,
+        gain_crossings=gain_x,
     )
+
+
+def perturbed_radius(lin: Linearization, gain: complex = 1.0) -> float:
+    """Spectral radius of the closed loop 1 + gain·Lu = 0 built from ``loop_ss()``.
+
+    ``gain`` = k (real) tests a gain margin, e^{-jφ} a phase margin φ: the loop is
+    stable under the perturbation iff the radius is < 1 (the slow mode of the position
+    drift sits at 0.99999 and does not move). The check that decides between margin
+    routines.
+    """
+    L = lin.loop_ss()
+    A, B, C, D = L.A, L.B, L.C, L.D
+    Acl = A - B @ (gain * C / (1 + gain * D[0, 0]))
+    return float(np.abs(np.linalg.eigvals(Acl)).max())

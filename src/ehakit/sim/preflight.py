@@ -113,8 +113,10 @@ def _visited_states(plant, scenario) -> list[tuple[np.ndarray, float]]:
     t = np.linspace(0.0, min(scenario.duration, ref.period if math.isfinite(ref.period)
                                                  else scenario.duration), 257)  # fmt: skip
     angle, rate, _ = ref(t)
-    lo = -(1 - 0.05) * plant.V01 / plant.Da
-    hi = (1 - 0.05) * plant.V02 / plant.Da
+    # Angles past half the stroke are left out: a reference that goes there is a run that
+    # hits the end stop (reported as diverged), not one RK4 must resolve.
+    lo = -0.5 * plant.V01 / plant.Da
+    hi = 0.5 * plant.V02 / plant.Da
     angles = {float(np.clip(a, lo, hi)) for a in (angle[0], angle.min(), angle.max())}
     top = float(np.max(np.abs(rate))) if rate.size else 0.0
     creep = 3.0 / max(plant.tau1, 1e-9)  # just outside the friction stick band
