@@ -47,4 +47,4 @@ def test_existing_calibration_is_not_overwritten_without_resume_or_force(tmp_pat
     (tmp_path / CHECKPOINT).write_bytes(b"")
     result = run("--out", str(tmp_path), "--budget", "smoke")
     assert result.exit_code == 2
-    assert "--resume or --force" in result.output
+    assert "--resume" in result.output and "--force" in result.output

@@ -200,7 +200,7 @@ def test_reproduce_out_that_is_a_file_is_refused(tmp_path):
     target = tmp_path / "file.txt"
     target.write_text("keep")
     result = invoke("reproduce", "--out", str(target))
-    assert result.exit_code == 2 and "not a directory" in result.stderr
+    assert result.exit_code == 2 and "not a folder" in result.stderr
     assert target.read_text() == "keep"
 
 
@@ -267,9 +267,14 @@ def test_simulate_csv_refuses_to_overwrite_without_force(tmp_path):
     assert refused.exit_code == 2 and "--force" in refused.stderr
     assert csv.read_text() == "my own data\n"
 
-    forced = invoke(
-        "simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force"
-    )
+    # --force replaces only what ehakit wrote: not the user's file, but an ehakit log.
+    args = ("simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force")
+    kept = invoke(*args)
+    assert kept.exit_code == 2 and "not an ehakit log" in kept.stderr
+    assert csv.read_text() == "my own data\n"
+    csv.unlink()
+    assert invoke(*args[:-1]).exit_code == 0
+    forced = invoke(*args)
     assert forced.exit_code == 0
     assert csv.read_text().startswith("t [s],")
 

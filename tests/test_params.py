@@ -189,7 +189,9 @@ def test_a_rig_toml_file_loads_with_its_values(tmp_path):
     rig = ek.load_rig(path)
     assert rig.name == "my-bench"
     assert rig.plant.Af == 11.0 and rig.plant.mass == 2.0 and rig.timing.substeps == 20
-    assert rig.plant.Ba == PlantParams().Ba  # the rest keeps its defaults
+    assert rig.plant.Ba == ek.load_rig("default-rig").plant.Ba  # the rest: the default rig
+    (tmp_path / "t1.toml").write_text('base = "table1"\n[plant]\nAf = 11.0\n')
+    assert ek.load_rig(tmp_path / "t1.toml").plant.Ba == PlantParams().Ba  # Table 1
 
 
 # --- scenarios ------------------------------------------------------------------------------

@@ -161,9 +161,12 @@ def test_existing_folder_is_never_overwritten_without_force(tmp_path, reference)
     stray = tmp_path / "photos"
     stray.mkdir()
     (stray / "cat.jpg").write_bytes(b"x")
-    with pytest.raises(StudyFolderError, match="holds no study"):
-        execute_study(study, stray, force=True)
-    assert (stray / "cat.jpg").exists() and not (stray / ".lock").exists()
+    with pytest.raises(StudyFolderError, match="not empty"):
+        execute_study(study, stray)
+    assert sorted(p.name for p in stray.iterdir()) == ["cat.jpg"]
+    # --force writes the study beside the user's file and never touches it.
+    execute_study(study, stray, force=True, workers=1)
+    assert (stray / "cat.jpg").read_bytes() == b"x" and (stray / "manifest.json").is_file()
 
 
 def test_force_replaces_a_study_and_resume_refuses_a_changed_spec(tmp_path):

@@ -442,9 +442,29 @@ def _register_subsystems() -> None:
 _register_subsystems()
 
 
-def main() -> None:
-    """Entry point of the ``ehakit`` console script."""
-    app()
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``ehakit`` console script (exit codes: :mod:`ehakit.cli_common`).
+
+    Usage errors (unknown option, missing argument) also end as one ``error: ...`` line.
+    """
+    import sys
+
+    from ehakit.cli_common import EXIT_INTERRUPTED, fail
+
+    try:
+        code = app(args=argv, prog_name="ehakit", standalone_mode=False)
+    except typer.TyperException as exc:  # click's usage errors (typer vendors click)
+        if type(exc).__name__ == "NoArgsIsHelpError":
+            exc.show()
+            sys.exit(0)
+        ctx = getattr(exc, "ctx", None)
+        where = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        fail(f"{exc.format_message()}{where}", exc.exit_code)
+        sys.exit(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        fail("interrupted", EXIT_INTERRUPTED)
+        sys.exit(EXIT_INTERRUPTED)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -112,13 +112,9 @@ def error_exit() -> Iterator[None]:
     token = _HINT.set(None)
     try:
         yield
-    except (typer.Exit, typer.Abort, SystemExit):
-        raise
+    except (typer.Exit, typer.Abort, SystemExit, typer.TyperException):
+        raise  # exits and click's usage errors: typer (or ehakit.cli.main) reports them
     except BaseException as exc:
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            raise
         if os.environ.get("EHAKIT_DEBUG") and exit_code(exc) == EXIT_INTERNAL:
             raise
         raise fail(_message(exc), exit_code(exc)) from None

@@ -32,6 +32,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ehakit import jsonio
 from ehakit.params.spec import ParameterError
 
 MANIFEST = "ehakit-files.json"
@@ -104,6 +105,7 @@ class OutputFolder:
     command: str
     planned: tuple[str, ...] = ()
     option: str = "--out"
+    can_resume: bool = False
     owned: set[str] = field(default_factory=set)
     dirs: set[str] = field(default_factory=set)
     _before: set[str] = field(default_factory=set)
@@ -142,10 +144,13 @@ class OutputFolder:
             )
         if not (force or interrupted or resume or (same and accumulate)):
             shown = ", ".join(content[:4]) + (", ..." if len(content) > 4 else "")
+            hint = "--resume to continue a run there, " if self.can_resume else ""
             raise OutputFolderError(
-                f"{opt} {root} is not empty ({shown}); use --force to replace the files "
+                f"{opt} {root} is not empty ({shown}); use {hint}--force to replace the files "
                 "ehakit wrote there (other files are kept), or choose a new folder"
             )
+        if resume:
+            return manifest  # the command checks that the run there is this one
         owned = self._previous_owned(manifest)
         for name in self.planned:
             if not (root / name).exists():
@@ -270,7 +275,7 @@ class OutputFolder:
         }
         path = self.root / MANIFEST
         tmp = path.with_name(f".{MANIFEST}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(data, indent=1) + "\n")
+        tmp.write_text(jsonio.dumps(data, indent=1))
         os.replace(tmp, path)
 
 
@@ -287,9 +292,13 @@ def check_output(
     accumulate: bool = False,
     planned: Iterable[str] = (),
     option: str = "--out",
+    can_resume: bool = False,
 ) -> None:
-    """Raise :class:`OutputFolderError` now if ``command`` could not write ``root`` later."""
-    OutputFolder(Path(root), command, tuple(planned), option).check(
+    """Raise :class:`OutputFolderError` now if ``command`` could not write ``root`` later.
+
+    ``can_resume``: the command has ``--resume`` (the refusal then mentions it).
+    """
+    OutputFolder(Path(root), command, tuple(planned), option, can_resume).check(
         force=force, resume=resume, accumulate=accumulate
     )
 
@@ -305,13 +314,14 @@ def output_folder(
     planned: Iterable[str] = (),
     replace: Iterable[str] | None = None,
     option: str = "--out",
+    can_resume: bool = False,
 ) -> Iterator[OutputFolder]:
     """Open ``root`` for ``command`` under the folder rule; record what the block wrote.
 
     The manifest is marked complete only if the block ends normally; after an exception or
     Ctrl-C the folder counts as interrupted and the next run replaces it without --force.
     """
-    folder = OutputFolder(Path(root), command, tuple(planned), option)
+    folder = OutputFolder(Path(root), command, tuple(planned), option, can_resume)
     folder.open(force=force, resume=resume, accumulate=accumulate, replace=replace)
     try:
         yield folder

@@ -8,7 +8,6 @@ nothing here touches pyplot's global state or needs a display.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.metrics import INDEX_UNITS
 from ehakit.params.rig import Rig
 from ehakit.result import RunResult
@@ -52,24 +51,15 @@ class Outcome:
 
 
 def json_safe(obj: Any) -> Any:
-    """Plain JSON data: numpy scalars to Python, non-finite floats (NaN, ±inf) to ``None``."""
-    if isinstance(obj, Mapping):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+    """Plain JSON data under ehakit's one convention (:func:`ehakit.jsonio.to_data`)."""
+    return jsonio.to_data(obj)
 
 
 def dump_json(data: Any, path: Path | None = None) -> str:
-    """Serialise ``data`` with :func:`json_safe` and ``allow_nan=False``; write it if ``path``."""
-    text = json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n"
+    """JSON text of ``data`` (:mod:`ehakit.jsonio`); written atomically to ``path`` if given."""
     if path is not None:
-        Path(path).write_text(text)
-    return text
+        jsonio.write_json(path, data)
+    return jsonio.dumps(data)
 
 
 def paper_values(scenario: Scenario, controller: str) -> dict[str, float] | None:

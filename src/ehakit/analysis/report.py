@@ -7,13 +7,13 @@ JSON, and hands its linearisations to python-control.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ehakit import jsonio
 from ehakit.analysis.boundary_layer import BoundaryLayerReport, boundary_layer_report
 from ehakit.analysis.envelope import DisturbanceBounds, Envelope, disturbance_bounds
 from ehakit.analysis.linearize import Linearization, Margins, margins
@@ -220,7 +220,7 @@ class AnalysisReport:
 
     def write_json(self, path: str | Path) -> None:
         """Write :meth:`to_dict` as JSON."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+        jsonio.write_json(path, self.to_dict(), indent=1)
 
     def to_markdown(self) -> str:
         """A readable summary with units."""
@@ -437,8 +437,7 @@ def _clean(obj):
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else str(v)
+        return float(obj)  # non-finite: ehakit.jsonio's convention when written
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, (np.bool_,)):

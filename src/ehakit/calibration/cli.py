@@ -65,7 +65,8 @@ def calibrate_command(
     bad = [r for r in chosen if r not in GAIN_UNITS]
     if bad:
         raise CliError(f"--readings {bad[0]!r}; allowed: {', '.join(GAIN_UNITS)}")
-    check_output(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS)
+    check_output(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS,
+                 can_resume=True)  # fmt: skip
     set_interrupt_hint(
         lambda: f"finished generations are kept; continue with: ehakit calibrate --out {out} "
         f"--seed {seed} --budget {budget} --resume"

@@ -11,7 +11,6 @@ without simulating it again. The same seed gives the same candidates and the sam
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import pickle
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.calibration.objective import Evaluation, Objective
 from ehakit.calibration.space import DEFAULT_FIT, FIXED, ParameterSpace
 from ehakit.calibration.targets import Cell, fit_cells
@@ -208,8 +207,8 @@ def _load_log(out: Path) -> dict[tuple, dict]:
         if not line.strip():
             continue
         try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a line cut short by a kill
+            rec = jsonio.loads(line)
+        except ValueError:  # a line cut short by a kill
             continue
         cache[(rec["gain_units"], rec["generation"], _zkey(rec["z"]))] = rec
     return cache
@@ -273,7 +272,7 @@ def _run_generation(
                 rec = {"gain_units": stage.gain_units, "generation": stage.generation}
                 rec.update(ev.to_dict())
                 rec["z"] = [float(v) for v in zs[i]]
-                fh.write(json.dumps(rec) + "\n")
+                fh.write(jsonio.dumps(rec, indent=None) + "\n")
     fs = [ev.f for ev in evals]
     es.tell([list(z) for z in zs], fs)
     best = min(evals, key=lambda e: e.f)

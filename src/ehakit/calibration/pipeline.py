@@ -81,7 +81,8 @@ def calibrate(
 
     if resume and force:
         raise ValueError("--resume and --force exclude each other")
-    with output_folder(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS):
+    with output_folder(out, "calibrate", force=force, resume=resume,
+                       planned=CALIBRATE_OUTPUTS, can_resume=True):  # fmt: skip
         state = run_search(out, setup, resume=resume, force=force, workers=workers,
                            progress=progress)  # fmt: skip
         outcome = evaluate_outcome(setup, state, workers)

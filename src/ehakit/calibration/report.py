@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.calibration.driver import CalibrationSetup, SearchState
 from ehakit.calibration.objective import CellKey, log_ratio, plausibility_penalty, score
 from ehakit.calibration.space import CATALOGUE, FIXED, Parameter
@@ -748,7 +748,7 @@ def write_outputs(
 ) -> dict:
     """Write calibration.json, report.md, cells.png and paper-rig.toml into ``out``."""
     doc = calibration_document(setup, state, outcome, command)
-    (out / "calibration.json").write_text(json.dumps(_clean(doc), indent=2) + "\n")
+    jsonio.write_json(out / "calibration.json", _clean(doc))
     (out / "report.md").write_text(markdown_report(doc))
     write_figure(doc, out / "cells.png")
     (out / "paper-rig.toml").write_text(preset_toml(doc, outcome.rig))
@@ -758,7 +758,7 @@ def write_outputs(
 def _clean(obj):
     """Replace non-finite floats with None so the JSON is standard."""
     if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
+        return None if math.isnan(obj) else obj  # ±inf: written as "inf" (jsonio)
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

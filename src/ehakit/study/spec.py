@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.control import Controller, make_controller
 from ehakit.metrics import INDEXES
 from ehakit.params.presets import load_rig
@@ -174,14 +174,8 @@ class Study:
 
 
 def json_safe(obj: Any) -> Any:
-    """JSON-safe copy: tuples to lists, non-finite floats to their names ("inf")."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return repr(obj)
-    return obj
+    """JSON-safe copy under ehakit's one convention (:func:`ehakit.jsonio.to_data`)."""
+    return jsonio.to_data(obj)
 
 
 # --------------------------------------------------------------------------- locating

@@ -30,7 +30,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.outdir import LOCK_FILE, check_output, output_folder
 from ehakit.params.spec import ParameterError
 from ehakit.study.spec import Study
@@ -130,7 +130,7 @@ class StudyFolder:
             "study": study.to_dict(),
         }
         # The manifest last: a folder with one is a complete study folder.
-        atomic_write_bytes(self.manifest_path, json.dumps(manifest, indent=2).encode())
+        atomic_write_bytes(self.manifest_path, jsonio.dumps(manifest).encode())
 
     def manifest(self) -> dict:
         """The parsed ``manifest.json``."""
@@ -226,11 +226,13 @@ def open_study_folder(
     """
     if resume and force:
         raise StudyFolderError("--resume and --force exclude each other")
-    check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS)
+    check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
+                 can_resume=True)  # fmt: skip
     folder = StudyFolder(root)
     with (
         folder.lock(),
-        output_folder(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS),
+        output_folder(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
+                      can_resume=True),  # fmt: skip
     ):
         yield folder
 

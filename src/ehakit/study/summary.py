@@ -13,13 +13,13 @@ The table is read one index column at a time, so memory grows with the number of
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ehakit import jsonio
 from ehakit.metrics import INDEXES
 from ehakit.study.spec import Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
@@ -134,7 +134,7 @@ def summary_frame(summary: dict) -> pd.DataFrame:
 def save_summary(summary: dict, root: Path) -> list[Path]:
     """Write ``summary.json`` and ``summary.csv`` (nulls as empty fields) into ``root``."""
     js = root / "summary.json"
-    atomic_write_bytes(js, json.dumps(summary, indent=2, allow_nan=False).encode())
+    atomic_write_bytes(js, jsonio.dumps(summary).encode())
     csv = root / "summary.csv"
     atomic_write_bytes(csv, summary_frame(summary).to_csv(index=False, na_rep="").encode())
     return [js, csv]

@@ -8,18 +8,18 @@ first (earliest divergence first), then the study's ``worst_by`` index, largest 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ehakit import jsonio
 from ehakit.result import RunResult
 from ehakit.sim.batch import simulate_batch
 from ehakit.sim.run import prepare, resolve
 from ehakit.study.runs import build_runs
-from ehakit.study.spec import Study, json_safe
+from ehakit.study.spec import Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
 
 
@@ -122,6 +122,6 @@ def save_worst(worst: list[WorstRun], root: Path) -> list[Path]:
             }
         )
     index = folder / "worst.json"
-    text = json.dumps(json_safe(entries), indent=2, allow_nan=False)
+    text = jsonio.dumps(entries)
     atomic_write_bytes(index, text.encode())
     return [*paths, index]

@@ -15,7 +15,6 @@ search. The budget may be raised on resume; every other setting must match.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import pickle
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehakit import jsonio
 from ehakit.control import CONTROLLERS, make_controller
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario, load_scenario, scenario_names
@@ -260,7 +260,7 @@ def _check_resumable(saved: dict, now: dict, path: Path) -> None:
 def _append_log(path: Path, evals: list[Evaluation]) -> None:
     with open(path, "a") as fh:
         for e in evals:
-            fh.write(json.dumps(_clean(e.to_dict()), allow_nan=False) + "\n")
+            fh.write(jsonio.dumps(_clean(e.to_dict()), indent=None) + "\n")
 
 
 def _truncate_log(path: Path, keep: int) -> None:
@@ -273,13 +273,13 @@ def _truncate_log(path: Path, keep: int) -> None:
 
 
 def _clean(obj):
-    """Replace non-finite floats with None, recursively (JSON files never hold NaN)."""
+    """NaN to None, numpy scalars to Python, recursively (±inf stays: jsonio writes "inf")."""
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
+        return None if math.isnan(obj) else float(obj)  # ±inf: written as "inf" (jsonio)
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.bool_):
@@ -311,7 +311,7 @@ def preflight(settings: TuneSettings, out: Path, resume: bool, force: bool) -> N
 
     names = tuple(p.name for p in files.values())
     check_output(out, "tune", force=force, resume=resume, accumulate=True,
-                 planned=names + SUMMARY_FILES)  # fmt: skip
+                 planned=names + SUMMARY_FILES, can_resume=True)  # fmt: skip
     lam = popsize_of(settings, default_space(settings.controller).dim)
     if settings.budget < 1 + lam:
         raise ValueError(
@@ -354,7 +354,7 @@ def tune_folder(out: Path, controller: str, resume: bool, force: bool):
     names = tuple(p.name for p in paths(Path(out), controller).values())
     with output_folder(
         out, "tune", force=force, resume=resume, accumulate=True,
-        planned=names + SUMMARY_FILES, replace=names if force else (),
+        planned=names + SUMMARY_FILES, replace=names if force else (), can_resume=True,
     ) as folder:  # fmt: skip
         yield folder
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.control import Controller
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
@@ -213,7 +213,7 @@ def clean(obj):
     if isinstance(obj, (int, np.integer)):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
+        return None if math.isnan(obj) else float(obj)  # ±inf: written as "inf" (jsonio)
     return obj
 
 
@@ -399,7 +399,7 @@ def markdown_report(doc: dict) -> str:
 
 def write_report(doc: dict, md_path: Path, json_path: Path) -> None:
     """Write both report files."""
-    json_path.write_text(json.dumps(clean(doc), indent=1, allow_nan=False) + "\n")
+    jsonio.write_json(json_path, clean(doc), indent=1)
     md_path.write_text(markdown_report(doc))
 
 
@@ -488,11 +488,11 @@ def summary_markdown(doc: dict) -> str:
 def write_summary(out: Path) -> Path | None:
     """Rebuild ``summary.md`` / ``summary.json`` from every ``*-report.json`` in ``out``
     (derived files: rewritten whenever a controller's report changes)."""
-    reports = [json.loads(p.read_text()) for p in sorted(out.glob("*-report.json"))]
+    reports = [jsonio.read_json(p) for p in sorted(out.glob("*-report.json"))]
     if not reports:
         return None
     doc = summary_document(reports)
-    (out / "summary.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    jsonio.write_json(out / "summary.json", doc, indent=1)
     path = out / "summary.md"
     path.write_text(summary_markdown(doc))
     return path
