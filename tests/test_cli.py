@@ -383,7 +383,9 @@ def test_every_command_has_help(command):
     assert "Usage" in result.stdout and "--" in result.stdout
 
 
-def test_json_safe_turns_non_finite_numbers_into_null():
-    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": np.int64(3)}
-    assert report.json_safe(data) == {"a": None, "b": [None, 1.5], "c": 3}
-    assert strict_json(report.dump_json(data)) == {"a": None, "b": [None, 1.5], "c": 3}
+def test_json_safe_writes_nan_as_null_and_infinity_as_text():
+    # ehakit.jsonio's one convention: NaN (undefined) -> null, ±inf (a value) -> "inf"/"-inf"
+    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5, -math.inf], "c": np.int64(3)}
+    expected = {"a": None, "b": ["inf", 1.5, "-inf"], "c": 3}
+    assert report.json_safe(data) == expected
+    assert strict_json(report.dump_json(data)) == expected

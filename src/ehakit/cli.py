@@ -24,7 +24,9 @@ __all__ = ["Settings", "app", "apply_settings", "check_setting", "main", "parse_
 
 app = typer.Typer(
     name="ehakit",
-    help="Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).",
+    help="Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).\n\n"
+    "Exit status: 0 ok, 1 a simulation diverged, 2 bad input (one `error:` line), "
+    "3 internal error, 130 interrupted.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -51,11 +53,7 @@ def _root(
         ),
     ] = False,
 ) -> None:
-    """Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).
-
-    Exit status: 0 ok, 1 a simulation diverged, 2 bad input, 3 internal error,
-    130 interrupted.
-    """
+    """The options before the command (``--version``)."""
 
 
 # ---------------------------------------------------------------------------------------

@@ -96,8 +96,9 @@ def _message(exc: BaseException) -> str:
         return "interrupted" + (f"; {hint}" if hint else "")
     if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
         return f"{exc.filename}: {exc.strerror}"
-    if isinstance(exc, KeyError):
-        return f"unknown name {exc.args[0]!r}" if exc.args else "unknown name"
+    if isinstance(exc, KeyError):  # str(KeyError) adds quotes; a sentence is shown as is
+        text = str(exc.args[0]) if exc.args else ""
+        return text if " " in text else f"unknown name {text!r}"
     if exit_code(exc) == EXIT_INTERNAL:
         return (
             f"internal error ({type(exc).__name__}: {exc}); set EHAKIT_DEBUG=1 to see the "

@@ -112,6 +112,7 @@ class OutputFolder:
     _dirs_before: set[str] = field(default_factory=set)
     _started: float = 0.0
     _was_complete: bool = False
+    _created: bool = False
 
     # ------------------------------------------------------------------ checks
     def check(
@@ -194,6 +195,7 @@ class OutputFolder:
         manifest = self.check(force=force, resume=resume, accumulate=accumulate)
         previous = self._previous_owned(manifest)
         interrupted = manifest is not None and not manifest.get("complete", False)
+        self._created = not self.root.exists()
         self.root.mkdir(parents=True, exist_ok=True)
         keep_all = (resume or accumulate) and manifest is not None
         if replace is not None:
@@ -257,8 +259,15 @@ class OutputFolder:
         """
         before = set(self.owned)
         self.record()
-        if not complete and self._was_complete and self.owned == before:
-            complete = True
+        if not complete and self.owned == before:
+            if self._created and not self.owned and not _entries(self.root):
+                # Failed before writing anything into a folder it made: leave no trace.
+                (self.root / MANIFEST).unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    (self.root / LOCK_FILE).unlink(missing_ok=True)
+                    self.root.rmdir()
+                return
+            complete = self._was_complete
         self._save(complete=complete)
 
     def _save(self, complete: bool) -> None:

@@ -21,8 +21,8 @@
   |1 + h λ| < 1 for its poles (:mod:`ehakit.analysis.boundary_layer`). Either failing is
   a warning: it is the controller as configured (on a rig it would behave the same).
 - **Saturation** (:func:`check_result`, after a run): a command pinned at the pump limit
-  for the whole evaluation window gets a warning: the indexes then measure the pump, not
-  the controller.
+  for (nearly, >= 95 %) the whole evaluation window gets a warning: the indexes then
+  measure the pump, not the controller.
 
 :func:`check_run` raises :class:`PreflightError` (a ParameterError, exit 2) for a refusal
 and returns the warnings (strings) for ``results.json`` / ``--json`` ``"warnings"``.
@@ -39,8 +39,8 @@ from ehakit.params.spec import ParameterError
 
 #: Largest memory [bytes] one run may need (log, noise and the index temporaries).
 MEMORY_LIMIT = 2 * 2**30
-#: Share of the evaluation window at the pump limit above which the command counts as pinned.
-PINNED_SHARE = 0.99
+#: Share of the evaluation window at the pump limit from which the command counts as pinned.
+PINNED_SHARE = 0.95
 
 
 class PreflightError(ParameterError):

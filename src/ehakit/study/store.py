@@ -226,6 +226,8 @@ def open_study_folder(
     """
     if resume and force:
         raise StudyFolderError("--resume and --force exclude each other")
+    if resume and not (Path(root) / "manifest.json").is_file():
+        raise StudyFolderError(f"nothing to resume: {root} holds no study (no manifest.json)")
     check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
                  can_resume=True)  # fmt: skip
     folder = StudyFolder(root)

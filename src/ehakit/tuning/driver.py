@@ -291,9 +291,12 @@ def preflight(settings: TuneSettings, out: Path, resume: bool, force: bool) -> N
     """Raise the error a run with these arguments would meet at its start, changing
     nothing: an existing earlier run without ``force``/``resume``, ``resume`` without a
     checkpoint or with settings that differ from the checkpoint's."""
+    from ehakit.params.presets import DEFAULT_RIG, load_rig
+
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} exists and is not a directory")
+    load_rig(settings.rig or DEFAULT_RIG)  # a bad rig file is refused before OUT is touched
     files = paths(out, settings.controller)
     if resume:
         if not files["checkpoint"].exists():
