@@ -105,8 +105,10 @@ def test_a_diverging_run_is_flagged_with_its_time_and_reason_not_raised():
         RunSpec(ek.make_controller("pid"), scen, unstable, 0),
         RunSpec(ek.make_controller("pid"), good, rig, 0),
     ]
+    from ehakit.sim.run import execute, prepare  # ek.simulate would refuse it up front
+
     with pytest.raises(ek.SimulationError) as info:
-        ek.simulate(runs[1].controller, runs[1].scenario, runs[1].rig)
+        execute(prepare(runs[1].controller, runs[1].scenario, runs[1].rig))
     result = simulate_batch(runs, keep_logs=True)
     row = result.table.iloc[1]
     assert bool(row["diverged"])

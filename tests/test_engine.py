@@ -186,10 +186,16 @@ def test_running_past_the_chamber_end_stops_with_the_time_and_state(default_rig)
 def test_an_unstable_integration_stops_mid_run_with_the_time_and_state(default_rig):
     # One RK4 step per 50 ms sample: the friction mode near zero speed (~4e3 1/s) makes
     # h·lambda ~ 200, far outside RK4's stability region; the run blows up after a while.
+    # ek.simulate refuses it up front (ehakit.sim.preflight); the engine itself stops it.
+    from ehakit.sim.preflight import PreflightError
+    from ehakit.sim.run import execute, prepare
+
     rig = default_rig.with_overrides({"timing.sample_time": 0.05, "timing.substeps": 1})
     scenario = short("slow-light", duration=2.0)
-    with pytest.raises(ek.SimulationError) as info:
+    with pytest.raises(PreflightError, match="substeps"):
         ek.simulate(ek.make_controller("pid"), scenario, rig)
+    with pytest.raises(ek.SimulationError) as info:
+        execute(prepare(ek.make_controller("pid"), scenario, rig))
     _assert_names_time_and_state(info.value, scenario.duration)
     assert info.value.time > 0.05  # mid-run, not at the first sample
 

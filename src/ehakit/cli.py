@@ -16,7 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ehakit.cli_common import CliError, RigOption, guarded, print_warnings
+from ehakit.cli_common import CliError, RigOption, guarded, print_warnings, set_interrupt_hint
 from ehakit.overrides import SET_HELP, Settings, apply_settings, check_setting, parse_settings
 from ehakit.params.presets import DEFAULT_RIG
 
@@ -111,9 +111,16 @@ def reproduce(
 def _reproduce(
     out: Path, rig_name: str | None, seed: int, gains: list[Path] | None, force: bool
 ) -> None:
-    from ehakit.outdir import check_output, output_folder
+    from ehakit.jsonio import read_json
+    from ehakit.outdir import MANIFEST, check_output, output_folder
 
     check_output(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS)
+    set_interrupt_hint(
+        lambda: f"{out} holds a partial run; the next `ehakit reproduce --out {out}` replaces "
+        "it without --force"
+        if (out / MANIFEST).is_file() and not read_json(out / MANIFEST).get("complete")
+        else f"nothing in {out} was changed"
+    )
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 

@@ -9,10 +9,10 @@
   the eigenvalues of the plant's Jacobian at the states a scenario visits (rest and moving
   at the reference's top speed, at its angle extremes, with the load held): the hydraulic
   resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V),
-  friction. A rig below the bound is refused with the smallest stable substeps; RK4 there
-  gives a wrong answer with exit 0 (``beta = 1e10, substeps = 1``: Me 37.7° against 0.46°).
-  The friction slope inside the stick band |ω| < 3/tau1 is left out: it lasts only while
-  the speed crosses zero and does not change the indexes (measured, docs/reliability.md).
+  friction (its slope at zero speed, Af (tau1 - tau2)/J, about 4500 1/s on the default
+  rig). A rig below the bound is refused with the smallest stable substeps; RK4 there
+  gives a wrong answer with exit 0 (``beta = 1e10, substeps = 1``: Me 37.7° against 0.46°;
+  the friction mode alone, substeps = 1 on slow-light: Me 0.238° against 0.188°).
 - **Nyquist**: a reference at or above half the controller's sampling rate aliases (the
   controller sees a constant or a slower sine) and is refused; above a tenth, a warning.
 - **ESMO** (ESMOBC only): inside the tanh boundary layer the observer is linear with fast
@@ -127,12 +127,13 @@ def _visited_states(plant, scenario) -> list[tuple[np.ndarray, float]]:
     states = []
     for a in sorted(angles):
         x0 = initial_state(plant, a)
-        for w in {creep, -creep, top, -top} - {0.0}:
+        for w in {0.0, creep, -creep, top, -top}:
             n = plant.Da * w / plant.Dp
-            n = math.copysign(max(abs(n), gate), w)
+            n = math.copysign(max(abs(n), gate), w if w else 1.0)
             n = max(-plant.pump_speed_max, min(plant.pump_speed_max, n))
             # Pressure difference that moves the load at w: viscous, Coulomb and gravity.
-            pl = (plant.Ba * w + math.copysign(plant.Af, w) + plant.load_torque) / plant.Da
+            coulomb = math.copysign(plant.Af, w) if w else 0.0
+            pl = (plant.Ba * w + coulomb + plant.load_torque) / plant.Da
             for low in sorted(v for v in lows if v < plant.relief_setting):
                 x = x0.copy()
                 x[1], x[4] = w, n
