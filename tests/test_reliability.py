@@ -435,3 +435,25 @@ def test_margins_agree_with_python_control_and_the_perturbed_closed_loop():
         gm_ss = control.stability_margins(L)[0]
     if gm_ss < 1:
         assert perturbed_radius(lin, gm_ss) < 1
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
+    workspace, capsys, monkeypatch
+):
+    from ehakit import report
+
+    real = report.write_figures
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_figures", interrupted)
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res")
+    assert code == 130 and "replaces it without --force" in err
+    assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is False
+    monkeypatch.setattr(report, "write_figures", real)
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res")  # no --force needed
+    assert code == 0, err
+    assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is True
+    assert json.loads((workspace / "res" / "results.json").read_text())["warnings"] == []

@@ -308,8 +308,10 @@ def test_resume_refuses_changed_settings_and_missing_checkpoint(tmp_path):
         preflight(TuneSettings("esmobc", budget=1, **SHORT), tmp_path, False, False)
     with pytest.raises(FileExistsError, match="--force"):
         prepare_out(tmp_path, "esmobc", False, False)
+    # With --force it no longer deletes by name: the output-folder rule (tune_folder) deletes
+    # only the files ehakit recorded writing (tests/test_reliability.py).
     prepare_out(tmp_path, "esmobc", False, True)
-    assert not paths(tmp_path, "esmobc")["checkpoint"].exists()
+    assert paths(tmp_path, "esmobc")["checkpoint"].exists()
 
 
 def test_tune_writes_loadable_gains_and_a_nan_free_report(tmp_path):

@@ -91,7 +91,7 @@ def reproduce(
         Path, typer.Option("--out", "-o", help="Output directory for results.json, logs, figures.")
     ] = Path("results"),
     rig: RigOption = None,
-    seed: Annotated[int, typer.Option(help="Seed of the sensor-noise stream.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the sensor-noise stream.")] = 0,
     gains: GainsOption = None,
     force: Annotated[
         bool, typer.Option("--force", help="Write into OUT even if it is not empty.")
@@ -208,7 +208,7 @@ def simulate(
     settings: Annotated[
         list[str] | None, typer.Option("--set", metavar="KEY=VALUE", help=SET_HELP)
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the sensor-noise stream.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the sensor-noise stream.")] = 0,
     gains: GainsOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the indexes as JSON.")] = False,
     csv: Annotated[

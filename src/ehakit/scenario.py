@@ -82,6 +82,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     path = _scenario_dir() / f"{text}.toml"
     if not path.is_file():
         path = Path(text)
-        if not path.is_file():
+        if not (path.suffix == ".toml" or path.exists()):
             raise ParameterError(f"unknown scenario {text!r}; known: {', '.join(scenario_names())}")
+        return Scenario.from_dict(read_toml(path, "scenario file"), source=str(path))
     return Scenario.from_dict(read_toml(path), source=str(path.name))

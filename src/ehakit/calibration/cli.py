@@ -26,7 +26,7 @@ def calibrate_command(
         ),
     ] = Path("calibration"),
     seed: Annotated[
-        int, typer.Option(help="Seed of the CMA-ES streams (same seed, same fit).")
+        int, typer.Option(min=0, help="Seed of the CMA-ES streams (same seed, same fit).")
     ] = 1,
     budget: Annotated[str, typer.Option(help=BUDGET_HELP)] = "full",
     resume: Annotated[

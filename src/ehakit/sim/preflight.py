@@ -151,7 +151,10 @@ def rk4_bound(rig, scenario, max_substeps: int = 10000) -> RK4Bound:
     ts = rig.timing.sample_time
     lams, where = [], []
     for x, u in _visited_states(plant, scenario):
-        ev, vec = np.linalg.eig(_jacobian(x, u, p))
+        jac = _jacobian(x, u, p)
+        if not np.isfinite(jac).all():  # the run will stop there and say so itself
+            continue
+        ev, vec = np.linalg.eig(jac)
         for k in range(ev.size):
             if np.isfinite(ev[k]) and ev[k].real < 0:
                 lams.append(ev[k])

@@ -31,8 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ehakit import __version__, jsonio
-from ehakit.outdir import LOCK_FILE, check_output, output_folder
-from ehakit.params.spec import ParameterError
+from ehakit.outdir import LOCK_FILE, OutputFolderError, check_output, output_folder
 from ehakit.study.spec import Study
 
 FORMAT = 1
@@ -43,7 +42,7 @@ STUDY_OUTPUTS = ("manifest.json", "spec.toml", "chunks", "summary.json", "summar
                  "worst", "figures", "sweep.csv")  # fmt: skip
 
 
-class StudyFolderError(ParameterError):
+class StudyFolderError(OutputFolderError):
     """The output folder cannot be used as asked (exists, differs, is locked)."""
 
 
@@ -228,8 +227,13 @@ def open_study_folder(
         raise StudyFolderError("--resume and --force exclude each other")
     if resume and not (Path(root) / "manifest.json").is_file():
         raise StudyFolderError(f"nothing to resume: {root} holds no study (no manifest.json)")
-    check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
-                 can_resume=True)  # fmt: skip
+    try:
+        check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
+                     can_resume=True)  # fmt: skip
+    except StudyFolderError:
+        raise
+    except OutputFolderError as exc:
+        raise StudyFolderError(str(exc)) from None
     folder = StudyFolder(root)
     with (
         folder.lock(),

@@ -30,7 +30,9 @@ def tune_command(
             "every plant variation)."
         ),
     ] = 150,
-    seed: Annotated[int, typer.Option(help="Seeds the search, the variations and the noise.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Seeds the search, the variations and the noise.")
+    ] = 0,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output directory.")] = Path("tuning"),
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue the search checkpointed in OUT.")

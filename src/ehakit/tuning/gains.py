@@ -153,7 +153,7 @@ def load_gains(*paths: str | Path) -> dict[str, Controller]:
     out: dict[str, Controller] = {}
     for path in paths:
         p = Path(path)
-        out.update(controllers_from_dict(read_toml(p), source=str(p)))
+        out.update(controllers_from_dict(read_toml(p, "gain file"), source=str(p)))
     return out
 
 
