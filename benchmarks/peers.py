@@ -1,14 +1,21 @@
 """The same closed loop written the way a user of each peer tool would write it.
 
 Every peer runs the loop ehakit runs (sensor -> ESMOBC + ESMO -> driver -> zero-order hold
--> truth plant, 1 kHz) and differs only in how the plant is integrated between samples:
+-> truth plant, 1 kHz) and differs only in how the plant is integrated between samples and
+how the loop is driven. Each peer is given in its best idiomatic form, and where an
+obvious first attempt is much slower, that form too (docs/benchmarks.md has both):
 
-* ``scipy_loop``: one ``scipy.integrate.solve_ivp`` call per sample (LSODA or Radau) on the
-  truth plant's right-hand side;
-* ``control_loop``: python-control 0.10's ``input_output_response`` on a ``NonlinearIOSystem``
-  of the plant, one call per sample. python-control cannot interconnect a discrete-time
-  controller with a continuous-time plant in one system, so its users step the plant over
-  each sample period from Python, which is what this does;
+* ``odeint_loop``: ``scipy.integrate.odeint`` (ODEPACK's LSODA, stepping in Fortran) over
+  each sample period: scipy's fastest form for this loop;
+* ``scipy_loop``: one ``scipy.integrate.solve_ivp`` call per sample (LSODA or Radau), the
+  modern API's form (each step of its LSODA is a Python call);
+* ``control_dt_loop``: python-control's all-discrete form, the usual workaround for its
+  lack of mixed continuous/discrete interconnection: the plant as a discrete-time
+  ``nlsys`` (``dt = Ts``) whose update runs the RK4 substeps (in NumPy on the compiled
+  right-hand side, or compiled), the controller as a discrete ``nlsys``, joined by
+  ``interconnect`` and simulated by one ``input_output_response`` over the whole horizon;
+* ``control_loop``: python-control's continuous-time form, ``input_output_response`` on a
+  continuous ``nlsys`` of the plant, one call per sample from Python (the first attempt);
 * ``bdsim_loop``: a bdsim block diagram with a clocked controller block and the plant as a
   continuous block (bdsim integrates between clock ticks with solve_ivp).
 
@@ -25,7 +32,18 @@ import numpy as np
 
 from ehakit.control.base import N_CTRL_STATE
 from ehakit.control.sample import control_sample
-from ehakit.plant import N_STATE, PUMP, TAUM, THETA, driver_output, plant_rhs
+from ehakit.plant import (
+    N_STATE,
+    P1,
+    P2,
+    PUMP,
+    PVAP,
+    TAUM,
+    THETA,
+    driver_output,
+    hold,
+    plant_rhs,
+)
 from ehakit.reference import reference_at
 from ehakit.sim.kernel import COUNTS, DELAY, measure
 from ehakit.sim.run import LoopInputs
@@ -48,16 +66,21 @@ class _Controller:
 
     def __call__(self, k: int, x: np.ndarray) -> float:
         """Driver command for sample ``k`` at plant state ``x`` (sets an ideal pump's speed)."""
-        i = self.i
-        r, rd, rdd = reference_at(i.reference, k * i.sample_time)
-        y = measure(x[THETA], i.noise[k], i.sensor[COUNTS])
-        u, _ = control_sample(
-            i.controller, i.model, i.observer, self.cs, self.xh, y, r, rd, rdd, i.sample_time
-        )
-        u_drive = driver_output(u, i.plant)
+        u_drive = self.command(k, x[THETA], self.cs, self.xh)
         if self.ideal:
             x[PUMP] = u_drive
         return u_drive
+
+    def command(self, k: int, theta: float, cs: np.ndarray, xh: np.ndarray) -> float:
+        """Driver command [rad/s] for sample ``k`` at angle ``theta`` [rad]; advances the
+        controller memory ``cs`` and the ESMO estimate ``xh`` in place."""
+        i = self.i
+        r, rd, rdd = reference_at(i.reference, k * i.sample_time)
+        y = measure(theta, i.noise[k], i.sensor[COUNTS])
+        u, _ = control_sample(
+            i.controller, i.model, i.observer, cs, xh, y, r, rd, rdd, i.sample_time
+        )
+        return driver_output(u, i.plant)
 
 
 def _rhs(p):
@@ -70,7 +93,12 @@ def _rhs(p):
 
 
 def scipy_loop(inputs: LoopInputs, method: str, rtol: float, atol_scale: float) -> np.ndarray:
-    """The hand-written loop: solve_ivp over each sample period; ``theta`` [rad] per sample."""
+    """The hand-written loop: solve_ivp over each sample period; ``theta`` [rad] per sample.
+
+    The held command jumps at every sample, so each period is a new initial-value problem.
+    (Starting each call with the step size the previous one ended on, ``first_step``, was
+    tried and gains nothing: LSODA's and Radau's own first-step choice costs no more.)
+    """
     from scipy.integrate import solve_ivp
 
     ctrl = _Controller(inputs)
@@ -87,6 +115,33 @@ def scipy_loop(inputs: LoopInputs, method: str, rtol: float, atol_scale: float) 
         if not sol.success:
             raise RuntimeError(f"solve_ivp failed at t = {t:.4f} s: {sol.message}")
         x = sol.y[:, -1].copy()
+    return theta
+
+
+def odeint_loop(inputs: LoopInputs, rtol: float, atol_scale: float) -> np.ndarray:
+    """scipy's ``odeint`` (ODEPACK LSODA) over each sample period; ``theta`` [rad] per sample.
+
+    The same LSODA as ``solve_ivp(method="LSODA")``, but its steps run in Fortran rather
+    than one Python call per step.
+    """
+    from scipy.integrate import odeint
+
+    ctrl = _Controller(inputs)
+    f = _rhs(inputs.plant)
+    atol = atol_scale * STATE_SCALE
+    ts = inputs.sample_time
+    x = inputs.x0.copy()
+    theta = np.empty(inputs.n_steps)
+    for k in range(inputs.n_steps):
+        u = ctrl(k, x)
+        theta[k] = x[THETA]
+        t = k * ts
+        xs, info = odeint(
+            f, x, (t, t + ts), args=(u,), tfirst=True, rtol=rtol, atol=atol, full_output=True
+        )
+        if info["message"] != "Integration successful.":
+            raise RuntimeError(f"odeint failed at t = {t:.4f} s: {info['message']}")
+        x = xs[-1].copy()
     return theta
 
 
@@ -122,6 +177,84 @@ def control_loop(inputs: LoopInputs, rtol: float, atol_scale: float, method: str
         )
         x = np.array(resp.states[:, -1], dtype=float)
     return theta
+
+
+def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
+    """python-control, all discrete: one ``input_output_response`` over the whole horizon.
+
+    The plant is a discrete-time ``nlsys`` (dt = Ts) whose update integrates one sample
+    period with the loop's fixed RK4 substeps (the arithmetic of ehakit's
+    :func:`ehakit.plant.hold`, so the trajectory matches ehakit's to rounding). With
+    ``compiled_hold`` the update calls that compiled function (what a user who compiles
+    their RK4 with numba gets); otherwise it runs the substeps in NumPy on the compiled
+    right-hand side. The controller is a discrete ``nlsys`` whose output is the driver
+    command for the sampled angle (direct feedthrough, as in ehakit's loop) and whose
+    state is the controller memory and the ESMO estimate. ``theta`` [rad] per sample.
+    """
+    import control as ct
+
+    ctrl = _Controller(inputs)
+    p = inputs.plant
+    ts = inputs.sample_time
+    substeps = inputs.substeps
+    h = ts / substeps
+    hh, w = 0.5 * h, h / 6.0
+    pv = p[PVAP]
+    ideal = ctrl.ideal
+
+    def f(x, u):
+        dx = np.empty(N_STATE)
+        plant_rhs(x, u, p, dx)
+        return dx
+
+    def plant_update(_t, x, u, _params):
+        u = float(u[0])
+        x = np.array(x, dtype=float)
+        if ideal:
+            x[PUMP] = u  # an ideal pump runs at the commanded speed
+        if compiled_hold:
+            hold(x, u, p, h, substeps)
+            return x
+        for _ in range(substeps):
+            k1 = f(x, u)
+            k2 = f(x + hh * k1, u)
+            k3 = f(x + hh * k2, u)
+            k4 = f(x + h * k3, u)
+            x = x + w * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            x[P1] = pv if x[P1] < pv else x[P1]  # the vapour-pressure floor, as in hold
+            x[P2] = pv if x[P2] < pv else x[P2]
+        return x
+
+    # interconnect evaluates every output several times per sample while it resolves the
+    # feedthrough, then the update once: one cached controller sample serves them all.
+    nc = N_CTRL_STATE
+    last = {}
+
+    def law(t, xc, theta):
+        key = (t, float(theta), xc.tobytes())
+        if last.get("key") != key:
+            cs, xh = np.array(xc[:nc], dtype=float), np.array(xc[nc:], dtype=float)
+            u = ctrl.command(round(t / ts), float(theta), cs, xh)
+            last.update(key=key, u=u, state=np.concatenate((cs, xh)))
+        return last["u"], last["state"]
+
+    plant = ct.nlsys(
+        plant_update, lambda _t, x, _u, _params: x[THETA], inputs=["u"], outputs=["theta"],
+        states=N_STATE, dt=ts, name="plant",
+    )  # fmt: skip
+    controller = ct.nlsys(
+        lambda t, xc, y, _params: law(t, np.asarray(xc), y[0])[1],
+        lambda t, xc, y, _params: law(t, np.asarray(xc), y[0])[0],
+        inputs=["theta"], outputs=["u"], states=nc + 4, dt=ts, name="esmobc",
+    )  # fmt: skip
+    loop = ct.interconnect(
+        [plant, controller], connections=[["plant.u", "esmobc.u"], ["esmobc.theta", "plant.theta"]],
+        inplist=[], outlist=["plant.theta"], dt=ts, name="loop",
+    )  # fmt: skip
+    x0 = np.concatenate((inputs.x0, ctrl.cs, ctrl.xh))
+    times = np.arange(inputs.n_steps) * ts
+    resp = ct.input_output_response(loop, times, 0.0, x0)
+    return np.asarray(resp.outputs, dtype=float).reshape(-1)
 
 
 def bdsim_loop(inputs: LoopInputs, rtol: float, atol_scale: float) -> np.ndarray:
@@ -184,7 +317,8 @@ def bdsim_loop(inputs: LoopInputs, rtol: float, atol_scale: float) -> np.ndarray
             theta[k] = xs[THETA]
             return np.array([ctrl(k, xs)])
 
-    sim = bdsim.BDSim(animation=False, graphics=False, progress=False, banner=False)
+    # sysargs=False: bdsim would otherwise parse (and consume) the caller's sys.argv.
+    sim = bdsim.BDSim(animation=False, graphics=False, progress=False, banner=False, sysargs=False)
     bd = sim.blockdiagram()
     clock = bd.clock(ts, "s", offset=0.0)
     plant = Plant(bd=bd)

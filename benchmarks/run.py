@@ -4,22 +4,30 @@
     python benchmarks/run.py --quick    # short spans and a small batch, for CI (~2 minutes)
 
 Every row simulates the same closed loop: ESMOBC with its ESMO on the default rig's truth
-plant, 1 kHz, the slow-light scenario (40 s). Rows:
+plant, 1 kHz, the slow-light scenario (40 s). Rows (benchmarks/peers.py writes each peer):
 
-* ``ehakit``: one warm :func:`ehakit.simulate` (median of 5);
+* ``ehakit``: one warm :func:`ehakit.simulate` (best of 5);
 * ``python-loop``: the same step functions as plain Python (NUMBA_DISABLE_JIT=1, in a
   subprocess), over a shorter span, extrapolated to 40 s;
-* ``scipy-lsoda`` / ``scipy-radau``: the hand-written loop, ``solve_ivp`` over each sample
-  period on the plant's right-hand side (benchmarks/peers.py), shorter span, extrapolated;
-* ``python-control``: ``input_output_response`` on the plant, one call per sample (it
-  cannot interconnect a discrete controller with a continuous plant), extrapolated;
+* ``scipy-odeint``: the hand-written loop with ``odeint`` (Fortran LSODA) over each sample
+  period on the plant's right-hand side: scipy's fastest form;
+* ``scipy-lsoda`` / ``scipy-radau``: the same loop with ``solve_ivp``;
+* ``python-control-dt-numba`` / ``python-control-dt``: python-control's all-discrete form,
+  one ``input_output_response`` over an ``interconnect`` of the plant as a discrete-time
+  ``nlsys`` (its update runs the RK4 substeps, compiled / in NumPy) and the controller as
+  a discrete ``nlsys``;
+* ``python-control-ivp``: ``input_output_response`` on a continuous-time plant, one call
+  per sample from Python (the first attempt);
 * ``bdsim`` if installed.
 
+Slow rows run a shorter span, extrapolated to 40 s. Every row is warmed once (a few
+samples) and timed as the best of its repeats, so a busy machine inflates it less.
 The peers call ehakit's compiled controller and plant right-hand side, so what differs is
 the integrator and the loop. Each row gives its wall time for 40 s simulated, its ratio to
-the ehakit row of the same run and the largest angle difference from a reference run (the
-same loop with 10x the RK4 substeps, h = 10 us) over the first second (or its span if
-shorter): the loop is sensitive, and any two integrators drift apart after a few seconds.
+the ehakit row of the same run, and the largest angle difference from ehakit's own log and
+from a reference run (the same loop with 10x the RK4 substeps, h = 10 us) over the first
+second (or its span if shorter): the loop is sensitive, and any two integrators drift
+apart after a few seconds.
 The batch line is 1000 fast-light runs with beta, Ct, Ba, Af, Ja drawn within ±20 %; the
 floor line is the arithmetic floor of benchmarks/floor.py. Results go to
 benchmarks/results.json.
@@ -34,7 +42,6 @@ import json
 import math
 import os
 import platform
-import statistics
 import subprocess
 import sys
 import textwrap
@@ -65,9 +72,12 @@ MODES = {
     "full": {
         "ehakit": (40.0, 5),
         "python-loop": (1.0, 3),
+        "scipy-odeint": (10.0, 3),
         "scipy-lsoda": (4.0, 3),
         "scipy-radau": (2.0, 3),
-        "python-control": (1.0, 3),
+        "python-control-dt-numba": (10.0, 3),
+        "python-control-dt": (10.0, 3),
+        "python-control-ivp": (1.0, 3),
         "bdsim": (0.5, 1),
         "batch_runs": 1000,
         "batch_duration": 10.0,
@@ -76,9 +86,12 @@ MODES = {
     "quick": {
         "ehakit": (40.0, 3),
         "python-loop": (0.05, 1),
+        "scipy-odeint": (0.2, 1),
         "scipy-lsoda": (0.2, 1),
         "scipy-radau": (0.1, 1),
-        "python-control": (0.05, 1),
+        "python-control-dt-numba": (0.2, 1),
+        "python-control-dt": (0.1, 1),
+        "python-control-ivp": (0.05, 1),
         "bdsim": (0.05, 1),
         "batch_runs": 64,
         "batch_duration": 2.0,
@@ -114,13 +127,18 @@ def _scenario(span: float, duration: float = FULL_SPAN):
     return scen
 
 
+# Samples of the untimed warm-up call of each peer row (loads compiled code from the cache).
+WARM_SPAN = 0.005
+
+
 def _timed(fn, repeats: int):
+    """Best wall time [s] of ``repeats`` calls, and the last call's result."""
     walls, out = [], None
     for _ in range(repeats):
         t = time.perf_counter()
         out = fn()
         walls.append(time.perf_counter() - t)
-    return statistics.median(walls), out
+    return min(walls), out
 
 
 def reference_theta(rig) -> np.ndarray:
@@ -136,6 +154,8 @@ def _python_loop(span: float, repeats: int) -> tuple[float, np.ndarray]:
         import ehakit as ek
         scen = ek.load_scenario({SCENARIO!r}).with_overrides(
             {{"duration": {span!r}, "eval_window": {span!r}}})
+        ek.simulate(ek.make_controller("esmobc"), scen.with_overrides(
+            {{"duration": {WARM_SPAN!r}, "eval_window": {WARM_SPAN!r}}}))
         walls = []
         for _ in range({repeats}):
             t = time.perf_counter()
@@ -149,17 +169,63 @@ def _python_loop(span: float, repeats: int) -> tuple[float, np.ndarray]:
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
     data = json.loads(out.stdout.strip().splitlines()[-1])
-    return statistics.median(data["walls"]), np.array(data["theta"])
+    return min(data["walls"]), np.array(data["theta"])
+
+
+def _peers(rtol: float, atol: float) -> list[tuple[str, object, str]]:
+    """(row name, loop function of LoopInputs returning theta, note) for every peer row."""
+    tol = f"rtol={rtol:g}, atol={atol:g}*scale"
+    return [
+        (
+            "scipy-odeint",
+            lambda i: peers.odeint_loop(i, rtol, atol),
+            f"odeint (ODEPACK LSODA, {tol}) per 1 ms sample on the compiled plant RHS",
+        ),
+        (
+            "scipy-lsoda",
+            lambda i: peers.scipy_loop(i, "LSODA", rtol, atol),
+            f"solve_ivp(LSODA, {tol}) per 1 ms sample on the compiled plant RHS",
+        ),
+        (
+            "scipy-radau",
+            lambda i: peers.scipy_loop(i, "Radau", rtol, atol),
+            f"solve_ivp(Radau, {tol}) per 1 ms sample on the compiled plant RHS",
+        ),
+        (
+            "python-control-dt-numba",
+            lambda i: peers.control_dt_loop(i, compiled_hold=True),
+            "one input_output_response over interconnect(discrete nlsys plant whose update "
+            "calls a compiled RK4 hold, discrete nlsys controller)",
+        ),
+        (
+            "python-control-dt",
+            lambda i: peers.control_dt_loop(i, compiled_hold=False),
+            "one input_output_response over interconnect(discrete nlsys plant whose update "
+            "runs the RK4 substeps in NumPy on the compiled RHS, discrete nlsys controller)",
+        ),
+        (
+            "python-control-ivp",
+            lambda i: peers.control_loop(i, rtol, atol, "LSODA"),
+            "input_output_response(continuous nlsys plant, solve_ivp_method=LSODA, "
+            f"{tol}) called once per 1 ms sample from Python",
+        ),
+    ]
 
 
 def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> list[dict]:
     """Time every peer over its span; wall_s is extrapolated to the full 40 s."""
     ctrl = ek.make_controller("esmobc")
     rows = []
+    ts = rig.timing.sample_time
+    n_acc = round(ACC_SPAN / ts)
+    ehakit_theta = None
 
     def add(name, span, repeats, wall, theta, note):
-        n = min(len(theta), round(ACC_SPAN / rig.timing.sample_time))
+        n = min(len(theta), n_acc)
         diff = float(np.degrees(np.max(np.abs(theta[:n] - ref_theta[:n]))))
+        own = float(np.degrees(np.max(np.abs(theta[:n] - ehakit_theta[:n]))))
+        if span < FULL_SPAN:
+            note += f"; {span:g} s simulated, time x{FULL_SPAN / span:g}"
         rows.append(
             {
                 "name": name,
@@ -167,11 +233,12 @@ def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> 
                 "span_s": span,
                 "repeats": repeats,
                 "max_angle_diff_deg": diff,
-                "diff_span_s": n * rig.timing.sample_time,
+                "max_angle_diff_vs_ehakit_deg": own,
+                "diff_span_s": n * ts,
                 "note": note,
             }
         )
-        print(f"  {name:15s} {wall * FULL_SPAN / span:10.3f} s  (span {span:g} s)", flush=True)
+        print(f"  {name:24s} {wall * FULL_SPAN / span:10.3f} s  (span {span:g} s)", flush=True)
 
     def wanted(name):
         return only is None or name in only
@@ -180,54 +247,28 @@ def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> 
     scen = _scenario(span)
     ek.simulate(ctrl, scen, rig)  # warm: load the compiled kernels
     wall, res = _timed(lambda: ek.simulate(ctrl, scen, rig), rep)
-    add("ehakit", span, rep, wall, res["theta"], "ek.simulate, warm cache, single thread")
+    ehakit_theta = res["theta"]
+    add("ehakit", span, rep, wall, ehakit_theta, "ek.simulate, warm cache, single thread")
 
     if wanted("python-loop"):
         span, rep = mode["python-loop"]
         wall, theta = _python_loop(span, rep)
-        add(
-            "python-loop",
-            span,
-            rep,
-            wall,
-            theta,
-            f"ek.simulate with NUMBA_DISABLE_JIT=1; {span:g} s simulated, "
-            f"time x{FULL_SPAN / span:g}",
-        )
-    for name, method in (("scipy-lsoda", "LSODA"), ("scipy-radau", "Radau")):
+        add("python-loop", span, rep, wall, theta, "ek.simulate with NUMBA_DISABLE_JIT=1")
+    warm = prepare(ctrl, _scenario(WARM_SPAN), rig)
+    for name, loop, note in _peers(RTOL, ATOL):
         if not wanted(name):
             continue
         span, rep = mode[name]
         inputs = prepare(ctrl, _scenario(span), rig)
-        wall, theta = _timed(lambda m=method, i=inputs: peers.scipy_loop(i, m, RTOL, ATOL), rep)
-        add(
-            name,
-            span,
-            rep,
-            wall,
-            theta,
-            f"solve_ivp({method}, rtol={RTOL:g}, atol={ATOL:g}*scale) per 1 ms sample on the "
-            f"compiled plant RHS; {span:g} s simulated, time x{FULL_SPAN / span:g}",
-        )
-    if wanted("python-control"):
-        span, rep = mode["python-control"]
-        inputs = prepare(ctrl, _scenario(span), rig)
-        wall, theta = _timed(lambda: peers.control_loop(inputs, RTOL, ATOL, "LSODA"), rep)
-        add(
-            "python-control",
-            span,
-            rep,
-            wall,
-            theta,
-            "input_output_response(nlsys plant, solve_ivp_method=LSODA) stepped one 1 ms "
-            "sample at a time from Python (no discrete/continuous interconnection in "
-            f"python-control 0.10); {span:g} s simulated, time x{FULL_SPAN / span:g}",
-        )
+        loop(warm)
+        wall, theta = _timed(lambda f=loop, i=inputs: f(i), rep)
+        add(name, span, rep, wall, theta, note)
     if wanted("bdsim") and peers.bdsim_available():
         span, rep = mode["bdsim"]
         inputs = prepare(ctrl, _scenario(span), rig)
         try:
             with contextlib.redirect_stdout(io.StringIO()):  # bdsim reports every run
+                peers.bdsim_loop(warm, RTOL, ATOL)
                 wall, theta = _timed(lambda: peers.bdsim_loop(inputs, RTOL, ATOL), rep)
             add(
                 "bdsim",
@@ -235,8 +276,7 @@ def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> 
                 rep,
                 wall,
                 theta,
-                f"bdsim diagram, clocked controller + continuous plant block, {span:g} s "
-                f"simulated, time x{FULL_SPAN / span:g}",
+                "bdsim diagram, clocked controller + continuous plant block (LSODA)",
             )
         except Exception as exc:  # an optional peer must not sink the suite
             print(f"  bdsim failed: {exc!r}")
@@ -331,11 +371,14 @@ def print_table(result: dict) -> None:
     print()
     print(f"machine: {result['machine']}")
     print(f"closed loop: ESMOBC + ESMO, default rig, {SCENARIO}, 1 kHz, {FULL_SPAN:g} s")
-    print(f"{'name':15s} {'wall_s':>10s} {'ratio':>9s} {'max|dθ| deg':>12s}  note")
+    print(
+        f"{'name':24s} {'wall_s':>10s} {'ratio':>9s} {'max|dθ| deg':>12s} {'vs ehakit':>10s}  note"
+    )
     for r in result["rows"]:
         print(
-            f"{r['name']:15s} {r['wall_s']:10.3f} {r['ratio_to_ehakit']:9.1f} "
-            f"{r['max_angle_diff_deg']:12.2e}  {r['note']}"
+            f"{r['name']:24s} {r['wall_s']:10.3f} {r['ratio_to_ehakit']:9.1f} "
+            f"{r['max_angle_diff_deg']:12.2e} {r['max_angle_diff_vs_ehakit_deg']:10.2e}  "
+            f"{r['note']}"
         )
     b = result["batch"]
     print(

@@ -12,7 +12,19 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-REQUIRED_ROWS = ["ehakit", "python-loop", "scipy-lsoda", "scipy-radau", "python-control"]
+REQUIRED_ROWS = [
+    "ehakit",
+    "python-loop",
+    "scipy-odeint",
+    "scipy-lsoda",
+    "scipy-radau",
+    "python-control-dt-numba",
+    "python-control-dt",
+    "python-control-ivp",
+]
+# The all-discrete python-control rows run ehakit's own RK4 substeps (compiled, or the same
+# operations in NumPy), so they reproduce ehakit's log to rounding, not to a tolerance.
+SAME_ARITHMETIC = ("python-control-dt-numba", "python-control-dt")
 # Over the first second (or a shorter span) every integrator tracks the reference loop
 # (RK4 at 10x the substeps) to ~1e-7 deg; the encoder's count is 0.018 deg.
 ANGLE_TOL_DEG = 1e-5
@@ -45,6 +57,7 @@ def test_results_have_the_stated_form(results):
         assert _positive(row["wall_s"]), row
         assert _positive(row["ratio_to_ehakit"]), row
         assert row["max_angle_diff_deg"] >= 0.0
+        assert row["max_angle_diff_vs_ehakit_deg"] >= 0.0
     assert results["rows"][0]["ratio_to_ehakit"] == 1.0
     batch = results["batch"]
     assert batch["runs"] > 0
@@ -60,3 +73,9 @@ def test_results_have_the_stated_form(results):
 def test_every_peer_agrees_with_ehakit_on_the_angle(results):
     for row in results["rows"]:
         assert row["max_angle_diff_deg"] < ANGLE_TOL_DEG, row
+
+
+def test_the_all_discrete_python_control_rows_reproduce_ehakit(results):
+    rows = {r["name"]: r for r in results["rows"]}
+    for name in SAME_ARITHMETIC:
+        assert rows[name]["max_angle_diff_vs_ehakit_deg"] < 1e-9, rows[name]
