@@ -13,7 +13,8 @@ obvious first attempt is much slower, that form too (docs/benchmarks.md has both
   lack of mixed continuous/discrete interconnection: the plant as a discrete-time
   ``nlsys`` (``dt = Ts``) whose update runs the RK4 substeps (in NumPy on the compiled
   right-hand side, or compiled), the controller as a discrete ``nlsys``, joined by
-  ``interconnect`` and simulated by one ``input_output_response`` over the whole horizon;
+  ``interconnect`` and simulated by one ``input_output_response`` over the whole horizon
+  (or, ``flat``, the whole loop as one discrete ``nlsys``);
 * ``control_loop``: python-control's continuous-time form, ``input_output_response`` on a
   continuous ``nlsys`` of the plant, one call per sample from Python (the first attempt);
 * ``bdsim_loop``: a bdsim block diagram with a clocked controller block and the plant as a
@@ -179,7 +180,7 @@ def control_loop(inputs: LoopInputs, rtol: float, atol_scale: float, method: str
     return theta
 
 
-def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
+def control_dt_loop(inputs: LoopInputs, compiled_hold: bool, flat: bool = False) -> np.ndarray:
     """python-control, all discrete: one ``input_output_response`` over the whole horizon.
 
     The plant is a discrete-time ``nlsys`` (dt = Ts) whose update integrates one sample
@@ -189,7 +190,10 @@ def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
     their RK4 with numba gets); otherwise it runs the substeps in NumPy on the compiled
     right-hand side. The controller is a discrete ``nlsys`` whose output is the driver
     command for the sampled angle (direct feedthrough, as in ehakit's loop) and whose
-    state is the controller memory and the ESMO estimate. ``theta`` [rad] per sample.
+    state is the controller memory and the ESMO estimate; ``interconnect`` joins the two.
+    ``flat``: instead, the whole loop is one discrete ``nlsys`` whose update runs the
+    controller sample and then the hold (python-control then only drives the loop over
+    samples). ``theta`` [rad] per sample.
     """
     import control as ct
 
@@ -201,14 +205,15 @@ def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
     hh, w = 0.5 * h, h / 6.0
     pv = p[PVAP]
     ideal = ctrl.ideal
+    nc = N_CTRL_STATE
 
     def f(x, u):
         dx = np.empty(N_STATE)
         plant_rhs(x, u, p, dx)
         return dx
 
-    def plant_update(_t, x, u, _params):
-        u = float(u[0])
+    def advance(x, u):
+        """The plant state one sample period on from ``x`` under held command ``u``."""
         x = np.array(x, dtype=float)
         if ideal:
             x[PUMP] = u  # an ideal pump runs at the commanded speed
@@ -225,9 +230,27 @@ def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
             x[P2] = pv if x[P2] < pv else x[P2]
         return x
 
+    x0 = np.concatenate((inputs.x0, ctrl.cs, ctrl.xh))
+    times = np.arange(inputs.n_steps) * ts
+
+    if flat:
+
+        def loop_update(t, x, _u, _params):
+            x = np.array(x, dtype=float)
+            cs, xh = x[N_STATE : N_STATE + nc], x[N_STATE + nc :]
+            u = ctrl.command(round(t / ts), float(x[THETA]), cs, xh)
+            x[:N_STATE] = advance(x[:N_STATE], u)
+            return x
+
+        loop = ct.nlsys(
+            loop_update, lambda _t, x, _u, _params: x[THETA], inputs=0, outputs=["theta"],
+            states=N_STATE + nc + 4, dt=ts, name="loop",
+        )  # fmt: skip
+        resp = ct.input_output_response(loop, times, 0.0, x0)
+        return np.asarray(resp.outputs, dtype=float).reshape(-1)
+
     # interconnect evaluates every output several times per sample while it resolves the
     # feedthrough, then the update once: one cached controller sample serves them all.
-    nc = N_CTRL_STATE
     last = {}
 
     def law(t, xc, theta):
@@ -239,7 +262,8 @@ def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
         return last["u"], last["state"]
 
     plant = ct.nlsys(
-        plant_update, lambda _t, x, _u, _params: x[THETA], inputs=["u"], outputs=["theta"],
+        lambda _t, x, u, _params: advance(x, float(u[0])),
+        lambda _t, x, _u, _params: x[THETA], inputs=["u"], outputs=["theta"],
         states=N_STATE, dt=ts, name="plant",
     )  # fmt: skip
     controller = ct.nlsys(
@@ -251,8 +275,6 @@ def control_dt_loop(inputs: LoopInputs, compiled_hold: bool) -> np.ndarray:
         [plant, controller], connections=[["plant.u", "esmobc.u"], ["esmobc.theta", "plant.theta"]],
         inplist=[], outlist=["plant.theta"], dt=ts, name="loop",
     )  # fmt: skip
-    x0 = np.concatenate((inputs.x0, ctrl.cs, ctrl.xh))
-    times = np.arange(inputs.n_steps) * ts
     resp = ct.input_output_response(loop, times, 0.0, x0)
     return np.asarray(resp.outputs, dtype=float).reshape(-1)
 

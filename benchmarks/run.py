@@ -15,7 +15,8 @@ plant, 1 kHz, the slow-light scenario (40 s). Rows (benchmarks/peers.py writes e
 * ``python-control-dt-numba`` / ``python-control-dt``: python-control's all-discrete form,
   one ``input_output_response`` over an ``interconnect`` of the plant as a discrete-time
   ``nlsys`` (its update runs the RK4 substeps, compiled / in NumPy) and the controller as
-  a discrete ``nlsys``;
+  a discrete ``nlsys``; ``python-control-flat-numba``: the whole loop as one discrete
+  ``nlsys`` calling the compiled controller and hold (a Python loop over compiled parts);
 * ``python-control-ivp``: ``input_output_response`` on a continuous-time plant, one call
   per sample from Python (the first attempt);
 * ``bdsim`` if installed.
@@ -75,6 +76,7 @@ MODES = {
         "scipy-odeint": (10.0, 3),
         "scipy-lsoda": (4.0, 3),
         "scipy-radau": (2.0, 3),
+        "python-control-flat-numba": (10.0, 3),
         "python-control-dt-numba": (10.0, 3),
         "python-control-dt": (10.0, 3),
         "python-control-ivp": (1.0, 3),
@@ -89,6 +91,7 @@ MODES = {
         "scipy-odeint": (0.2, 1),
         "scipy-lsoda": (0.2, 1),
         "scipy-radau": (0.1, 1),
+        "python-control-flat-numba": (0.2, 1),
         "python-control-dt-numba": (0.2, 1),
         "python-control-dt": (0.1, 1),
         "python-control-ivp": (0.05, 1),
@@ -190,6 +193,12 @@ def _peers(rtol: float, atol: float) -> list[tuple[str, object, str]]:
             "scipy-radau",
             lambda i: peers.scipy_loop(i, "Radau", rtol, atol),
             f"solve_ivp(Radau, {tol}) per 1 ms sample on the compiled plant RHS",
+        ),
+        (
+            "python-control-flat-numba",
+            lambda i: peers.control_dt_loop(i, compiled_hold=True, flat=True),
+            "one input_output_response over a single discrete nlsys whose update calls the "
+            "controller sample and a compiled RK4 hold (python-control only drives the loop)",
         ),
         (
             "python-control-dt-numba",

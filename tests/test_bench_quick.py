@@ -18,13 +18,14 @@ REQUIRED_ROWS = [
     "scipy-odeint",
     "scipy-lsoda",
     "scipy-radau",
+    "python-control-flat-numba",
     "python-control-dt-numba",
     "python-control-dt",
     "python-control-ivp",
 ]
 # The all-discrete python-control rows run ehakit's own RK4 substeps (compiled, or the same
 # operations in NumPy), so they reproduce ehakit's log to rounding, not to a tolerance.
-SAME_ARITHMETIC = ("python-control-dt-numba", "python-control-dt")
+SAME_ARITHMETIC = ("python-control-flat-numba", "python-control-dt-numba", "python-control-dt")
 # Over the first second (or a shorter span) every integrator tracks the reference loop
 # (RK4 at 10x the substeps) to ~1e-7 deg; the encoder's count is 0.018 deg.
 ANGLE_TOL_DEG = 1e-5
