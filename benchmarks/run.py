@@ -1,7 +1,7 @@
 """ehakit against the tools a control engineer would otherwise use, side by side in one run.
 
-    python benchmarks/run.py            # the full suite (make bench), about 10 minutes
-    python benchmarks/run.py --quick    # short spans and a small batch, for CI (~2 minutes)
+    python benchmarks/run.py            # the full suite (make bench), 2-3 minutes
+    python benchmarks/run.py --quick    # short spans and a small batch, for CI (~40 s)
 
 Every row simulates the same closed loop: ESMOBC with its ESMO on the default rig's truth
 plant, 1 kHz, the slow-light scenario (40 s). Rows (benchmarks/peers.py writes each peer):
