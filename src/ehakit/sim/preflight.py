@@ -143,12 +143,30 @@ def _visited_states(plant, scenario) -> list[tuple[np.ndarray, float]]:
 
 
 def rk4_bound(rig, scenario, max_substeps: int = 10000) -> RK4Bound:
-    """The plant's stiffest mode over the scenario's states and the substeps RK4 needs."""
+    """The plant's stiffest mode over the scenario's states and the substeps RK4 needs.
+
+    Cached on the numbers it depends on (plant, sample time, reference, load), so the
+    runs of one rig and scenario (e.g. the four controllers of ``reproduce``) pay once.
+    """
     from ehakit.plant import pack_plant
 
     plant = dataclasses.replace(rig.plant, mass=scenario.load_mass)
+    key = (pack_plant(plant).tobytes(), rig.timing.sample_time, scenario.reference.pack().tobytes(),
+           scenario.duration, max_substeps)  # fmt: skip
+    if key not in _BOUNDS:
+        if len(_BOUNDS) > 256:
+            _BOUNDS.clear()
+        _BOUNDS[key] = _rk4_bound(plant, rig.timing.sample_time, scenario, max_substeps)
+    return _BOUNDS[key]
+
+
+_BOUNDS: dict[tuple, RK4Bound] = {}
+
+
+def _rk4_bound(plant, ts: float, scenario, max_substeps: int) -> RK4Bound:
+    from ehakit.plant import pack_plant
+
     p = pack_plant(plant)
-    ts = rig.timing.sample_time
     lams, where = [], []
     for x, u in _visited_states(plant, scenario):
         jac = _jacobian(x, u, p)
