@@ -306,6 +306,19 @@ class AnalysisReport:
                 f"| {p.scenario} | {p.t:.2f} | {math.degrees(p.angle):.2f} | {p.rate:+.4f} | "
                 f"{p.radius:.6f} | {p.loop_radius:.6f} | " + " | ".join(mm) + " |"
             )
+        crossings = [
+            f"- {p.scenario} t = {p.t:.2f} s: negative real axis at "
+            + (", ".join(f"{w:.4g} rad/s (GM {g:.4g})" for w, g in p.margins.phase_crossings)
+               or "none")
+            + "; |L| = 1 at "
+            + (", ".join(f"{w:.4g} rad/s (PM {q:.3g} deg)" for w, q in p.margins.gain_crossings)
+               or "none")
+            for p in self.points
+            if p.margins is not None
+        ]  # fmt: skip
+        if crossings:
+            lines += ["", "Every crossing of the Nyquist curve (python-control, "
+                      "docs/reliability.md):", "", *crossings]  # fmt: skip
         lines += [
             "",
             "Margins are those of the loop broken at the plant input and mean something only "
