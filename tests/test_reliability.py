@@ -85,6 +85,7 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "empty.toml").write_text("# nothing\n")
     (tmp_path / "dir.toml").mkdir()
     (tmp_path / "spec.toml").write_text(SPEC)
+    (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     return tmp_path
 
@@ -150,6 +151,7 @@ BATTERY = {
     "montecarlo-resume-nothing": ["montecarlo", "spec.toml", "--out", "new", "--resume"],
     "montecarlo-resume-force": ["montecarlo", "spec.toml", "--out", "new", "--resume", "--force"],
     "sweep-wrong-kind": ["sweep", "spec.toml", "--out", "new"],
+    "montecarlo-memory": ["montecarlo", "huge.toml", "--out", "new"],
     # tune
     "tune-budget-below-population": ["tune", "-c", "pid", "--budget", "4", "--out", "new"],
     "tune-controller": ["tune", "-c", "lqr", "--out", "new"],

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -137,7 +137,7 @@ def execute_study(
     report = ExecutionReport(folder=folder, backend="dask" if (client or address) else "local")
     folder.prepare(study, resume=resume, force=force, spec_text=spec_text)
     finished = folder.finished()
-    todo = [c for c in range(study.n_chunks) if c not in finished]
+    todo = (c for c in range(study.n_chunks) if c not in finished)  # lazily: no list of 1e8
     report.skipped = sorted(finished)
     done = sum(_runs_in(study, c) for c in finished)
     if progress is not None:
@@ -164,7 +164,7 @@ def execute_study(
     return report
 
 
-def _run_dask(study: Study, todo: list[int], store, *, client=None, address=None) -> None:
+def _run_dask(study: Study, todo: Iterable[int], store, *, client=None, address=None) -> None:
     """Submit ``todo`` chunks to Dask with a bounded window; store results as they come."""
     try:
         from distributed import Client, as_completed

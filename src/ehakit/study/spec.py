@@ -379,8 +379,50 @@ def parse_study(
         study = Study(kind=SWEEP, axes=tuple(axes), **common)
         if study.n_points > MAX_POINTS:
             raise ctx.error(SWEEP, "x", f"the grid has {study.n_points} points; too many")
+    _check_memory(study, ctx, found)
     _check_first_points(study, ctx)
     return study
+
+
+def _check_memory(study: Study, ctx: _Context, table: str) -> None:
+    """Refuse a study whose sampling design or one chunk would exceed the memory limit.
+
+    A Latin hypercube holds the whole design (about 24 bytes per point and parameter:
+    draws and permutations); the summary reads every run's parameters and indexes (8 bytes
+    each, twice); a chunk's result table about 8 bytes per column per run, three times
+    over (rows, Arrow table, Parquet buffers).
+    """
+    from ehakit.sim.preflight import MEMORY_LIMIT
+
+    gib = 2**30
+    dims = len(study.random_parameters)
+    if study.kind == MONTECARLO and study.sampling == "lhs":
+        need = 24 * study.n_points * dims
+        if need > MEMORY_LIMIT:
+            raise ctx.error(
+                table, "runs",
+                f"= {study.runs}: a Latin hypercube of {dims} parameters would need "
+                f"{need / gib:.1f} GiB (limit {MEMORY_LIMIT / gib:.0f} GiB); use "
+                'sampling = "random" (drawn per run) or fewer runs',
+            )  # fmt: skip
+    total = study.n_points * study.runs_per_point
+    need = total * 8 * (len(study.columns) + len(INDEXES) + 6) * 2
+    if need > MEMORY_LIMIT:
+        key = "runs" if study.kind == MONTECARLO else "x"
+        raise ctx.error(
+            table, key,
+            f"the study has {total:,} runs; its summary reads every run's row and would need "
+            f"{need / gib:.1f} GiB (limit {MEMORY_LIMIT / gib:.0f} GiB); split it into "
+            "smaller studies",
+        )  # fmt: skip
+    rows = min(study.chunk_size, study.n_points) * study.runs_per_point
+    need = rows * 8 * (len(study.columns) + 20) * 3
+    if need > MEMORY_LIMIT:
+        raise ctx.error(
+            table, "chunk_size",
+            f"= {study.chunk_size}: one chunk of {rows} runs would need {need / gib:.1f} GiB "
+            f"(limit {MEMORY_LIMIT / gib:.0f} GiB); use a smaller chunk_size",
+        )  # fmt: skip
 
 
 def _load_rig(value: Any, base_dir: Path, ctx: _Context, table: str) -> Rig:
