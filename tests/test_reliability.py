@@ -158,6 +158,11 @@ BATTERY = {
     "tune-out-is-a-file": ["tune", "-c", "pid", "--out", "file.txt"],
     "tune-out-not-empty": ["tune", "-c", "pid", "--out", "user"],
     "tune-resume-nothing": ["tune", "-c", "pid", "--out", "new", "--resume"],
+    "tune-spread": ["tune", "-c", "pid", "--out", "new", "--spread", "5"],
+    "tune-popsize": ["tune", "-c", "pid", "--out", "new", "--popsize", "-3"],
+    "tune-duration": ["tune", "-c", "pid", "--out", "new", "--tune-duration", "1"],
+    "tune-workers": ["tune", "-c", "pid", "--out", "new", "--workers", "0"],
+    "calibrate-workers": ["calibrate", "--out", "new", "--workers", "0"],
     "tune-rig-binary": ["tune", "-c", "pid", "--out", "new", "--rig", "junk.toml"],
     # calibrate
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],

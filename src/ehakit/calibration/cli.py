@@ -36,7 +36,7 @@ def calibrate_command(
         bool, typer.Option("--force", help="Discard a calibration already in OUT and start over.")
     ] = False,
     workers: Annotated[
-        int | None, typer.Option(help="Simulation threads (default: all cores).")
+        int | None, typer.Option(min=1, help="Simulation threads (default: all cores).")
     ] = None,
     readings: Annotated[
         str | None,

@@ -50,7 +50,8 @@ def tune_command(
         float, typer.Option(help="Shorten longer scenarios to this [s] while tuning (0: whole).")
     ] = 30.0,
     workers: Annotated[
-        int | None, typer.Option(help="Threads for the simulations (default: all cores).")
+        int | None,
+        typer.Option(min=1, help="Threads for the simulations (default: all cores)."),
     ] = None,
     loop_info: Annotated[
         bool, typer.Option(help="Add linearised loop radii to the report (ehakit.analysis).")

@@ -104,6 +104,12 @@ class TuneSettings:
             raise ValueError(f"budget must be at least 1 evaluation, got {self.budget}")
         if self.n_variations < 1 or self.holdout < 1:
             raise ValueError("need at least one tuning and one held-out variation")
+        if not 0 <= self.spread < 1:
+            raise ValueError(f"--spread {self.spread:g}: must be in [0, 1)")
+        if self.popsize != 0 and self.popsize < 2:
+            raise ValueError(f"--popsize {self.popsize}: 0 (CMA-ES default) or at least 2")
+        if self.tune_duration < 0 or not math.isfinite(self.tune_duration):
+            raise ValueError(f"--tune-duration {self.tune_duration:g}: 0 (whole) or positive [s]")
 
     def resolved(self) -> TuneSettings:
         """Copy with the controller lower-cased and the rig name fixed (DEFAULT_RIG now)."""
@@ -297,6 +303,9 @@ def preflight(settings: TuneSettings, out: Path, resume: bool, force: bool) -> N
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} exists and is not a directory")
     load_rig(settings.rig or DEFAULT_RIG)  # a bad rig file is refused before OUT is touched
+    s = settings.resolved()
+    names = list(s.scenarios) or scenario_names()
+    tuning_scenarios([load_scenario(n) for n in names], s.tune_duration or None)
     files = paths(out, settings.controller)
     if resume:
         if not files["checkpoint"].exists():
