@@ -118,12 +118,16 @@ def build_runs(study: Study, start: int, stop: int) -> tuple[list[RunSpec], dict
 
 
 def check_runs(study: Study, runs: list[RunSpec], cols: dict[str, list]) -> None:
-    """Pack every run as the engine will; raise :class:`ParameterError` naming the first
-    point whose sampled inputs the engine refuses (e.g. a start outside the actuator's
-    range)."""
+    """Pack every run as the engine will and run the pre-run physics checks
+    (:func:`ehakit.sim.preflight.check_run`); raise :class:`ParameterError` naming the
+    first point whose inputs are refused (a start outside the actuator's range, an RK4
+    step above the plant's bound, a reference above Nyquist)."""
+    from ehakit.sim.preflight import check_run
+
     for i, spec in enumerate(runs):
         try:
             prepare(spec.controller, spec.scenario, spec.rig, spec.seed)
+            check_run(spec.controller, spec.scenario, spec.rig)  # RK4 bound, Nyquist
         except (ParameterError, ValueError) as exc:
             shown = ", ".join(
                 f"{c} = {cols[c][i]:g}" for c in study.columns if cols[c][i] is not None
