@@ -21,7 +21,7 @@ CASES = (
 
 def main() -> None:
     """Print one line per motor variant of the default rig."""
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("air-friction-rig")
     print("lag [ms]  slew [rad/s²]  scenario     Me [deg]  mu [deg]  at limit")
     for case in CASES:
         variant = rig.with_overrides(case)

@@ -9,7 +9,7 @@ import ehakit as ek
 
 @pytest.fixture(scope="session")
 def default_rig() -> ek.Rig:
-    return ek.load_rig("default-rig")
+    return ek.load_rig("air-friction-rig")
 
 
 @pytest.fixture(scope="session")

@@ -30,12 +30,15 @@ ANGLE = math.radians(35.0)
 
 @pytest.fixture(scope="module")
 def rig():
-    return ek.load_rig("default-rig").with_overrides({"sensor.counts_per_rev": 0})
+    return ek.load_rig("air-friction-rig").with_overrides({"sensor.counts_per_rev": 0})
 
 
 @pytest.fixture(scope="module")
 def esmobc():
-    return ek.make_controller("esmobc")
+    # The ESMO with ten Euler steps per sample (the default before issue 15): these margins
+    # and sample-time limits are those of that observer. With the default one step, holding
+    # still is linearly unstable at 1 ms (friction slope -3840 1/s, see observers/esmo.py).
+    return ek.make_controller("esmobc", **{"observer.substeps": 10})
 
 
 def scaled(lin, M):

@@ -22,7 +22,7 @@ def test_loop_map_reproduces_simulate_sample_for_sample(name, overrides):
     # Same compiled parts, same order: the angle and the command must agree exactly (bit
     # for bit; 1e-12 only guards against a different but equivalent float order).
     controller = ek.make_controller(name)
-    rig = ek.load_rig("default-rig").with_overrides(overrides) if overrides else ek.load_rig()
+    rig = ek.load_rig().with_overrides(overrides) if overrides else ek.load_rig()
     scen = load_scenario("fast-light").with_overrides({"duration": 2.0, "eval_window": 1.0})
     run = ek.simulate(controller, scen, rig)
     loop = LoopMap.from_parts(controller, scen, rig, ideal_sensor=False)

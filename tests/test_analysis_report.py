@@ -10,6 +10,7 @@ import pytest
 
 import ehakit as ek
 from ehakit.analysis import analyze
+from ehakit.params.presets import DEFAULT_RIG
 from ehakit.scenario import load_scenario
 
 
@@ -23,7 +24,9 @@ def test_report_carries_the_key_numbers(report):
     th = report.theorem1
     assert th.omega_positive and th.omega_positive[0][0] > 1e7  # Γ > 0 only far above 120
     assert report.boundary_layer.L_min_reduced == pytest.approx(135.0, rel=1e-6)
-    assert report.boundary_layer.ts_max_worst == pytest.approx(2 * 10 / 3840, rel=0.01)
+    # Forward Euler on the standstill friction slope -3840 1/s: Ts < 2 substeps / 3840, with
+    # the default one ESMO step per sample 0.52 ms, below the 1 ms sample (observers/esmo.py).
+    assert report.boundary_layer.ts_max_worst == pytest.approx(2 * 1 / 3840, rel=0.01)
     assert len(report.points) == 2
     for p in report.points:
         assert p.residual < 1e-5
@@ -61,7 +64,7 @@ def test_analyze_command_writes_report_statespace_and_figures(tmp_path):
          "--set", "scenario.duration=4", "--out", str(out)],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert "pid on default-rig" in result.output
+    assert f"pid on {DEFAULT_RIG}" in result.output
     for name in ("report.md", "report.json", "statespace.npz", "theorem1.png", "bode.png",
                  "nyquist.png", "boundary-layer.png", "eigenvalues.png"):  # fmt: skip
         assert (out / name).is_file(), name

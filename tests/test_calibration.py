@@ -70,7 +70,8 @@ def synthetic_cells(values: dict[str, float], controllers=("pid",)) -> list[Cell
         for c in controllers
         for i in ("Me", "mu", "sigma")
     ]
-    obj = Objective(two_parameter_space(), ek.load_rig(), "rad-rad/s", template, scenarios=scen)
+    base = ek.load_rig(CalibrationSetup.base_rig)  # the rig setup_for's search starts from
+    obj = Objective(two_parameter_space(), base, "rad-rad/s", template, scenarios=scen)
     (res,) = obj.simulate([values], peaks=False)
     assert not res.diverged
     return [dataclasses.replace(c, paper=res.sims[c.key]) for c in template]
@@ -139,9 +140,8 @@ def test_log_ratio_caps_diverged_and_far_off_cells_at_the_penalty():
 
 def test_objective_is_zero_on_targets_generated_by_the_twin_itself():
     cells = synthetic_cells(TRUE, controllers=("pid", "pidvff", "stw"))
-    obj = Objective(
-        two_parameter_space(), ek.load_rig(), "rad-rad/s", cells, scenarios=short_scenarios()
-    )
+    base = ek.load_rig(CalibrationSetup.base_rig)  # as synthetic_cells
+    obj = Objective(two_parameter_space(), base, "rad-rad/s", cells, scenarios=short_scenarios())
     # The runs are deterministic (no sensor noise), so the same parameters give J = 0 exactly,
     # and the plausibility penalty is zero too (pressures far below relief, above vapour).
     (res,) = obj.simulate([TRUE])
@@ -309,7 +309,7 @@ def test_plausibility_flags_the_shipped_twins_limit_cycle_and_not_smooth_trackin
     (twin,) = plausibility(ek.load_rig("paper-rig"), pid, slow, workers=1)
     assert twin["limit_cycle"] and twin["load_pressure_peaks_per_period"] > 20
     assert twin["load_pressure_swing_pa"] > 1e6
-    (smooth,) = plausibility(ek.load_rig("default-rig"), pid, fast, workers=1)
+    (smooth,) = plausibility(ek.load_rig("air-friction-rig"), pid, fast, workers=1)
     assert not smooth["limit_cycle"]
     assert smooth["load_pressure_peaks_per_period"] == pytest.approx(1.0)
 

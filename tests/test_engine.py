@@ -220,7 +220,7 @@ import ehakit.sim.kernel as kernel
 assert not hasattr(kernel.closed_loop, "py_func"), "JIT is on"
 scenario = ek.load_scenario("fast-light").with_overrides({"duration": 0.3, "eval_window": 0.1})
 controller = ek.make_controller("esmobc")
-clean = ek.simulate(controller, scenario, "default-rig")
+clean = ek.simulate(controller, scenario, "air-friction-rig")
 threshold = 0.095  # rad: the angle passes it at about t = 0.08 s
 nan = float("nan")
 if hasattr(plant, "rhs"):  # the scalar right-hand side every integrator step calls
@@ -241,7 +241,7 @@ else:
 
     plant.plant_rhs = poisoned
 try:
-    ek.simulate(controller, scenario, "default-rig")
+    ek.simulate(controller, scenario, "air-friction-rig")
     print(json.dumps({"raised": False}))
 except ek.SimulationError as err:
     crossing = float(clean.time[np.argmax(clean["theta"] > threshold)])
@@ -278,7 +278,7 @@ assert not hasattr(kernel.closed_loop, "py_func"), "JIT is on"
 scenario = ek.load_scenario("fast-light").with_overrides({"duration": 0.3, "eval_window": 0.1})
 out = {}
 for name in ("esmobc", "pid", "stw"):
-    run = ek.simulate(ek.make_controller(name), scenario, "default-rig")
+    run = ek.simulate(ek.make_controller(name), scenario, "air-friction-rig")
     out[name] = {"metrics": run.metrics(), "log": run.log.tolist()}
 print(json.dumps(out))
 """

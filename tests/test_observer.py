@@ -108,8 +108,10 @@ def test_implemented_observer_linearises_to_the_boundary_layer_polynomial(eta, e
 )
 def test_observer_diverges_below_the_boundary_layer_bound_and_converges_above(ratio, grows):
     # The ESMO alone, fed a constant angle (the truth: at rest, so the true x2 = x3 = xe = 0)
-    # and started with a 0.05 rad/s velocity error; 2 s at the default 1 kHz / 10 Euler steps.
-    obs = ESMO(eta=2.0, eps=2.0 / (ratio * L_CRIT))
+    # and started with a 0.05 rad/s velocity error; 2 s at 1 kHz with 10 Euler steps per
+    # sample, fine enough for the continuous-time bound to show (with one step the discrete
+    # update moves it: ratio 1.3 grows; test_default_one_step_observer_converges_at_rest).
+    obs = ESMO(eta=2.0, eps=2.0 / (ratio * L_CRIT), substeps=10)
     o, m = obs.pack(), pack_model(CHAIN_MODEL)
     xh = np.array([0.0, 0.05, 0.0, 0.0])
     speeds = []
@@ -126,6 +128,18 @@ def test_observer_diverges_below_the_boundary_layer_bound_and_converges_above(ra
         assert tail < 1e-9
 
 
+def test_default_one_step_observer_converges_at_rest():
+    # The default ESMO (one Euler step per 1-ms sample, L = 250 1/s) on the same chain from a
+    # 0.05 rad/s velocity error: the discrete update is stable, the error decays.
+    obs = ESMO()
+    assert obs.substeps == 1
+    o, m = obs.pack(), pack_model(CHAIN_MODEL)
+    xh = np.array([0.0, 0.05, 0.0, 0.0])
+    for _ in range(2000):
+        propagate(o, m, xh, 0.0, 0.0, 1e-3)
+    assert abs(xh[1]) < 1e-9
+
+
 def _replay_observer(obs: ESMO, model: ek.ModelParams, result, xh0: np.ndarray) -> np.ndarray:
     """Run the observer over a logged run's (y, u) from ``xh0``; row k = estimate at t_k."""
     o, m = obs.pack(), pack_model(model)
@@ -138,15 +152,23 @@ def _replay_observer(obs: ESMO, model: ek.ModelParams, result, xh0: np.ndarray) 
     return np.array(rows)
 
 
+# Converged velocity error bound [rad/s] by ESMO Euler steps per sample. Ten steps: 0.01
+# (see below). One step: near standstill f1's friction slope (-3840 1/s) makes the linearised
+# step overshoot (1 - 3.84 < -1) until tanh(tau1 x^2) saturates, a bounded oscillation whose
+# per-step change is at most Ts·Af·max(Sf)/Ja = 1e-3·10·0.9/0.25 = 0.036 rad/s: bound 0.04.
+VELOCITY_RMS = {10: 0.01, 1: 0.04}
+
+
+@pytest.mark.parametrize("substeps", [1, 10])
 @pytest.mark.parametrize("controller", ["esmobc", "pidvff"])
 @pytest.mark.parametrize("scenario", ["slow-light", "fast-light"])
 def test_esmo_velocity_estimate_converges_to_true_velocity_on_the_matched_plant(
-    controller, scenario, matched_rig
+    controller, scenario, substeps, matched_rig
 ):
     # Table 1 is the truth (1 kg load: 1 % inertia mismatch), ideal encoder. The observer
     # is replayed over the run's measurements from a wrong start: 0.5 rad/s velocity error,
     # 50 rad/s² pressure-term error, 2 mrad angle error.
-    ctrl = ek.make_controller(controller)
+    ctrl = ek.make_controller(controller, **{"observer.substeps": substeps})
     run = ek.simulate(ctrl, short(scenario), matched_rig)
     start = np.array([run["y"][0] + 2e-3, 0.5, 50.0, 0.0])
     est = _replay_observer(ctrl.observer, ctrl.model, run, start)
@@ -158,17 +180,25 @@ def test_esmo_velocity_estimate_converges_to_true_velocity_on_the_matched_plant(
     # (observed 1e-3 .. 3e-2 rad/s between 0.05 and 0.1 s).
     assert np.abs(err[t >= 0.1]).max() < 0.05
     # Converged: 0.01 rad/s RMS (6 % of the slow reference's 0.16 rad/s peak rate, 1 % of
-    # the fast one's 1.1 rad/s). Observed 0.00015-0.0071 rad/s; the ESMOBC's chattering
-    # command puts velocity ripple above the observer's bandwidth, hence its larger value.
-    assert np.sqrt(np.mean(err[t >= 0.2] ** 2)) < 0.01
+    # the fast one's 1.1 rad/s) with ten steps: observed 0.00015-0.0071 rad/s; the ESMOBC's
+    # chattering command puts velocity ripple above the observer's bandwidth, hence its
+    # larger value. One step: see VELOCITY_RMS (observed up to 0.016 rad/s, slow PIDVFF).
+    assert np.sqrt(np.mean(err[t >= 0.2] ** 2)) < VELOCITY_RMS[substeps]
 
 
+@pytest.mark.parametrize("substeps", [1, 10])
 @pytest.mark.parametrize("scenario", ["slow-light", "fast-light"])
-def test_esmo_pressure_estimate_tracks_x3_plus_the_mismatched_disturbance(scenario, matched_rig):
+def test_esmo_pressure_estimate_tracks_x3_plus_the_mismatched_disturbance(
+    scenario, substeps, matched_rig
+):
     # The ESMO has no state for d1, so x^3 settles on x3 + d1 (equations.md §4), not x3.
-    run = ek.simulate(ek.make_controller("esmobc"), short(scenario), matched_rig)
+    ctrl = ek.make_controller("esmobc", **{"observer.substeps": substeps})
+    run = ek.simulate(ctrl, short(scenario), matched_rig)
     late = run.time >= 0.2
     target = (run["x3"] + run["d1"])[late]
     miss = run["xh3"][late] - target
-    # 5 % RMS of the signal (observed 2-3 %: the ripple of the ESMOBC's command again).
-    assert np.sqrt(np.mean(miss**2)) < 0.05 * np.sqrt(np.mean(target**2))
+    # Ten steps: 5 % RMS of the signal (observed 2-3 %: the ripple of the ESMOBC's command
+    # again). One step: 10 % (observed 5.2 % slow-light, 2.0 % fast-light): the standstill
+    # oscillation of x^2 (VELOCITY_RMS) enters x^3 through the 3 w v injection.
+    share = {10: 0.05, 1: 0.10}[substeps]
+    assert np.sqrt(np.mean(miss**2)) < share * np.sqrt(np.mean(target**2))

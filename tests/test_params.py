@@ -11,6 +11,8 @@ import pytest
 import ehakit as ek
 from ehakit.observers.esmo import ESMO
 from ehakit.params import PRESETS, ModelParams, PlantParams, Rig, SensorParams, TimingParams
+from ehakit.params.presets import DEFAULT_RIG
+from ehakit.params.spec import ParameterError
 
 # (section, field, bad value, range text the message must show)
 OUT_OF_RANGE = [
@@ -61,7 +63,7 @@ def test_out_of_range_value_names_the_field_and_range_in_a_toml_file(
 @pytest.mark.parametrize(("section", "field", "value", "allowed"), OUT_OF_RANGE)
 def test_out_of_range_override_names_the_field_and_range(section, field, value, allowed):
     with pytest.raises(ek.ParameterError) as info:
-        ek.load_rig("default-rig").with_overrides({f"{section}.{field}": value})
+        ek.load_rig("air-friction-rig").with_overrides({f"{section}.{field}": value})
     assert f"{section}.{field}" in _message(info)
     assert allowed in _message(info)
 
@@ -141,7 +143,7 @@ TABLE_1 = {  # the paper's Table 1 (equations.md §1), SI units
 
 
 def test_presets_include_table1_and_the_default_rig():
-    assert {"table1", "default-rig"} <= set(PRESETS)
+    assert {"table1", "air-friction-rig"} <= set(PRESETS)
 
 
 @pytest.mark.parametrize("name", PRESETS)
@@ -166,7 +168,7 @@ def test_table1_preset_runs_table_1_literally_as_the_truth():
 
 def test_default_rig_differs_from_the_controllers_model():
     # The issue asks for an explicit, documented mismatch between truth and model.
-    plant, model = ek.load_rig("default-rig").plant, ModelParams()
+    plant, model = ek.load_rig("air-friction-rig").plant, ModelParams()
     differing = [k for k in TABLE_1 if getattr(plant, k) != getattr(model, k)]
     assert differing or plant.air_fraction > 0
 
@@ -231,3 +233,17 @@ def test_scenario_validation_names_the_field(tmp_path):
         ek.load_scenario(path)
     with pytest.raises(ek.ParameterError, match="slow-light"):
         ek.load_scenario("no-such-scenario")
+
+
+def test_renamed_preset_says_its_new_name_and_the_default():
+    with pytest.raises(ParameterError, match="renamed 'air-friction-rig'") as info:
+        ek.load_rig("default-rig")
+    assert DEFAULT_RIG in str(info.value)
+    assert ek.load_rig("air-friction-rig").plant.air_fraction == 0.002
+    # The default rig departs from Table 1 (the table1 preset) in the leakage only.
+    default, table1 = ek.load_rig(DEFAULT_RIG), ek.load_rig("table1")
+    plant_diff = {
+        k for k, v in default.to_dict()["plant"].items() if table1.to_dict()["plant"][k] != v
+    }
+    assert plant_diff == {"Ct"}
+    assert default.sensor == table1.sensor and default.timing == table1.timing

@@ -16,7 +16,7 @@ def short_fast():
 
 @pytest.mark.parametrize("name", ["esmobc", "pid", "pidvff", "stw"])
 def test_dry_run_on_simulated_hardware_reproduces_simulate_bit_for_bit(name, short_fast):
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("air-friction-rig")
     controller = ek.make_controller(name)
     reference_run = ek.simulate(controller, short_fast, rig)
     hardware = SimulatedHardware(rig, short_fast.start_angle, short_fast.load_mass)
@@ -36,7 +36,7 @@ def test_dry_run_on_simulated_hardware_reproduces_simulate_bit_for_bit(name, sho
 
 
 def test_loop_counts_samples_that_finish_after_their_deadline(short_fast):
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("air-friction-rig")
     ticks = iter(np.arange(0, 10, 0.0015))  # every sample takes 1.5 ms of a 1 ms period
     log = run_loop(
         ek.make_controller("pid"),
@@ -51,7 +51,7 @@ def test_loop_counts_samples_that_finish_after_their_deadline(short_fast):
 
 
 def test_loop_rejects_a_non_positive_sample_time(short_fast):
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("air-friction-rig")
     with pytest.raises(ValueError, match="sample_time"):
         run_loop(
             ek.make_controller("pid"), SimulatedHardware(rig, 0.0), short_fast.reference, 0.0, 10

@@ -273,6 +273,7 @@ def test_sweep_writes_maps_with_divergence_and_csv_without_nan(tmp_path):
         """\
 [sweep]
 name = "offset-load"
+rig = "air-friction-rig"  # where 210 deg diverges within 1 s (pump limit 3000 rad/s)
 controllers = ["esmobc"]
 scenarios = ["fast-light"]
 chunk_size = 4

@@ -32,13 +32,14 @@ from ehakit.tuning.driver import (
     preflight,
     prepare_out,
 )
-from ehakit.tuning.space import L_RATIO, Gain, SearchSpace
+from ehakit.tuning.space import L_RATIO, Gain, SearchSpace, paper_controller
 from ehakit.tuning.stability import observer_slopes
 from ehakit.tuning.variations import HOLDOUT_STREAM, TUNE_STREAM
 
 # A short problem: fast-light cut to 3 s (last 2 s scored), the nominal rig and one
 # variation, six candidates per generation. Each candidate costs three 3-s runs.
 SHORT = {
+    "rig": "air-friction-rig",  # the rig these numbers were measured on (the default before #15)
     "n_variations": 2,
     "holdout": 1,
     "popsize": 6,
@@ -161,7 +162,7 @@ def test_variations_are_reproducible_bounded_and_held_out_sets_disjoint():
 def test_variation_scales_rig_and_load():
     v = sample_variations(2, seed=0)[1]
     f = dict(v.factors)
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("air-friction-rig")
     scen = ek.load_scenario("slow-heavy")
     assert v.rig(rig).plant.beta == pytest.approx(rig.plant.beta * f["plant.beta"], rel=1e-15)
     assert v.scenario(scen).load_mass == pytest.approx(21.0 * f["scenario.load_mass"])
@@ -214,8 +215,8 @@ def test_huge_gains_are_rejected_after_simulation(short_objective):
     corner = {**space.of(problem.paper), "k1": 800.0, "k2": 5050.0, "k3": 300.0}
     ev = sim_only.evaluate([space.to_unit(corner)])[0]
     assert ev.status == "unstable" and "pump limit" in ev.reason and ev.f >= 1e6
-    # PID with Kp = 1e8: a relay between the pump limits.
-    pid = ek.make_controller("pid")
+    # PID with Kp = 1e8: a relay between the pump limits (tune's ten-step ESMO monitors it).
+    pid = paper_controller("pid")
     wide = SearchSpace("pid", (Gain("Kp", 1.0, 1e10, "u/e"),))
     pobj = Objective(wide, pid, problem.rig, problem.tune_scenarios, problem.variations,
                      StabilityRules(linear_loop=False), refs=obj.refs)  # fmt: skip

@@ -1,7 +1,7 @@
 """Stability analysis: Theorem 1, the boundary-layer ESMO, the linearised sampled loop.
 
     from ehakit.analysis import analyze
-    report = analyze(ek.make_controller("esmobc"), ek.load_rig("default-rig"))
+    report = analyze(ek.make_controller("esmobc"), ek.load_rig("air-friction-rig"))
     print(report.to_markdown())
 
 Names are imported lazily (so ``ehakit.analysis.cli`` can be registered with the CLI

@@ -126,7 +126,7 @@ class CalibrationSetup:
     """
 
     space: ParameterSpace
-    base_rig: str = "default-rig"
+    base_rig: str = "air-friction-rig"
     fixed: dict = field(
         default_factory=lambda: {k: v for k, (v, _) in FIXED.items() if k not in DEFAULT_FIT}
     )

@@ -9,9 +9,18 @@ matched disturbance) from the measured angle ``y`` and the pump command ``u``:
     x^3'  = f2(y, x^2, x^3) + g2(y) u + x^e + 3 w² v
     x^e'  = w³ v
 
-Between samples ``y`` and ``u`` are held and the observer is integrated with ``substeps``
-forward-Euler steps; one step per millisecond is not enough, because f1's friction slope
-near zero speed (about -3840 1/s with Table 1) would make a single Euler step unstable.
+Between samples ``y`` and ``u`` are held and the observer takes ``substeps`` forward-Euler
+steps of Ts/substeps. The default is one update per sample, as a digital controller on the
+rig computes it. Linearised at standstill, f1's friction slope is -(Ba + Af (tau1 - tau2))/Ja
+= -3840 1/s with Table 1 (measured by central differences of ``f1``: -3840.0 at 0 rad/s,
+-1520 at 0.01, -125 at 0.02), so the x^2 pole of one 1-ms Euler step is 1 - 3.84 = -2.84 and
+a linear analysis (``ehakit analyze``, the check of ``ehakit tune``) calls it unstable. The
+slope only holds for |x^2| below about 1/tau1 = 0.01 rad/s, where tanh saturates, so the
+update does not diverge: it leaves a bounded oscillation of x^2 at standstill (measured on
+``air-friction-rig``: rms x^2 - x2 while |x2| < 0.01 rad/s is 0.015-0.020 rad/s with one step,
+0.007-0.010 with ten). With one step ESMOBC runs all three scenarios on ``table1``,
+``table1-low-leak`` and ``air-friction-rig``. The step count changes the answer (fast-light
+Me 0.11 deg with one step, 0.46 with ten, on ``air-friction-rig``); docs/model.md has the table.
 """
 
 from __future__ import annotations
@@ -49,7 +58,7 @@ class ESMO:
         2.0, 0, 1e6, "rad/s", "switching gain (above the largest |x~2|)", lo_open=True
     )
     eps: float = spec(8e-3, 0, 10.0, "rad", "tanh boundary-layer width", lo_open=True)
-    substeps: float = spec(10, 1, 1000, "-", "Euler steps per sample", integer=True)
+    substeps: float = spec(1, 1, 1000, "-", "Euler steps per sample", integer=True)
     switching: str = "tanh"
 
     def __post_init__(self) -> None:

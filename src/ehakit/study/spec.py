@@ -6,7 +6,7 @@ A Monte Carlo spec::
     name = "fast-light-robustness"
     controllers = ["esmobc"]            # registered names (ehakit.CONTROLLERS)
     scenarios = ["fast-light"]          # shipped names or TOML paths (relative to the spec)
-    rig = "default-rig"                 # preset name or TOML path (default: default-rig)
+    rig = "table1-low-leak"             # preset name or TOML path (default: the default rig)
     runs = 10000                        # sampled rigs; each runs every controller x scenario
     seed = 2023                         # master seed: all draws and noise seeds derive from it
     sampling = "lhs"                    # "random" (independent draws) or "lhs" (Latin hypercube)
@@ -47,7 +47,7 @@ import numpy as np
 from ehakit import __version__
 from ehakit.control import Controller, make_controller
 from ehakit.metrics import INDEXES
-from ehakit.params.presets import load_rig
+from ehakit.params.presets import DEFAULT_RIG, load_rig
 from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError
 from ehakit.scenario import Scenario, load_scenario
@@ -331,7 +331,7 @@ def parse_study(
         if not isinstance(value, str):
             raise ctx.error(found, key, "must be a string")
 
-    rig = _load_rig(get("rig", "default-rig"), base_dir, ctx, found)
+    rig = _load_rig(get("rig", DEFAULT_RIG), base_dir, ctx, found)
     scenarios = tuple(_load_scenarios(get("scenarios", required=True), base_dir, ctx, found))
     controllers = tuple(_load_controllers(get("controllers", required=True), ctx, found))
     seed = integer("seed", 0, 0, 2**63 - 1)

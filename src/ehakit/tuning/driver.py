@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit.control import CONTROLLERS, make_controller
+from ehakit.control import CONTROLLERS
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario, load_scenario, scenario_names
 from ehakit.tuning.objective import Evaluation, Objective, Weights, tuning_scenarios
-from ehakit.tuning.space import SearchSpace, default_space
+from ehakit.tuning.space import SearchSpace, default_space, paper_controller
 from ehakit.tuning.stability import StabilityRules
 from ehakit.tuning.variations import TUNE_STREAM, Variation, sample_variations
 
@@ -179,7 +179,7 @@ def build_problem(settings: TuneSettings) -> Problem:
         s.n_variations, s.seed, TUNE_STREAM, s.spread, include_nominal=True
     )
     return Problem(s, rig, scens, tune, variations, default_space(s.controller),
-                   make_controller(s.controller))  # fmt: skip
+                   paper_controller(s.controller))  # fmt: skip
 
 
 def make_objective(problem: Problem, refs: dict | None, workers: int | None) -> Objective:

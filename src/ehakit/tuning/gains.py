@@ -5,7 +5,7 @@ Layout (one file may hold several controllers)::
 
     [meta]                          # provenance, ignored by the loader
     tool = "ehakit tune"
-    rig = "default-rig"
+    rig = "air-friction-rig"
 
     [controllers.esmobc]            # the controller's own settings
     k1 = 123.4

@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ehakit.control import Controller, make_controller
+from ehakit.control import Controller
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
-from ehakit.tuning.space import SearchSpace
+from ehakit.tuning.space import SearchSpace, paper_controller
 from ehakit.tuning.stability import LoopRule, StabilityRules, check_observer, observer_slopes
 from ehakit.tuning.variations import Variation
 
@@ -222,7 +222,7 @@ class Objective:
 
     def paper_refs(self) -> dict[str, dict[str, float]]:
         """Yardstick: the paper ESMOBC's mean indexes over the tuning set, per scenario."""
-        table = self._batch(self._specs(make_controller("esmobc")), None)
+        table = self._batch(self._specs(paper_controller("esmobc")), None)
         means, diverged = self._means(table, 0)
         if diverged:
             n_v = len(self.variations)

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ehakit.control import Controller, make_controller
+from ehakit.control import Controller
 from ehakit.tuning.driver import TuneSettings, paths, prepare_out, run_search
 from ehakit.tuning.gains import write_gains
 from ehakit.tuning.report import (
@@ -19,6 +19,7 @@ from ehakit.tuning.report import (
     write_report,
     write_summary,
 )
+from ehakit.tuning.space import paper_controller
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ def tune(
     variations = holdout_variations(s.seed, s.holdout, s.spread)
     ctrls = {"tuned": tuned, "paper": problem.paper}
     if s.controller != "esmobc":
-        ctrls["yardstick"] = make_controller("esmobc")
+        ctrls["yardstick"] = paper_controller("esmobc")
     rows = run_holdout(ctrls, problem.rig, problem.scenarios, variations, workers)
     yard = "yardstick" if "yardstick" in ctrls else "paper"
     holdout = summarize_holdout(rows, [x.name for x in problem.scenarios], s.weights, yard)

@@ -149,12 +149,25 @@ class SearchSpace:
         return {"controller": self.controller, "gains": [g.to_dict() for g in self.gains]}
 
 
+#: ESMO Euler steps per sample of every controller ``ehakit tune`` builds. The ESMO's default
+#: is one step per sample (what a rig computes), but tune's observer check is the linear
+#: Euler bound at the standstill friction slope (-3840 1/s), which one 1-ms step never meets
+#: whatever the gains (observers/esmo.py), so tune keeps the ten steps its results were
+#: measured with; gain files record ``substeps`` explicitly.
+TUNE_OBSERVER_SUBSTEPS = 10
+
+
+def paper_controller(name: str) -> Controller:
+    """The paper's controller ``name`` as ``ehakit tune`` starts from it (ten ESMO steps)."""
+    return make_controller(name, **{"observer.substeps": TUNE_OBSERVER_SUBSTEPS})
+
+
 def default_space(name: str) -> SearchSpace:
     """The shipped search space for controller ``name`` (esmobc, pid, pidvff, stw)."""
     name = name.lower()
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    paper = make_controller(name)
+    paper = paper_controller(name)
     dec = "a decade either side of the paper's value"
     wide = "two decades below, three above the paper's value (gain units not stated)"
     if name == "esmobc":
