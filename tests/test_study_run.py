@@ -246,10 +246,12 @@ def test_cli_montecarlo_writes_every_output_and_refuses_a_second_run(tmp_path):
     result = runner.invoke(app, ["montecarlo", str(spec), "--out", str(out), "-j", "2"])
     assert result.exit_code == 0, result.output
     assert "median" in result.output and "esmobc" in result.output
+    assert "fast-light" in result.output and "…" not in result.output  # names not cut
     for name in ("summary.json", "summary.csv", "manifest.json", "spec.toml", "worst/worst.json"):
         assert (out / name).is_file(), name
     figures = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert "distribution-fast-light.png" in figures
+    assert "distribution-fast-light-logcount.png" in figures
     assert "sensitivity-fast-light.png" in figures
     assert "worst-esmobc-fast-light.png" in figures
     again = runner.invoke(app, ["montecarlo", str(spec), "--out", str(out)])
@@ -294,8 +296,11 @@ num = 3
 """
     )
     out = tmp_path / "sw"
-    result = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out)])
+    result = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(out)], env={"COLUMNS": "80"})
     assert result.exit_code == 0, result.output
+    # The 80-column console table cuts no name (folds long cells instead of "…").
+    assert "fast-light" in result.output and "esmobc" in result.output
+    assert "…" not in result.output
     csv_text = (out / "sweep.csv").read_text()
     assert "nan" not in csv_text.lower()
     frame = pd.read_csv(out / "sweep.csv")

@@ -1,7 +1,9 @@
 """Figures of a Monte Carlo study (PNG, made without pyplot's global state).
 
 - ``distribution-<scenario>.png``: one panel per index, a step histogram per controller
-  (log-spaced bins when an index spans more than a decade) and the divergence rate.
+  (log-spaced bins when an index spans more than a decade) and the divergence rate;
+  ``distribution-<scenario>-logcount.png`` is the same with a logarithmic count axis, so
+  that a tail of a few runs stays visible next to a peak of thousands.
 - ``sensitivity-<scenario>.png``: the ``worst_by`` index against each sampled parameter,
   one colour per controller, diverged runs as red crosses along the top, Spearman's rho in
   each panel title. At most :data:`MAX_SCATTER` runs per controller are drawn (every k-th
@@ -12,10 +14,12 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from ehakit.metrics import INDEX_UNITS, INDEXES
 from ehakit.study.spec import Study
@@ -41,11 +45,11 @@ def _wide(values: np.ndarray) -> bool:
 
 
 def distribution_figures(folder: StudyFolder, study: Study, summary: dict, out: Path) -> list[Path]:
-    """One distribution figure per scenario (see the module docstring)."""
+    """Two distribution figures per scenario, linear and log counts (module docstring)."""
     cols = ["controller", "scenario", "diverged", *INDEXES]
     frame = folder.read(cols)
     paths = []
-    for scen in study.scenarios:
+    for scen, log_counts in itertools.product(study.scenarios, (False, True)):
         part = frame[frame["scenario"] == scen.name]
         fig = Figure(figsize=(14, 6.5))
         axes = fig.subplots(2, 4).ravel()
@@ -68,8 +72,12 @@ def distribution_figures(folder: StudyFolder, study: Study, summary: dict, out: 
                     ax.hist(v, bins=bins, histtype="step", lw=1.3, label=ctrl.name)
             if log:
                 ax.set_xscale("log")
+                ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels would overlap
+            if log_counts:
+                ax.set_yscale("log")
+                ax.set_ylim(bottom=0.7)  # one run stays visible
             ax.set_xlabel(f"{name} [{INDEX_UNITS[name]}]")
-            ax.set_ylabel("runs")
+            ax.set_ylabel("runs (log scale)" if log_counts else "runs")
         ax = axes[len(INDEXES)]
         rates = {
             g["controller"]: 100 * (g["divergence_rate"] or 0.0)
@@ -82,8 +90,10 @@ def distribution_figures(folder: StudyFolder, study: Study, summary: dict, out: 
         ax.set_ylabel("diverged [%]")
         ax.set_title("divergence rate")
         axes[0].legend(loc="best", fontsize=8)
-        fig.suptitle(f"{study.name}: {scen.name}, distribution over {len(part)} runs")
-        paths.append(save_png(fig, out / f"distribution-{scen.name}.png"))
+        counts = ", log count axis" if log_counts else ""
+        fig.suptitle(f"{study.name}: {scen.name}, distribution over {len(part)} runs{counts}")
+        stem = f"distribution-{scen.name}{'-logcount' if log_counts else ''}"
+        paths.append(save_png(fig, out / f"{stem}.png"))
     return paths
 
 

@@ -18,6 +18,7 @@ from matplotlib.ticker import NullFormatter
 
 from ehakit.metrics import INDEX_UNITS, INDEXES
 from ehakit.study.figures import save_png
+from ehakit.study.keys import base_object, field_meta
 from ehakit.study.sampling import grid_shape
 from ehakit.study.spec import Axis, Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
@@ -37,31 +38,48 @@ def save_sweep_csv(frame: pd.DataFrame, root: Path) -> Path:
     return path
 
 
-def _edges(axis: Axis) -> np.ndarray:
-    """Cell edges around the grid values (geometric midpoints on a log axis)."""
-    v = np.asarray(axis.values, dtype=float)
-    if len(v) == 1:
-        return (
-            np.array([v[0] * 0.9, v[0] * 1.1])
-            if axis.scale == "log"
-            else v[0] + np.array([-0.5, 0.5])
-        )
-    if axis.scale == "log":
-        lv = np.log(v)
-        mid = (lv[1:] + lv[:-1]) / 2
-        return np.exp(np.concatenate([[2 * lv[0] - mid[0]], mid, [2 * lv[-1] - mid[-1]]]))
-    mid = (v[1:] + v[:-1]) / 2
-    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
-
-
 def _ticks(ax, which: str, grid: Axis) -> None:
-    """Log scale where the grid is logarithmic; ticks at the grid values if few."""
+    """A 1-D curve's x axis: log scale where the grid is logarithmic, ticks at the grid
+    values if few (slanted, so that close values on a log axis do not overlap)."""
     axis = ax.xaxis if which == "x" else ax.yaxis
     if grid.scale == "log":
         (ax.set_xscale if which == "x" else ax.set_yscale)("log")
+    axis.set_minor_formatter(NullFormatter())
     if len(grid.values) <= 8:
         axis.set_ticks(list(grid.values), [f"{v:.3g}" for v in grid.values])
         axis.set_minor_formatter(NullFormatter())
+    ax.tick_params(axis=which, labelrotation=35 if which == "x" else 0, labelsize=8)
+
+
+#: At most this many labelled cells per heat-map axis (every k-th value otherwise).
+MAX_LABELS = 10
+
+
+def _cell_ticks(ax, which: str, grid: Axis) -> None:
+    """A heat map's axis in cell units: one equal cell per grid value (even rows and
+    columns whatever the spacing), labelled with the values at the cell centres."""
+    values = list(grid.values)
+    step = max(1, -(-len(values) // MAX_LABELS))
+    where = list(range(0, len(values), step))
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    axis.set_ticks(where, [f"{values[i]:.3g}" for i in where])
+    axis.set_minor_formatter(NullFormatter())
+    if which == "x":
+        ax.tick_params(axis="x", labelrotation=35, labelsize=8)
+    else:
+        ax.tick_params(axis="y", labelsize=8)
+
+
+def axis_label(study: Study, axis: Axis) -> str:
+    """``key [unit]`` of a sweep axis (and its scale if logarithmic)."""
+    key = axis.key
+    try:
+        obj = base_object(key, study.rig, study.scenarios[0], study.controllers[0])
+        unit = field_meta(key, obj).get("unit", "")
+    except Exception:  # a key without a declared field: the bare key
+        unit = ""
+    text = f"{key.text} [{unit}]" if unit and unit != "-" else key.text
+    return f"{text}, log grid" if axis.scale == "log" else text
 
 
 def grid_of(part: pd.DataFrame, study: Study, column: str) -> np.ndarray:
@@ -106,7 +124,8 @@ def map_figures(frame: pd.DataFrame, study: Study, out: Path) -> list[Path]:
                     ax.set_ylabel(label)
                 else:
                     ax.set_facecolor("0.85")
-                    xe, ye = _edges(x_axis), _edges(y_axis)
+                    xe = np.arange(len(x_axis.values) + 1) - 0.5
+                    ye = np.arange(len(y_axis.values) + 1) - 0.5
                     if name == "diverge_time":
                         # Finished cells pale green; diverged ones coloured by the time.
                         finished = np.ma.masked_where(diverged, np.ones_like(values))
@@ -119,10 +138,12 @@ def map_figures(frame: pd.DataFrame, study: Study, out: Path) -> list[Path]:
                             cmap="magma_r" if name == "diverge_time" else "viridis",
                         )  # fmt: skip
                         fig.colorbar(mesh, ax=ax, label=label)
-                    _ticks(ax, "y", y_axis)
-                    ax.set_ylabel(y_axis.key.text)
-                _ticks(ax, "x", x_axis)
-                ax.set_xlabel(x_axis.key.text)
+                    _cell_ticks(ax, "x", x_axis)
+                    _cell_ticks(ax, "y", y_axis)
+                    ax.set_ylabel(axis_label(study, y_axis), fontsize=9)
+                if y_axis is None:
+                    _ticks(ax, "x", x_axis)
+                ax.set_xlabel(axis_label(study, x_axis), fontsize=9)
                 n_bad = int(diverged.sum())
                 ax.set_title(
                     f"diverged: {n_bad} of {diverged.size}" if name == "diverge_time" else name,
@@ -139,9 +160,17 @@ def sweep_table(frame: pd.DataFrame, study: Study, index: str = "Me_deg"):
     from rich.table import Table
 
     axes = [a.key.text for a in study.axes]
-    table = Table(title=f"{study.name}: {study.n_points} grid points")
-    for head in ("controller", "scenario", "diverged", f"best {index}", f"worst {index}"):
-        table.add_column(head, justify="right" if head == "diverged" else "left")
+    from rich import box
+
+    table = Table(title=f"{study.name}: {study.n_points} grid points", box=box.SIMPLE_HEAD,
+                  collapse_padding=True)  # fmt: skip
+    # Names keep their full width; the long "best/worst at key = value" cells wrap or fold.
+    for head, names in (("controller", [c.name for c in study.controllers]),
+                        ("scenario", [s.name for s in study.scenarios])):  # fmt: skip
+        table.add_column(head, no_wrap=True, min_width=max(len(head), *map(len, names)))
+    table.add_column("diverged", justify="right", no_wrap=True)
+    for head in (f"best {index}", f"worst {index}"):
+        table.add_column(head, overflow="fold")
 
     def at(row) -> str:
         where = ", ".join(f"{a} = {row[a]:.4g}" for a in axes)

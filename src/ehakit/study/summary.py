@@ -142,15 +142,20 @@ def save_summary(summary: dict, root: Path) -> list[Path]:
 
 def summary_table(summary: dict, indexes: tuple[str, ...] = ("Me_deg", "mu_deg", "sigma_deg")):
     """A :class:`rich.table.Table` of the summary: per index "median / p95 / worst"."""
+    from rich import box
     from rich.table import Table
 
-    table = Table(title=f"{summary['study']}: {summary['runs']} runs")
-    table.add_column("controller")
-    table.add_column("scenario")
-    table.add_column("runs", justify="right")
-    table.add_column("diverged", justify="right")
+    table = Table(title=f"{summary['study']}: {summary['runs']} runs", box=box.SIMPLE_HEAD,
+                  collapse_padding=True)  # fmt: skip
+    # Names are never cut: their columns keep the longest name's width and do not wrap; the
+    # numbers wrap at " / " (or fold) when the console is narrow.
+    for head, key in (("controller", "controller"), ("scenario", "scenario")):
+        width = max([len(head), *(len(str(g[key])) for g in summary["groups"])])
+        table.add_column(head, no_wrap=True, min_width=width)
+    table.add_column("runs", justify="right", no_wrap=True)
+    table.add_column("diverged", justify="right", no_wrap=True)
     for name in indexes:
-        table.add_column(f"{name}\nmedian / p95 / worst", justify="right")
+        table.add_column(f"{name}\nmedian / p95 / worst", justify="right", overflow="fold")
 
     def fmt(v):
         return "-" if v is None else f"{v:.3g}"
