@@ -227,6 +227,14 @@ def metrics_table(result: RunResult, rig_name: str = ""):
 
 Grid = dict[tuple[str, str], Outcome]
 
+#: Colour and line style per controller, so that no curve hides another of the same look.
+STYLES = {"esmobc": ("C3", "-"), "pid": ("C0", "--"), "pidvff": ("C2", "-."), "stw": ("C1", ":")}
+DEG = "°"
+
+
+def _style(name: str, i: int) -> tuple[str, str]:
+    return STYLES.get(name, (f"C{4 + i % 6}", "-"))
+
 
 def _new_figure(rows: int = 1, height: float = 3.2, sharex: bool = True):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -236,6 +244,60 @@ def _new_figure(rows: int = 1, height: float = 3.2, sharex: bool = True):
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
     return fig, axes
+
+
+def _two_columns(rows: int, height: float, width: float = 11.0, sharey: bool = True):
+    """A figure of ``rows`` x 2 panels: the whole run (left) and a zoom (right); one y-scale
+    for all panels if ``sharey``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, max(3.0, height * rows)), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 2, squeeze=False, sharey=sharey, width_ratios=[2.2, 1.0])
+    for col in (0, 1):
+        for ax in axes[1:, col]:
+            ax.sharex(axes[0, col])
+    return fig, axes
+
+
+def _finished(grid: Grid, scenario: str, controllers: list[str]) -> list[RunResult]:
+    return [
+        oc.result
+        for name in controllers
+        if (oc := grid.get((scenario, name))) is not None and oc.result is not None
+    ]
+
+
+#: Longest zoom of the error and command figures [s]: long enough for the fast sine's period.
+ZOOM_MAX = 2.0
+
+
+def _zoom_window(r: RunResult) -> tuple[tuple[float, float], str]:
+    """The zoom of Figs. 5-7 and 11 and its label: the last reference period if it lasts at
+    most :data:`ZOOM_MAX`, else :data:`ZOOM_MAX` around the top reversal in the index window."""
+    t_end = float(r.time[-1])
+    period = r.scenario.reference.period
+    if period <= ZOOM_MAX:
+        return (t_end - period, t_end), "last reference period"
+    w = slice(r.eval_start, None)
+    t0 = float(r.time[w][int(np.argmax(r["ref"][w]))])
+    lo = min(max(float(r.time[0]), t0 - ZOOM_MAX / 2), t_end - ZOOM_MAX)
+    return (lo, lo + ZOOM_MAX), f"{ZOOM_MAX:g} s at the top reversal"
+
+
+def _reversal_window(r: RunResult) -> tuple[float, float]:
+    """A window around the top reversal of the reference in the index window [s]."""
+    w = slice(r.eval_start, None)
+    t, ref = r.time[w], r["ref"][w]
+    t0 = float(t[int(np.argmax(ref))])
+    half = 0.15 * min(r.scenario.reference.period, r.scenario.eval_window)
+    return max(float(r.time[0]), t0 - half), min(float(r.time[-1]), t0 + half)
+
+
+def _span(t: np.ndarray, lo: float, hi: float) -> slice:
+    i0, i1 = np.searchsorted(t, [lo, hi])
+    return slice(int(i0), int(max(i1, i0 + 1)))
 
 
 def _shade_window(ax, result: RunResult) -> None:
@@ -252,46 +314,105 @@ def _missing(ax, outcome: Outcome | None, what: str) -> None:
 
 
 def fig_tracking(grid: Grid, scenario: str, controllers: list[str]):
-    """Figure 4: reference and the angle of every controller [deg] over time."""
-    fig, (ax,) = _new_figure(height=4.0)
-    drawn = False
+    """Figure 4: reference and every controller's angle [deg], whole run and a zoom.
+
+    The reference is a wide grey band under the runs and each controller has its own colour
+    and dash, so every legend entry stays visible; the right panel zooms on the top
+    reversal of the reference in the index window (marked by a box on the left).
+    """
+    from matplotlib.patches import Rectangle
+
+    fig, axes = _two_columns(1, 4.2, sharey=False)
+    ax, zoom = axes[0]
+    runs = _finished(grid, scenario, controllers)
     for name in controllers:
         oc = grid.get((scenario, name))
-        if oc is None or oc.result is None:
-            if oc is not None:
-                ax.plot([], [], " ", label=f"{name}: diverged at t = {oc.failure.time:.3f} s")
-            continue
-        r = oc.result
-        if not drawn:
-            ax.plot(r.time, np.degrees(r["ref"]), "k--", lw=1.2, label="reference", zorder=3)
-            drawn = True
-        ax.plot(r.time, np.degrees(r["theta"]), lw=1.0, label=name)
-    if drawn:
-        ax.legend(loc="best", fontsize="small")
-    else:
+        if oc is not None and oc.result is None:
+            ax.plot([], [], " ", label=f"{name}: diverged at t = {oc.failure.time:.3f} s")
+    if not runs:
         ax.text(0.5, 0.5, "no run finished", ha="center", transform=ax.transAxes, color="red")
-    ax.set(xlabel="time [s]", ylabel="angle [deg]", title=f"Tracking, {scenario} (cf. Fig. 4)")
+    else:
+        first = runs[0]
+        lo, hi = _reversal_window(first)
+        cut = _span(first.time, lo, hi)
+        for target in (ax, zoom):
+            target.plot(first.time, np.degrees(first["ref"]), color="0.7", lw=4.0,
+                        solid_capstyle="butt", label="reference x1d", zorder=1)  # fmt: skip
+        values = [np.degrees(first["ref"][cut])]
+        for i, name in enumerate(controllers):
+            oc = grid.get((scenario, name))
+            if oc is None or oc.result is None:
+                continue
+            r = oc.result
+            color, dash = _style(name, i)
+            me = r.metrics()["Me_deg"]
+            for target in (ax, zoom):
+                target.plot(r.time, np.degrees(r["theta"]), color=color, ls=dash, lw=1.2,
+                            label=f"{name} (Me {me:.3g}{DEG})", zorder=2 + i)  # fmt: skip
+            values.append(np.degrees(r["theta"][_span(r.time, lo, hi)]))
+        y = np.concatenate(values)
+        pad = 0.08 * max(float(np.ptp(y)), 1e-3)
+        y0, y1 = float(y.min()) - pad, float(y.max()) + pad
+        zoom.set_xlim(lo, hi)
+        zoom.set_ylim(y0, y1)
+        ax.add_patch(Rectangle((lo, y0), hi - lo, y1 - y0, fill=False, ec="k", lw=0.8, zorder=9))
+        zoom.set_title(f"zoom: top reversal, t = {lo:.3g}-{hi:.3g} s", fontsize="medium")
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncols=3, fontsize="small",
+                  frameon=False)  # fmt: skip
+    ax.set(xlabel="time [s]", ylabel="angle [deg]")
+    zoom.set(xlabel="time [s]")
+    fig.suptitle(f"Tracking, {scenario} (cf. Fig. 4)")
     return fig
 
 
 def fig_errors(grid: Grid, scenario: str, controllers: list[str], number: int):
-    """Figures 5-7: tracking error e1 = theta - x1d [deg] of each controller, one panel each.
+    """Figures 5-7: tracking error e1 = theta - x1d [deg] of each controller.
 
-    The grey band is the evaluation window of the indexes.
+    Left: the whole run (grey band: the index window); right: a zoom (:func:`_zoom_window`).
+    Every panel has the same y-scale, set by the largest |e1| in the index window, so the
+    controllers compare by eye; a transient beyond it is clipped and its peak written in.
     """
-    fig, axes = _new_figure(rows=len(controllers), height=1.7)
-    for ax, name in zip(axes, controllers, strict=True):
+    fig, axes = _two_columns(len(controllers), 1.75)
+    runs = _finished(grid, scenario, controllers)
+    limit = max((np.abs(np.degrees(r.error[r.eval_start :])).max() for r in runs), default=1.0)
+    limit = 1.15 * max(float(limit), 1e-6)
+    for i, (row, name) in enumerate(zip(axes, controllers, strict=True)):
+        ax, zoom = row
         oc = grid.get((scenario, name))
         if oc is None or oc.result is None:
             _missing(ax, oc, name)
-        else:
-            r = oc.result
-            _shade_window(ax, r)
-            ax.plot(r.time, np.degrees(r.error), lw=0.8)
-            ax.axhline(0.0, color="k", lw=0.5)
+            ax.set_ylabel(f"{name}\ne1 [deg]")
+            continue
+        r = oc.result
+        color, _ = _style(name, i)
+        e = np.degrees(r.error)
+        (lo, hi), zoom_label = _zoom_window(r)
+        _shade_window(ax, r)
+        for target in (ax, zoom):
+            target.plot(r.time, e, color=color, lw=0.7)
+            target.axhline(0.0, color="k", lw=0.5)
+        zoom.set_xlim(lo, hi)
+        if i == 0:
+            zoom.set_title(f"zoom: {zoom_label}", fontsize="medium")
+        m = r.metrics()
+        ax.text(0.005, 0.96, f"Me {m['Me_deg']:.3g}{DEG}, mu {m['mu_deg']:.3g}{DEG}",
+                transform=ax.transAxes, va="top", fontsize="small",
+                bbox={"fc": "white", "ec": "none", "alpha": 0.8})  # fmt: skip
+        peak = float(np.abs(e).max())
+        if peak > limit:
+            ax.text(0.995, 0.96, f"transient peak {peak:.3g}{DEG} (clipped)",
+                    transform=ax.transAxes, va="top", ha="right", fontsize="small",
+                    color="0.3")  # fmt: skip
         ax.set_ylabel(f"{name}\ne1 [deg]")
-    axes[0].set_title(f"Tracking errors, {scenario} (cf. Fig. {number}); grey: index window")
-    axes[-1].set_xlabel("time [s]")
+        zoom.tick_params(labelleft=True)
+    axes[0, 0].set_ylim(-limit, limit)
+    axes[0, 0].set_title("whole run; grey: index window", fontsize="medium")
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.suptitle(
+        f"Tracking errors, {scenario} (cf. Fig. {number}); "
+        f"every panel on the same scale, ±{limit:.3g}{DEG}"
+    )
     return fig
 
 
@@ -352,54 +473,101 @@ def xhe_target(result: RunResult) -> np.ndarray:
     return result["d2"] + d1_rate + offset_cost
 
 
+#: Moving-average window of Fig. 10's error panel [s]: about one observer time constant
+#: (1/w = 8.3 ms at w = 120 rad/s), to separate the estimate's bias from sample chatter.
+AVERAGE_WINDOW = 0.01
+
+
+def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1 or len(x) < n:
+        return x
+    kernel = np.ones(n) / n
+    return np.convolve(x, kernel, mode="same")
+
+
 def fig_disturbance(oc: Outcome | None):
     """Figure 10: ESMO disturbance estimate x^e against the true matched disturbance d2.
 
     Because x^3 carries d1, x^e settles on d2 + ḋ1 + f2(x3) - f2(x3 + d1) (see
-    :func:`xhe_target`), drawn too.
+    :func:`xhe_target`), drawn too. The lower panel is the estimation error against that
+    target, raw and averaged over :data:`AVERAGE_WINDOW` (the part the observer can follow).
     """
-    fig, (ax,) = _new_figure(height=3.6)
+    fig, axes = _new_figure(rows=2, height=2.7)
+    ax, err = axes
     if oc is None or oc.result is None:
         _missing(ax, oc, "esmobc")
     else:
         r = oc.result
-        ax.plot(r.time, r["d2"], color="0.6", lw=1.2, label="true d2 (matched disturbance)")
-        ax.plot(r.time, xhe_target(r), "k", lw=1.0, label="d2 + ḋ1 + Kb·Ct·d1 (what x̂e estimates)")
-        ax.plot(r.time, r["xhe"], "C1--", lw=0.9, label="ESMO estimate x̂e")
-        ax.legend(loc="best", fontsize="small")
-    ax.set(
-        xlabel="time [s]",
-        ylabel="[rad/s³]",
-        title="Disturbance estimate, fast-light, ESMOBC (cf. Fig. 10)",
-    )
+        target = xhe_target(r)
+        ax.plot(r.time, target, "k", lw=0.4, alpha=0.35,
+                label="d2 + ḋ1 + Kb·Ct·d1 (what x̂e estimates)")  # fmt: skip
+        ax.plot(r.time, r["d2"], color="C0", lw=0.8, alpha=0.8, label="true d2 (matched)")
+        ax.plot(r.time, r["xhe"], "C1", lw=1.2, label="ESMO estimate x̂e")
+        ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
+        miss = r["xhe"] - target
+        n = max(1, round(AVERAGE_WINDOW / r.rig.timing.sample_time))
+        smooth = _moving_average(miss, n)
+        err.plot(r.time, miss, color="C3", lw=0.4, alpha=0.35, label="per sample")
+        err.plot(r.time, smooth, color="C3", lw=1.2, label=f"{AVERAGE_WINDOW * 1e3:g} ms average")
+        err.axhline(0.0, color="k", lw=0.5)
+        w = slice(r.eval_start, None)
+        rms = float(np.sqrt(np.mean(miss[w] ** 2)))
+        rms_s = float(np.sqrt(np.mean(smooth[w] ** 2)))
+        scale = float(np.sqrt(np.mean(target[w] ** 2)))
+        err.set_title(f"index window rms: error {rms:.3g} per sample, {rms_s:.3g} averaged; "
+                      f"target {scale:.3g} [rad/s³]", fontsize="small")  # fmt: skip
+        err.legend(loc="upper right", fontsize="small", framealpha=0.9)
+    ax.set(ylabel="[rad/s³]", title="Disturbance estimate, fast-light, ESMOBC (cf. Fig. 10)")
+    err.set(ylabel="x̂e - target [rad/s³]", xlabel="time [s]")
     return fig
 
 
-def fig_control_input(oc: Outcome | None):
-    """Figure 11: the ESMOBC pump-speed command u [rad/s] (and [rpm] on the right axis)."""
-    fig, (ax,) = _new_figure(height=3.6)
-    if oc is None or oc.result is None:
-        _missing(ax, oc, "esmobc")
-    else:
+def fig_control_input(grid: Grid, scenario: str, controllers: list[str]):
+    """Figure 11: every controller's pump-speed command u [rad/s], on one y-scale.
+
+    Left the whole run, right a zoom (:func:`_zoom_window`); each panel states TV(u) (total
+    variation over the index window), max|u| and the share of samples at the pump limit.
+    """
+    fig, axes = _two_columns(len(controllers), 1.75)
+    runs = _finished(grid, scenario, controllers)
+    top = max((float(np.abs(r["u"]).max()) for r in runs), default=1.0)
+    for i, (row, name) in enumerate(zip(axes, controllers, strict=True)):
+        ax, zoom = row
+        oc = grid.get((scenario, name))
+        ax.set_ylabel(f"{name}\nu [rad/s]")
+        if oc is None or oc.result is None:
+            _missing(ax, oc, name)
+            continue
         r = oc.result
-        ax.plot(r.time, r["u"], lw=0.8, label="command u")
-        ax.axhline(r.u_limit, color="r", lw=0.6, ls=":", label="pump limit")
-        ax.axhline(-r.u_limit, color="r", lw=0.6, ls=":")
-        ax.legend(loc="best", fontsize="small")
-        rpm = 60.0 / (2.0 * math.pi)
-        ax.secondary_yaxis("right", functions=(lambda u: u * rpm, lambda n: n / rpm)).set_ylabel(
-            "[rpm]"
-        )
-    ax.set(
-        xlabel="time [s]",
-        ylabel="u [rad/s]",
-        title="Control input, fast-light, ESMOBC (cf. Fig. 11)",
-    )
+        color, _ = _style(name, i)
+        (lo, hi), zoom_label = _zoom_window(r)
+        for target in (ax, zoom):
+            target.plot(r.time, r["u"], color=color, lw=0.6)
+            if math.isfinite(r.u_limit) and r.u_limit <= 1.5 * top:
+                for sign in (1, -1):
+                    target.axhline(sign * r.u_limit, color="r", lw=0.6, ls=":")
+        zoom.set_xlim(lo, hi)
+        if i == 0:
+            zoom.set_title(f"zoom: {zoom_label}", fontsize="medium")
+        zoom.tick_params(labelleft=True)
+        m = r.metrics()
+        ax.text(0.005, 0.96,
+                f"TV(u) {m['u_tv']:.3g} rad/s, max|u| {m['u_max']:.4g} rad/s, "
+                f"at limit {100 * m['sat_frac']:.0f} %",
+                transform=ax.transAxes, va="top", fontsize="small",
+                bbox={"fc": "white", "ec": "none", "alpha": 0.8})  # fmt: skip
+    axes[0, 0].set_ylim(-1.08 * top, 1.08 * top)
+    axes[0, 0].set_title("whole run (red dotted: pump limit)", fontsize="medium")
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.suptitle(f"Control input u, {scenario}, every controller on one scale (cf. Fig. 11)")
     return fig
 
 
 FIGURES: dict[str, Callable[[Grid, list[str]], Any]] = {
     "fig4_tracking_slow-light": lambda g, c: fig_tracking(g, "slow-light", c),
+    "fig4_tracking_slow-heavy": lambda g, c: fig_tracking(g, "slow-heavy", c),
+    "fig4_tracking_fast-light": lambda g, c: fig_tracking(g, "fast-light", c),
     "fig5_errors_slow-light": lambda g, c: fig_errors(g, "slow-light", c, 5),
     "fig6_errors_slow-heavy": lambda g, c: fig_errors(g, "slow-heavy", c, 6),
     "fig7_errors_fast-light": lambda g, c: fig_errors(g, "fast-light", c, 7),
@@ -408,11 +576,9 @@ FIGURES: dict[str, Callable[[Grid, list[str]], Any]] = {
         g.get(("fast-light", "esmobc"))
     ),
     "fig10_disturbance_fast-light": lambda g, c: fig_disturbance(g.get(("fast-light", "esmobc"))),
-    "fig11_control_input_fast-light": lambda g, c: fig_control_input(
-        g.get(("fast-light", "esmobc"))
-    ),
+    "fig11_control_input_fast-light": lambda g, c: fig_control_input(g, "fast-light", c),
 }
-"""The paper's Figures 4-11, by file stem."""
+"""The paper's Figures 4-11 (Fig. 4 for every scenario), by file stem."""
 
 
 def write_figures(
