@@ -9,6 +9,8 @@ import ehakit as ek
 
 @pytest.fixture(scope="session")
 def default_rig() -> ek.Rig:
+    """The rig these tests' numbers were measured on: ``air-friction-rig``, the default until
+    issue 15 (now ``ehakit.params.presets.DEFAULT_RIG`` is ``table1-low-leak``)."""
     return ek.load_rig("air-friction-rig")
 
 

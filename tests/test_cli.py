@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
@@ -92,29 +93,39 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
                 "mu_deg": paper["mu"],
                 "sigma_deg": paper["sigma"],
             }
+            # ... and the ratio per cell is sim / paper of those two.
+            for key, ref in entry["paper"].items():
+                assert entry["ratio"][key] == pytest.approx(entry[key] / ref, rel=1e-12)
+    # Provenance: the rig's departures from Table 1, who wins, the time taken.
+    assert {d["key"] for d in doc["departures"]} == {"plant.Ct"}
+    assert set(doc["verdicts"]) == set(ek.scenario_names())
+    assert doc["provenance"]["seconds"]["simulation"] > 0
 
 
 def test_reproduce_indexes_agree_with_the_written_logs(reproduced):
-    """The JSON numbers are recomputed from the CSV log, so neither can be made up."""
+    """The JSON numbers are recomputed from the Parquet log, so neither can be made up."""
     out, _ = reproduced
     doc = strict_json((out / "results.json").read_text())
     scen = ek.load_scenario("fast-light")
-    log = pd.read_csv(out / "logs" / "fast-light_esmobc.csv")
+    log = pd.read_parquet(out / "logs" / "fast-light_esmobc.parquet")
     theta, ref = log["theta [rad]"].to_numpy(), log["ref [rad]"].to_numpy()
     window = slice(scen.eval_start(ek.load_rig(DEFAULT_RIG).timing.sample_time), None)
     e_deg = np.degrees(theta[window] - ref[window])
     entry = doc["scenarios"]["fast-light"]["esmobc"]
-    # The CSV keeps 9 significant digits of angles near 0.5 rad: ~1e-9 rad = 6e-8 deg.
-    assert np.abs(e_deg).max() == pytest.approx(entry["Me_deg"], abs=1e-6)
-    assert np.abs(e_deg).mean() == pytest.approx(entry["mu_deg"], abs=1e-6)
+    # Parquet keeps float64: the same numbers up to the order of summation.
+    assert np.abs(e_deg).max() == pytest.approx(entry["Me_deg"], rel=1e-12)
+    assert np.abs(e_deg).mean() == pytest.approx(entry["mu_deg"], rel=1e-9)
+    meta = pq.read_schema(out / "logs" / "fast-light_esmobc.parquet").metadata
+    assert json.loads(meta[b"ehakit"])["rig"]["name"] == DEFAULT_RIG
 
 
-def test_reproduce_writes_a_finite_csv_per_run_and_the_eight_figures(reproduced):
+def test_reproduce_writes_a_finite_parquet_log_per_run_and_the_figures(reproduced):
     out, _ = reproduced
+    assert not list((out / "logs").glob("*.csv"))
     for scenario in ek.scenario_names():
         n_rows = ek.load_scenario(scenario).n_steps(1e-3)
         for controller in ek.CONTROLLERS:
-            frame = pd.read_csv(out / "logs" / f"{scenario}_{controller}.csv")
+            frame = pd.read_parquet(out / "logs" / f"{scenario}_{controller}.parquet")
             assert len(frame) == n_rows
             assert "theta [rad]" in frame.columns and "u [rad/s]" in frame.columns
             assert np.isfinite(frame.to_numpy()).all(), (scenario, controller)
@@ -134,7 +145,7 @@ def test_reproduce_prints_tables_2_to_4_with_the_paper_beside(reproduced):
         assert controller in result.stdout
     assert "0.4426" in result.stdout  # the paper's ESMOBC Me, slow-light (Table 2)
     me = doc["scenarios"]["slow-light"]["esmobc"]["Me_deg"]
-    assert f"{me:.4g}" in result.stdout  # the simulated value, beside it
+    assert report._fmt(me, 3) in result.stdout  # the simulated value, beside it
 
 
 def test_reproduce_refuses_a_non_empty_dir_without_force_and_leaves_it_untouched(reproduced):
@@ -145,6 +156,68 @@ def test_reproduce_refuses_a_non_empty_dir_without_force_and_leaves_it_untouched
     assert "--force" in result.stderr and str(out) in result.stderr
     assert "Traceback" not in result.output
     assert digest(out) == before
+
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update",
+                  "--disable-sync"]  # fmt: skip
+
+
+@pytest.mark.browser
+def test_report_html_renders_every_table_and_figure_offline(reproduced, chromium_path):
+    from playwright.sync_api import sync_playwright
+
+    out, _ = reproduced
+    html = (out / "report.html").read_text()
+    assert "http://" not in html and "https://" not in html.replace("https://doi", "")
+    doc = strict_json((out / "results.json").read_text())
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium_path, headless=True,
+                                    args=CHROMIUM_ARGS)  # fmt: skip
+        page = browser.new_page()
+        requests = []
+        page.on("request", lambda r: requests.append(r.url))
+        page.goto((out / "report.html").resolve().as_uri())
+        # Tables 2-4: one per scenario, one row per controller, the paper's value beside.
+        assert page.locator("table.results").count() == 3
+        for scenario in ek.scenario_names():
+            table = page.locator(f"#table-{scenario}")
+            assert table.locator("tbody tr").count() == len(ek.CONTROLLERS)
+            me = doc["scenarios"][scenario]["esmobc"]["Me_deg"]
+            assert f"{me:.4g}" in table.inner_text()
+        assert "0.4426" in page.locator("#table-slow-light").inner_text()
+        # Every figure is there and decoded (an image that failed to load has width 0).
+        images = page.locator("figure img")
+        assert images.count() == len(report.FIGURES)
+        widths = images.evaluate_all("els => els.map(e => e.complete ? e.naturalWidth : 0)")
+        assert all(w > 0 for w in widths), widths
+        for section in ("verdict", "warnings", "provenance", "departures"):
+            assert page.locator(f"#{section}").count() == 1, section
+        assert "none" in page.locator("#warnings + p").inner_text()
+        assert "plant.Ct" in page.locator("#departures").inner_text()
+        browser.close()
+    # Nothing but the file itself and its data: URIs was requested.
+    assert all(u.startswith(("file:", "data:")) for u in requests), requests
+
+
+def test_reproduce_csv_keeps_csv_logs(tmp_path):
+    # A 2-ms sample (20 RK4 steps each) halves the 12 runs; runs that diverge on it
+    # write no log, the others a CSV with the units header.
+    rig = tmp_path / "slow.toml"
+    rig.write_text('name = "ts2"\n[timing]\nsample_time = 2e-3\nsubsteps = 20\n')
+    out = tmp_path / "out"
+    result = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--csv")
+    assert result.exit_code == 0, result.output
+    doc = strict_json((out / "results.json").read_text())
+    finished = [(s, c) for s, runs in doc["scenarios"].items() for c, e in runs.items()
+                if not e["diverged"]]  # fmt: skip
+    assert finished
+    assert sorted(p.name for p in (out / "logs").iterdir()) == sorted(
+        f"{s}_{c}.csv" for s, c in finished
+    )
+    frame = pd.read_csv(out / "logs" / f"{finished[0][0]}_{finished[0][1]}.csv")
+    assert "theta [rad]" in frame.columns
+    assert (out / "report.html").is_file()
 
 
 def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):

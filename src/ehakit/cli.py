@@ -201,29 +201,38 @@ def reproduce(
     force: Annotated[
         bool, typer.Option("--force", help="Write into OUT even if it is not empty.")
     ] = False,
+    csv: Annotated[
+        bool, typer.Option("--csv", help="Per-run logs as CSV instead of Parquet.")
+    ] = False,
 ) -> None:
     """Run the paper's comparison: 4 controllers x 3 scenarios (Tables 2-4, Figures 4-11).
 
-    Prints one table per scenario: simulated Me, mu, sigma beside the paper's, RMSE, max|u|, TV(u).
+    Prints one table per scenario: simulated Me, mu, sigma beside the paper's and the ratio
+    sim/paper, max|u|, TV(u); then one verdict line per scenario.
 
-    Writes OUT/results.json, OUT/logs/SCENARIO_CONTROLLER.csv and OUT/figures/fig4..fig11.png.
+    Writes OUT/report.html (self-contained: tables, verdicts, warnings, figures, provenance),
+    OUT/results.json, OUT/results.md, OUT/logs/SCENARIO_CONTROLLER.parquet (.csv with --csv)
+    and OUT/figures/fig4..fig11.png.
 
     A diverged run is reported (table and JSON) and the others go on.
     """
-    _run_guarded(lambda: _reproduce(out, rig, seed, gains, force))
+    _run_guarded(lambda: _reproduce(out, rig, seed, gains, force, csv))
 
 
 def _reproduce(
-    out: Path, rig_name: str | None, seed: int, gains: list[Path] | None, force: bool
-) -> None:
+    out: Path, rig_name: str | None, seed: int, gains: list[Path] | None, force: bool,
+    csv: bool = False,
+) -> None:  # fmt: skip
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise CliError(f"--out {out} exists and is not empty; use --force to write into it")
 
+    import platform
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-    from ehakit import report
+    from ehakit import report, report_html
     from ehakit.control import CONTROLLERS, make_controller
     from ehakit.params.presets import load_rig
     from ehakit.scenario import load_scenario, scenario_names
@@ -261,27 +270,48 @@ def _reproduce(
         logs = out / "logs"
         logs.mkdir(exist_ok=True)
         writing = progress.add_task("writing logs", total=len(outcomes))
+        suffix = "csv" if csv else "parquet"
         for oc in outcomes:
             if oc.result is not None:
-                oc.result.to_csv(logs / f"{oc.scenario.name}_{oc.controller}.csv")
+                path = logs / f"{oc.scenario.name}_{oc.controller}.{suffix}"
+                (oc.result.to_csv if csv else oc.result.to_parquet)(path)
             progress.advance(writing)
-        document = report.results_document(outcomes, the_rig, seed)
+        drawing = progress.add_task("drawing figures", total=len(report.FIGURES))
+        figures = report.write_figures(
+            outcomes, out / "figures", lambda _: progress.advance(drawing)
+        )
+        provenance = {
+            "command": " ".join(["ehakit", *sys.argv[1:]]) if sys.argv else "ehakit reproduce",
+            "rig": the_rig.name,
+            "gains": [str(g) for g in gains or []],
+            "logs": suffix,
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "seconds": {
+                "simulation": sim_seconds,
+                "total": time.perf_counter() - started,  # up to the report itself
+            },
+        }
+        document = report.results_document(outcomes, the_rig, seed, provenance)
         report.dump_json(document, out / "results.json")
         (out / "results.md").write_text(report.results_markdown(document))
-        drawing = progress.add_task("drawing figures", total=len(report.FIGURES))
-        report.write_figures(outcomes, out / "figures", lambda _: progress.advance(drawing))
+        captions = [(p, report.FIGURE_CAPTIONS.get(p.stem, p.stem)) for p in figures]
+        numbers = {s.name: s.paper_table for s in scenarios}
+        report_html.write_report(document, captions, out / "report.html", numbers)
 
     for scenario in scenarios:
         rows = [oc for oc in outcomes if oc.scenario.name == scenario.name]
         out_con.print(report.comparison_table(scenario, rows, the_rig.name))
         out_con.print()
+    for name, verdict in document["verdicts"].items():
+        out_con.print(report.verdict_line(name, verdict))
     diverged = [f"{oc.scenario.name}/{oc.controller}" for oc in outcomes if oc.diverged]
     if diverged:
         out_con.print(f"diverged: {', '.join(diverged)} (see results.json)", style="red")
     total = time.perf_counter() - started
     out_con.print(
-        f"wrote {out}/results.json, results.md, {out}/logs/, {out}/figures/ "
-        f"(simulation {sim_seconds:.1f} s, total {total:.1f} s)"
+        f"wrote {out}/report.html, results.json, results.md, {out}/logs/ ({suffix}), "
+        f"{out}/figures/ (simulation {sim_seconds:.1f} s, total {total:.1f} s)"
     )
 
 

@@ -87,27 +87,127 @@ def run_entry(outcome: Outcome) -> dict[str, Any]:
     if outcome.failure is not None:
         entry["diverged_at_s"] = float(outcome.failure.time)
         entry["divergence"] = str(outcome.failure)
-    entry["paper"] = paper_values(outcome.scenario, outcome.controller)
+    paper = paper_values(outcome.scenario, outcome.controller)
+    entry["paper"] = paper
+    entry["ratio"] = cell_ratios(entry, paper)
     return entry
 
 
-def results_document(outcomes: Iterable[Outcome], rig: Rig, seed: int | None) -> dict[str, Any]:
-    """``{"plant": rig, "version", "scenarios": {scenario: {controller: entry}}, ...}``."""
+def cell_ratios(entry: Mapping[str, Any], paper: Mapping[str, float] | None) -> dict | None:
+    """sim / paper for each index the paper gives (``None`` where the run diverged)."""
+    if not paper:
+        return None
+    out: dict[str, float | None] = {}
+    for key, ref in paper.items():
+        sim = entry.get(key)
+        out[key] = None if sim is None or not ref else float(sim) / float(ref)
+    return out
+
+
+#: Fields of :class:`~ehakit.params.rig.PlantParams` that are the paper's Table 1 values
+#: (and the friction shape of Sec. 4.1); every other field is an ehakit assumption.
+TABLE1_FIELDS = ("Ja", "Da", "Ba", "Af", "Ct", "beta", "Dp", "V01", "V02", "tau1", "tau2")
+#: Within this factor of the paper a simulated cell counts as matching it (the issue's ±25 %).
+MATCH_BAND = 0.25
+
+
+def departures_from_table1(rig: Rig) -> list[dict[str, Any]]:
+    """Where ``rig`` differs from the ``table1`` preset (Table 1 taken literally):
+    ``[{"key", "table1", "rig", "in_table1"}]``; ``in_table1`` marks a Table 1 value (the
+    others are ehakit assumptions, e.g. valves, pump limit, encoder)."""
+    from ehakit.params.presets import load_rig
+
+    ref, mine = load_rig("table1").to_dict(), rig.to_dict()
+    out = []
+    for section in ("plant", "sensor", "timing"):
+        for key, value in mine[section].items():
+            base = ref[section].get(key)
+            if base != value:
+                out.append({
+                    "key": f"{section}.{key}", "table1": base, "rig": value,
+                    "in_table1": section == "plant" and key in TABLE1_FIELDS,
+                })  # fmt: skip
+    return out
+
+
+def results_document(
+    outcomes: Iterable[Outcome],
+    rig: Rig,
+    seed: int | None,
+    provenance: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``{"plant": rig, "version", "scenarios": {scenario: {controller: entry}}, ...}``.
+
+    Each entry has the indexes, the paper's values and ``ratio`` (sim / paper) per cell;
+    ``departures`` lists where the rig differs from Table 1, ``verdicts`` who wins each
+    index per scenario, ``provenance`` what the caller adds (time taken, command).
+    """
     scenarios: dict[str, dict[str, Any]] = {}
     controllers: dict[str, Any] = {}
     for oc in outcomes:
         scenarios.setdefault(oc.scenario.name, {})[oc.controller] = run_entry(oc)
         if oc.result is not None and oc.controller not in controllers:
             controllers[oc.controller] = oc.result.controller.to_dict()
-    return {
+    document = {
         "plant": rig.to_dict(),
         "version": __version__,
         "seed": seed,
         "units": INDEX_UNITS,
         "paper_source": PAPER_SOURCE,
+        "departures": departures_from_table1(rig),
         "controllers": controllers,
         "scenarios": scenarios,
+        "provenance": dict(provenance or {}),
     }
+    document["verdicts"] = verdicts(document)
+    return document
+
+
+VERDICT_INDEXES = {"Me_deg": "Me", "mu_deg": "mu", "sigma_deg": "sigma"}
+
+
+def verdicts(document: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per scenario and index: the controller with the lowest simulated value and the one
+    with the lowest paper value, and how many simulated cells lie within ±MATCH_BAND."""
+    out: dict[str, dict[str, Any]] = {}
+    for scenario, entries in document["scenarios"].items():
+        winners: dict[str, Any] = {}
+        for key, short in VERDICT_INDEXES.items():
+            sim = {c: e[key] for c, e in entries.items() if e.get(key) is not None}
+            paper = {c: e["paper"][key] for c, e in entries.items() if (e.get("paper") or {})}
+            winners[short] = {
+                "sim": min(sim, key=sim.get) if sim else None,
+                "sim_value": min(sim.values()) if sim else None,
+                "paper": min(paper, key=paper.get) if paper else None,
+                "paper_value": min(paper.values()) if paper else None,
+            }
+        ratios = [r for e in entries.values() for r in (e.get("ratio") or {}).values()]
+        matched = sum(1 for r in ratios if r is not None and abs(r - 1) <= MATCH_BAND)
+        winners["matched"] = {"within": matched, "of": len(ratios), "band": MATCH_BAND}
+        out[scenario] = winners
+    return out
+
+
+def verdict_line(scenario: str, verdict: Mapping[str, Any]) -> str:
+    """One line: who wins each index in simulation and on the paper's rig."""
+    parts = []
+    for short in VERDICT_INDEXES.values():
+        v = verdict[short]
+        if v["sim"] is None:
+            parts.append(f"{short}: no finished run")
+            continue
+        if v["paper"] is None:
+            paper = "no paper value"
+        elif v["paper"] == v["sim"]:
+            paper = "also the paper's"
+        else:
+            paper = f"paper: {v['paper']} {v['paper_value']:.3g}°"
+        parts.append(f"{short} {v['sim']} ({v['sim_value']:.3g}°; {paper})")
+    m = verdict["matched"]
+    return (
+        f"{scenario}: lowest " + ", ".join(parts)
+        + f"; {m['within']} of {m['of']} cells within ±{100 * m['band']:.0f} % of the paper"
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -120,7 +220,8 @@ def results_markdown(document: Mapping[str, Any]) -> str:
     lines = [
         f"Rig `{document['plant']['name']}`, ehakit {document['version']}. Me / mu_e / sigma_e "
         "in degrees over the last reference period: simulated, then (in brackets) the paper's "
-        "measurement on the real rig. u_tv: total variation of u [rad/s].",
+        "measurement on the real rig and the ratio sim/paper. u_tv: total variation of u "
+        "[rad/s].",
         "",
         "| scenario | controller | Me sim (paper) | mu_e sim (paper) | sigma_e sim (paper) "
         "| RMSE | max abs u [rad/s] | u_tv |",
@@ -132,11 +233,15 @@ def results_markdown(document: Mapping[str, Any]) -> str:
             if e.get("diverged"):
                 cells = [f"diverged at {e.get('diverged_at_s', 0):.2f} s"] * 3 + ["", "", ""]
             else:
+                ratio = e.get("ratio") or {}
                 cells = [
-                    f"{e[k]:.3f} ({paper[k]:.3f})" if k in paper else f"{e[k]:.3f}"
+                    f"{e[k]:.3f} ({paper[k]:.3f}, ×{ratio[k]:.2f})" if k in paper else f"{e[k]:.3f}"
                     for k in ("Me_deg", "mu_deg", "sigma_deg")
                 ] + [f"{e['rmse_deg']:.3f}", f"{e['u_max']:.0f}", f"{e['u_tv']:.3g}"]
             lines.append(f"| {scenario} | {controller} | " + " | ".join(cells) + " |")
+    verdict = document.get("verdicts") or {}
+    if verdict:
+        lines += ["", *(f"- {verdict_line(s, v)}" for s, v in verdict.items())]
     return "\n".join(lines) + "\n"
 
 
@@ -156,11 +261,16 @@ def _paper(value: float | None) -> str:
     return "-" if value is None else f"{value:.4f}"
 
 
+def _ratio(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
 def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: str = ""):
     """A :class:`rich.table.Table`: one row per controller, simulated beside the paper.
 
-    Me, mu and sigma in degrees (``sim`` and ``paper`` columns), RMSE [deg], max|u| and
-    total variation of u [rad/s]; a diverged run shows the time it diverged. Fits 80 columns.
+    Me, mu and sigma in degrees (``sim``, ``paper`` and ``sim/paper`` columns, the ratio
+    bold where it is within ±:data:`MATCH_BAND`), max|u| and total variation of u [rad/s]
+    (RMSE is in results.json); a diverged run shows the time it diverged. Fits 80 columns.
     """
     from rich import box
     from rich.table import Table
@@ -170,17 +280,20 @@ def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: 
     on = f" on rig {rig_name}" if rig_name else ""
     table = Table(
         title=f"{title}: {scenario.description}",
-        caption=f"sim = this simulation{on}; paper = measured on the real rig. Me, mu, sigma, "
-        f"RMSE in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
+        caption=f"sim = this simulation{on}; paper = measured on the real rig; ×: sim/paper. "
+        f"Me, mu, sigma in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
         box=box.SIMPLE_HEAD,
-        collapse_padding=True,
+        padding=0,  # the box puts one space between columns: 75 characters wide
         pad_edge=False,
     )
-    table.add_column("", no_wrap=True)
+    outcomes = list(outcomes)
+    names = [oc.controller for oc in outcomes]
+    table.add_column("", no_wrap=True, min_width=max([6, *map(len, names)]))
     for name in ("Me", "mu", "sigma"):
         table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
         table.add_column(f"{name}\npaper", justify="right", no_wrap=True, style="dim")
-    for name in ("RMSE", "u_max", "u_tv"):
+        table.add_column("\n×", justify="right", no_wrap=True)
+    for name in ("u_max", "u_tv"):
         table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
     for oc in outcomes:
         paper = paper_values(scenario, oc.controller) or {}
@@ -188,13 +301,18 @@ def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: 
         if oc.failure is not None:
             sim = {"Me_deg": "diverged", "mu_deg": f"t={oc.failure.time:.3g}s"}
             for key in ("Me_deg", "mu_deg", "sigma_deg"):
-                cells += [sim.get(key, ""), _paper(paper.get(key))]
-            table.add_row(oc.controller, *cells, "", "", "", style="red")
+                cells += [sim.get(key, ""), _paper(paper.get(key)), ""]
+            table.add_row(oc.controller, *cells, "", "", style="red")
             continue
         m = oc.metrics()
+        ratios = cell_ratios(m, paper) or {}
         for key in ("Me_deg", "mu_deg", "sigma_deg"):
-            cells += [_fmt(m[key]), _paper(paper.get(key))]
-        cells += [_fmt(m["rmse_deg"]), _fmt(m["u_max"]), _fmt(m["u_tv"], 3)]
+            r = ratios.get(key)
+            text = _ratio(r)
+            if r is not None and abs(r - 1) <= MATCH_BAND:
+                text = f"[bold]{text}[/bold]"
+            cells += [_fmt(m[key], 3), _paper(paper.get(key)), text]
+        cells += [_fmt(m["u_max"]), _fmt(m["u_tv"], 3)]
         table.add_row(oc.controller, *cells)
     return table
 
@@ -579,6 +697,22 @@ FIGURES: dict[str, Callable[[Grid, list[str]], Any]] = {
     "fig11_control_input_fast-light": lambda g, c: fig_control_input(g, "fast-light", c),
 }
 """The paper's Figures 4-11 (Fig. 4 for every scenario), by file stem."""
+
+FIGURE_CAPTIONS = {
+    "fig4_tracking_slow-light": "Fig. 4, slow-light: reference and angle of every controller, "
+    "with a zoom on the top reversal.",
+    "fig4_tracking_slow-heavy": "Fig. 4 (the paper shows slow-light only), slow-heavy.",
+    "fig4_tracking_fast-light": "Fig. 4 (the paper shows slow-light only), fast-light.",
+    "fig5_errors_slow-light": "Fig. 5: tracking errors, slow-light, every panel on one scale.",
+    "fig6_errors_slow-heavy": "Fig. 6: tracking errors, slow-heavy, every panel on one scale.",
+    "fig7_errors_fast-light": "Fig. 7: tracking errors, fast-light, every panel on one scale.",
+    "fig8_velocity_fast-light": "Fig. 8: ESMO velocity estimate against the true velocity.",
+    "fig9_pressure_term_fast-light": "Fig. 9: ESMO pressure-term estimate against x3 + d1.",
+    "fig10_disturbance_fast-light": "Fig. 10: ESMO disturbance estimate and its error.",
+    "fig11_control_input_fast-light": "Fig. 11: the pump-speed command of every controller "
+    "(the paper shows ESMOBC only), one scale.",
+}
+"""A caption per figure of :data:`FIGURES` (for report.html)."""
 
 
 def write_figures(
