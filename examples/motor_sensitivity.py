@@ -1,6 +1,7 @@
 """How ESMOBC with the paper's gains reacts to motor dynamics the paper did not model.
 
-Prints Me, mu_e and the share of samples at the pump limit on the default rig for a few
+Prints Me, mu_e and the share of samples at the pump limit on air-friction-rig (the default
+rig until issue 15, whose motor is ideal and pump limit far) for a few
 motor lags and slew limits. Usage::
 
     python examples/motor_sensitivity.py
@@ -20,7 +21,7 @@ CASES = (
 
 
 def main() -> None:
-    """Print one line per motor variant of the default rig."""
+    """Print one line per motor variant of air-friction-rig."""
     rig = ek.load_rig("air-friction-rig")
     print("lag [ms]  slew [rad/s²]  scenario     Me [deg]  mu [deg]  at limit")
     for case in CASES:

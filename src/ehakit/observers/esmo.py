@@ -46,9 +46,11 @@ class ESMO:
 
     Inside the tanh boundary layer the observer is linear with fast gain L = eta/eps and
     error polynomial s⁴ + L (s + w)³, Hurwitz only for L > 9w/8 (135 1/s at w = 120).
-    L = 250 (about 2w) keeps a factor 1.85 of margin over that bound. Larger L is not
-    better here: on the Table 1 rig the tracking error and the chattering of u both grow
-    roughly in proportion to L (docs/design-notes.md has the scan). eta = 2 rad/s exceeds
+    L = 250 (about 2w) keeps a factor 1.85 of margin over that bound. Larger L buys little
+    and costs chattering (``python examples/esmo_gain_scan.py``, one step per sample): on
+    ``table1`` Me stays within 0.064-0.114 deg for L = 140-1000 while TV(u) grows 2.8-4.9x
+    from L = 250 to 1000; on ``table1-low-leak`` Me falls with L (fast-light 0.92 deg at 250,
+    0.64 at 1000) and TV(u) grows 9-16 %. eta = 2 rad/s exceeds
     the largest velocity error seen; eps = 8 mrad spans about 25 encoder counts, so
     quantisation does not make the injection chatter.
     """
