@@ -61,6 +61,12 @@ from ehakit.sim.batch import RunSpec, simulate_batch  # noqa: E402
 from ehakit.sim.run import prepare  # noqa: E402
 
 SCENARIO = "slow-light"
+#: The loop every row runs: the rig and ESMO that docs/benchmarks.md was measured with (the
+#: defaults before issue 15), fixed so that rows stay comparable. On today's default rig
+#: (table1-low-leak) ESMOBC's command is a relay between the pump limits, and two correct
+#: integrators part by 0.6 deg within the accuracy span.
+BENCH_RIG = "air-friction-rig"
+BENCH_CONTROLLER = {"observer.substeps": 10}
 FULL_SPAN = 40.0
 # The closed loop is sensitive: any two integrators (even RK4 at 10 and 100 substeps) agree
 # to 1e-7 deg over the first second and drift apart to ~0.25 deg by 5 s. Angles are
@@ -144,10 +150,15 @@ def _timed(fn, repeats: int):
     return min(walls), out
 
 
+def bench_controller():
+    """ESMOBC with the paper's gains and the benchmark's ESMO (:data:`BENCH_CONTROLLER`)."""
+    return ek.make_controller("esmobc", **BENCH_CONTROLLER)
+
+
 def reference_theta(rig) -> np.ndarray:
     """theta [rad] of the reference run: the same loop with 10x the RK4 substeps."""
     fine = rig.with_overrides({"timing.substeps": 10 * rig.timing.substeps})
-    return ek.simulate(ek.make_controller("esmobc"), SCENARIO, fine)["theta"]
+    return ek.simulate(bench_controller(), SCENARIO, fine)["theta"]
 
 
 def _python_loop(span: float, repeats: int) -> tuple[float, np.ndarray]:
@@ -157,12 +168,14 @@ def _python_loop(span: float, repeats: int) -> tuple[float, np.ndarray]:
         import ehakit as ek
         scen = ek.load_scenario({SCENARIO!r}).with_overrides(
             {{"duration": {span!r}, "eval_window": {span!r}}})
-        ek.simulate(ek.make_controller("esmobc"), scen.with_overrides(
-            {{"duration": {WARM_SPAN!r}, "eval_window": {WARM_SPAN!r}}}))
+        ctrl = ek.make_controller("esmobc", **{BENCH_CONTROLLER!r})
+        rig = ek.load_rig({BENCH_RIG!r})
+        ek.simulate(ctrl, scen.with_overrides(
+            {{"duration": {WARM_SPAN!r}, "eval_window": {WARM_SPAN!r}}}), rig)
         walls = []
         for _ in range({repeats}):
             t = time.perf_counter()
-            r = ek.simulate(ek.make_controller("esmobc"), scen)
+            r = ek.simulate(ctrl, scen, rig)
             walls.append(time.perf_counter() - t)
         print(json.dumps({{"walls": walls, "theta": r["theta"].tolist()}}))
         """
@@ -223,7 +236,7 @@ def _peers(rtol: float, atol: float) -> list[tuple[str, object, str]]:
 
 def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> list[dict]:
     """Time every peer over its span; wall_s is extrapolated to the full 40 s."""
-    ctrl = ek.make_controller("esmobc")
+    ctrl = bench_controller()
     rows = []
     ts = rig.timing.sample_time
     n_acc = round(ACC_SPAN / ts)
@@ -297,11 +310,11 @@ def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> 
 
 def mc_runs(n: int, duration: float, seed: int = 0) -> list[RunSpec]:
     """Monte Carlo: beta, Ct, Ba, Af, Ja each uniform within ±20 % of the default rig."""
-    rig = ek.load_rig()
+    rig = ek.load_rig(BENCH_RIG)
     scen = ek.load_scenario("fast-light")
     if duration < scen.duration:
         scen = scen.with_overrides({"duration": duration, "eval_window": min(2.0, duration)})
-    ctrl = ek.make_controller("esmobc")
+    ctrl = bench_controller()
     rng = np.random.default_rng(seed)
     names = ("beta", "Ct", "Ba", "Af", "Ja")
     runs = []
@@ -413,7 +426,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--only", nargs="*", help="peer rows to run (ehakit always runs)")
     args = ap.parse_args(argv)
     mode = MODES["quick" if args.quick else "full"]
-    rig = ek.load_rig()
+    rig = ek.load_rig(BENCH_RIG)
     result = {"machine": machine(), "mode": "quick" if args.quick else "full"}
     print(f"machine: {result['machine']}", flush=True)
     print("reference run (RK4, 10x substeps) ...", flush=True)
