@@ -12,7 +12,6 @@ import ehakit as ek
 from ehakit.observers.esmo import ESMO
 from ehakit.params import PRESETS, ModelParams, PlantParams, Rig, SensorParams, TimingParams
 from ehakit.params.presets import DEFAULT_RIG
-from ehakit.params.spec import ParameterError
 
 # (section, field, bad value, range text the message must show)
 OUT_OF_RANGE = [
@@ -235,10 +234,9 @@ def test_scenario_validation_names_the_field(tmp_path):
         ek.load_scenario("no-such-scenario")
 
 
-def test_renamed_preset_says_its_new_name_and_the_default():
-    with pytest.raises(ParameterError, match="renamed 'air-friction-rig'") as info:
-        ek.load_rig("default-rig")
-    assert DEFAULT_RIG in str(info.value)
+def test_default_rig_alias_is_the_current_default_and_the_old_rig_kept():
+    assert ek.load_rig("default-rig") == ek.load_rig(DEFAULT_RIG)
+    assert ek.load_rig("default-rig").name == DEFAULT_RIG
     assert ek.load_rig("air-friction-rig").plant.air_fraction == 0.002
     # The default rig departs from Table 1 (the table1 preset) in the leakage only.
     default, table1 = ek.load_rig(DEFAULT_RIG), ek.load_rig("table1")

@@ -9,8 +9,9 @@ from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError, read_toml
 
 DEFAULT_RIG = "table1-low-leak"
-#: Presets that were renamed: old name -> new name (loading the old name says so).
-RENAMED = {"default-rig": "air-friction-rig"}
+#: Names that stand for another preset. ``default-rig`` always means the current default;
+#: the rig it named until issue 15 (Table 1 + air + friction) is now ``air-friction-rig``.
+ALIASES = {"default-rig": DEFAULT_RIG}
 
 
 def _preset_dir() -> Path:
@@ -28,11 +29,8 @@ PRESETS = tuple(preset_names())
 def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
     """Load a preset by name (``table1-low-leak``, ``table1``, ...) or a rig TOML file by path."""
     text = str(name_or_path)
-    if text in RENAMED and not Path(text).exists():
-        raise ParameterError(
-            f"rig preset {text!r} was renamed {RENAMED[text]!r}; the default rig is now "
-            f"{DEFAULT_RIG!r} (docs/model.md, 'The default rig')"
-        )
+    if text in ALIASES and not Path(text).exists():
+        text = ALIASES[text]
     candidate = _preset_dir() / f"{text}.toml"
     if candidate.is_file():
         return Rig.from_dict(read_toml(candidate), name=text, source=f"preset {text}")
