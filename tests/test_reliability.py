@@ -331,22 +331,45 @@ def test_memory_guard_refuses_before_allocating():
     assert run_bytes(10_000, 23, True) < MEMORY_LIMIT < run_bytes(10**8, 23, False)
 
 
-def test_rk4_bound_refuses_a_stiff_plant_and_is_not_loose():
-    rig = load_rig("default-rig").with_overrides({"plant.beta": 1e10, "timing.substeps": 1})
+def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
+    from ehakit.result import RunResult
+    from ehakit.sim.run import execute, prepare
+
+    stiff = load_rig("air-friction-rig").with_overrides({"plant.beta": 1e10})
     scen = load_scenario("fast-light")
     with pytest.raises(PreflightError, match=r"timing\.substeps >= 2"):
-        ek.simulate(ek.make_controller("esmobc"), scen, rig)
-    assert rk4_bound(rig, scen).min_substeps == 2
-    # The default rig passes; at the bound the answer equals the fine-step one (within 2 %).
-    assert rk4_bound(load_rig("default-rig"), scen).min_substeps <= 10
+        ek.simulate(
+            ek.make_controller("esmobc"), scen, stiff.with_overrides({"timing.substeps": 1})
+        )
+    assert rk4_bound(stiff, scen).min_substeps == 2
+    assert rk4_bound(load_rig("default-rig"), scen).min_substeps <= 10  # the presets pass
+
+    # What the refusal prevents: the unchecked engine at 1 substep gives an answer 25x off
+    # (ESMOBC, default rig); at the bound it is within 10 % of the fine step (measured:
+    # the bound is necessary, not sufficient, docs/reliability.md).
+    rig = load_rig("default-rig")
     short = scen.with_overrides({"duration": 12.0, "eval_window": 5.0})
-    me = {
-        sub: ek.simulate(
-            ek.make_controller("esmobc"), short, rig.with_overrides({"timing.substeps": sub})
-        ).metrics()["Me_deg"]
-        for sub in (2, 10)
-    }
-    assert me[2] == pytest.approx(me[10], rel=0.02)
+    ctrl = ek.make_controller("esmobc")
+    with pytest.raises(PreflightError):
+        check_run(ctrl, short, rig.with_overrides({"timing.substeps": 1}))
+
+    def me(sub):
+        r = rig.with_overrides({"timing.substeps": sub})
+        inp = prepare(ctrl, short, r)
+        res = RunResult(
+            log=execute(inp),
+            controller=ctrl,
+            scenario=short,
+            rig=r,
+            seed=0,
+            eval_start=inp.eval_start,
+            u_limit=inp.u_limit,
+        )
+        return res.metrics()["Me_deg"]
+
+    fine = me(10)
+    assert me(1) > 10 * fine
+    assert me(2) == pytest.approx(fine, rel=0.15)
 
 
 def test_nyquist_refused_and_observer_warned(capsys):

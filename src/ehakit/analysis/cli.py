@@ -60,7 +60,8 @@ def analyze_command(
     ] = Path("analysis"),
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
     force: Annotated[
-        bool, typer.Option("--force", help="Write into OUT even if it is not empty.")
+        bool,
+        typer.Option("--force", help="Replace the files ehakit wrote in OUT (others are kept)."),
     ] = False,
 ) -> None:
     """Stability analysis: Theorem 1, the boundary-layer ESMO, the linearised sampled loop.

@@ -8,7 +8,10 @@ from pathlib import Path
 from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError, read_toml
 
-DEFAULT_RIG = "default-rig"
+DEFAULT_RIG = "table1-low-leak"
+#: Names that stand for another preset. ``default-rig`` always means the current default;
+#: the rig it named until issue 15 (Table 1 + air + friction) is now ``air-friction-rig``.
+ALIASES = {"default-rig": DEFAULT_RIG}
 
 
 def _preset_dir() -> Path:
@@ -24,8 +27,10 @@ PRESETS = tuple(preset_names())
 
 
 def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
-    """Load a preset by name (``table1``, ``default-rig``) or a rig TOML file by path."""
+    """Load a preset by name (``table1-low-leak``, ``table1``, ...) or a rig TOML file by path."""
     text = str(name_or_path)
+    if text in ALIASES and not Path(text).exists():
+        text = ALIASES[text]
     candidate = _preset_dir() / f"{text}.toml"
     if candidate.is_file():
         data = read_toml(candidate, "rig preset")
@@ -40,7 +45,8 @@ def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
 
 
 def load_rig_file(path: str | Path) -> Rig:
-    """Load a user's rig TOML: ``base`` (a preset name, default ``default-rig``) plus changes.
+    """Load a user's rig TOML: ``base`` (a preset name, default :data:`DEFAULT_RIG`) plus
+    changes.
 
     The file may give ``base = "table1"`` (or any preset of :func:`preset_names`), then only
     the values that differ from it in ``[plant]``, ``[sensor]`` and ``[timing]``. An empty
@@ -53,10 +59,10 @@ def load_rig_file(path: str | Path) -> Rig:
             f"rig file {p} is empty; give at least base = \"{DEFAULT_RIG}\" or a [plant] table"
         )
     base_name = data.get("base", DEFAULT_RIG)
-    if not isinstance(base_name, str) or base_name not in preset_names():
+    if not isinstance(base_name, str) or base_name not in (*preset_names(), *ALIASES):
         raise ParameterError(
             f"rig file {p}: base = {base_name!r} is not a preset; allowed: "
-            f"{', '.join(preset_names())}"
+            f"{', '.join([*preset_names(), *ALIASES])}"
         )
     base = load_rig(base_name)
     if "description" not in data:

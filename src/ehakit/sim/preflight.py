@@ -11,8 +11,9 @@
   resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V),
   friction (its slope at zero speed, Af (tau1 - tau2)/J, about 4500 1/s on the default
   rig). A rig below the bound is refused with the smallest stable substeps; RK4 there
-  gives a wrong answer with exit 0 (``beta = 1e10, substeps = 1``: Me 37.7° against 0.46°;
-  the friction mode alone, substeps = 1 on slow-light: Me 0.238° against 0.188°).
+  gives a wrong answer with exit 0 (default rig, substeps = 1: ESMOBC slow-light Me 30.7°
+  against 0.45°). The bound is necessary, not sufficient: the sampled closed loop can need
+  more (docs/reliability.md, "Where the bound is not enough").
 - **Nyquist**: a reference at or above half the controller's sampling rate aliases (the
   controller sees a constant or a slower sine) and is refused; above a tenth, a warning.
 - **ESMO** (ESMOBC only): inside the tanh boundary layer the observer is linear with fast
