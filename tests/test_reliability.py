@@ -137,6 +137,8 @@ BATTERY = {
     "analyze-out-is-a-file": ["analyze", "--out", "file.txt"],
     "analyze-out-not-empty": ["analyze", "--out", "user"],
     "analyze-points": ["analyze", "--out", "new", "--points", "-1"],
+    "analyze-points-huge": ["analyze", "--out", "new", "--points", "100000000"],
+    "analyze-q-scale-inf": ["analyze", "--out", "new", "--q-scale", "inf"],
     "analyze-rig-binary": ["analyze", "--out", "new", "--rig", "junk.toml"],
     "analyze-set": ["analyze", "--out", "new", "--set", "controller.k1=-5"],
     # studies

@@ -13,6 +13,7 @@ It follows the conventions of every command: ``--set`` keys (:mod:`ehakit.overri
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -21,6 +22,7 @@ import typer
 from ehakit.cli_common import CliError, RigOption, guarded
 
 ANALYZE_OUTPUTS = ("report.md", "report.json", "statespace.npz")
+MAX_POINTS = 100  # sliding points per scenario: ~1 s each on a shared 2-core machine
 
 
 @guarded
@@ -46,7 +48,10 @@ def analyze_command(
         ),
     ] = None,
     points: Annotated[
-        int, typer.Option(help="Sliding points per scenario reference (0: none).")
+        int,
+        typer.Option(
+            help=f"Sliding points per scenario reference (0: none; at most {MAX_POINTS})."
+        ),
     ] = 8,
     sweep: Annotated[
         bool, typer.Option(help="Sweep the sampling time for the largest stable Ts.")
@@ -96,10 +101,12 @@ def _analyze(
 
     parsed = parse_settings(items)
     check_output(out, "analyze", force=force, planned=_planned(figures))
-    if points < 0:
-        raise CliError(f"--points {points}: must be 0 or more")
-    if not q_scale > 0:
-        raise CliError(f"--q-scale {q_scale}: must be positive")
+    if not 0 <= points <= MAX_POINTS:
+        raise CliError(
+            f"--points {points}: allowed [0, {MAX_POINTS}] (each point costs about a second)"
+        )
+    if not 0 < q_scale < math.inf:
+        raise CliError(f"--q-scale {q_scale}: must be positive and finite")
 
     import numpy as np
 
