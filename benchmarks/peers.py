@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ehakit.control.base import N_CTRL_STATE
-from ehakit.control.sample import control_sample
+from ehakit.control.sample import update_sample
 from ehakit.plant import N_STATE, PUMP, TAUM, THETA, driver_output, plant_rhs
 from ehakit.reference import reference_at
 from ehakit.sim.kernel import COUNTS, DELAY, measure
@@ -41,9 +40,8 @@ class _Controller:
         if int(inputs.sensor[DELAY]) != 0:
             raise ValueError("the peer loops assume no computation delay")
         self.i = inputs
-        self.cs = np.zeros(N_CTRL_STATE)
-        y0 = measure(inputs.x0[THETA], inputs.noise[0], inputs.sensor[COUNTS])
-        self.xh = np.array([y0, 0.0, 0.0, 0.0])
+        self.cs = inputs.memory.copy()
+        self.xh = inputs.estimate.copy()
         self.ideal = inputs.plant[TAUM] <= 0.0
 
     def __call__(self, k: int, x: np.ndarray) -> float:
@@ -51,9 +49,10 @@ class _Controller:
         i = self.i
         r, rd, rdd = reference_at(i.reference, k * i.sample_time)
         y = measure(x[THETA], i.noise[k], i.sensor[COUNTS])
-        u, _ = control_sample(
-            i.controller, i.model, i.observer, self.cs, self.xh, y, r, rd, rdd, i.sample_time
-        )
+        u, _ = update_sample(
+            *i.parts, i.controller, i.model, i.observer, self.cs, self.xh, x, y, r, rd, rdd,
+            i.sample_time,
+        )  # fmt: skip
         u_drive = driver_output(u, i.plant)
         if self.ideal:
             x[PUMP] = u_drive

@@ -30,7 +30,8 @@ def test_loop_map_reproduces_simulate_sample_for_sample(name, overrides):
     theta, u = [], []
     for k in range(len(run.time)):
         theta.append(s.x[0])
-        args = (loop.plant, loop.controller, loop.model, loop.observer, loop.reference)
+        args = (*loop.parts, loop.plant, loop.controller, loop.model, loop.observer,
+                loop.reference)  # fmt: skip
         status, u_k = advance(*args, loop.counts, s.x, s.cs, s.xh, s.queue, k, 1,
                               loop.sample_time, loop.substeps, loop.ideal_motor)  # fmt: skip
         assert status == 0

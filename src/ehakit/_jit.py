@@ -38,19 +38,22 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = str(cache_dir())
 
 
-def njit(func=None, *, inline: str = "never", nogil: bool = False):
+def njit(func=None, *, inline: str = "never", nogil: bool = False, signature=None):
     """Compile ``func`` in nopython mode with an on-disk cache (first run pays once).
 
     ``@njit(inline="always")`` inlines the function into its callers at numba-IR level, so
     the loops that call it see straight-line arithmetic and can vectorise.
     ``@njit(nogil=True)`` releases the GIL while it runs, so Python threads can run it on
     several cores at once (the batch engine does).
+    ``signature`` compiles once, for exactly those types (the kernels that take a
+    controller's step as a first-class function value need it: no per-function copies).
     """
 
     def compile_(f):
-        return numba.njit(
-            cache=True, fastmath=False, error_model="numpy", inline=inline, nogil=nogil
-        )(f)
+        options = dict(cache=True, fastmath=False, error_model="numpy", nogil=nogil)
+        if signature is not None:
+            return numba.njit(signature, **options)(f)
+        return numba.njit(inline=inline, **options)(f)
 
     return compile_ if func is None else compile_(func)
 

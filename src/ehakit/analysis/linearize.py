@@ -51,10 +51,11 @@ def require_control():
 
 
 def _check_differentiable(loop: LoopMap) -> None:
-    if loop.kind == 2:
+    cls = loop.controller_class
+    if not cls.linearizable:
         raise ValueError(
-            "the STW controller is not differentiable at zero error (|e|^1/2 sign e); "
-            "linearise ESMOBC, PID or PIDVFF"
+            f"the {cls.name.upper()} controller cannot be linearised: "
+            f"{cls.not_linearizable or 'its class declares linearizable = False'}"
         )
 
 
@@ -88,6 +89,7 @@ def _controller_parts(loop: LoopMap, state: LoopState):
         z = np.concatenate([loop.pack(state)[:n], qy[:-1]])
         s = loop.unpack(z, state)
         u = controller_advance(
+            *loop.parts,
             loop.controller,
             loop.model,
             loop.observer,
@@ -95,6 +97,7 @@ def _controller_parts(loop: LoopMap, state: LoopState):
             s.cs,
             s.xh,
             s.queue,
+            s.x,
             float(qy[-1]),
             state.k,
             loop.sample_time,
@@ -301,7 +304,7 @@ def linearize_at(
             t=state.k * loop.sample_time, ts=loop.sample_time, names=loop.names,
             z=loop.pack(state), y0=float(state.x[THETA]), u0=math.nan, Phi=Phi,
             Ap=e, Bp=e, Cp=e, Ac=e, Bc=e, Cc=e, Dc=e, scale=scale,
-            monitor_only=loop.kind != 0,
+            monitor_only=loop.controller_class.uses_observer is None,
         )  # fmt: skip
     ctrl, plant = _controller_parts(loop, state)
     y0, u0 = operating_input(loop, state)
@@ -328,7 +331,7 @@ def linearize_at(
         Cc=Jc[nq:, :nq],
         Dc=Jc[nq:, nq:],
         scale=scale,
-        monitor_only=loop.kind != 0,
+        monitor_only=loop.controller_class.uses_observer is None,
     )
 
 

@@ -2,10 +2,10 @@
 
 :func:`ehakit.sim.kernel.closed_loop` runs the loop but keeps its state (controller memory,
 ESMO estimate, delay line) inside the compiled function. The linear analysis needs that
-state in the open, so :func:`advance` repeats the kernel's sample body, statement for
-statement, with every piece of state passed in and returned. It calls the very same
-compiled parts (``measure``, ``control_sample``, ``driver_output``, ``rk4``), and a test
-checks that it reproduces :func:`ehakit.simulate` sample for sample.
+state in the open, so :func:`advance` runs the kernel's sample with every piece of state
+passed in and returned. It calls the very same compiled parts (``measure``,
+``control_sample`` with the controller's own step, ``driver_output``, ``hold``), and a
+test checks that it reproduces :func:`ehakit.simulate` sample for sample.
 
 Differences from the kernel, all deliberate and only for analysis:
 
@@ -15,43 +15,46 @@ Differences from the kernel, all deliberate and only for analysis:
   ring buffer; both apply the command computed ``delay_samples`` samples earlier.
 
 Coordinates of ``z`` (see :attr:`LoopMap.names`): the plant's ``theta, omega, P1, P2``
-(plus the pump speed ``n`` when the motor has a lag), the controller's dynamic memory
-(ESMOBC: the DSC filter states ``a1f, a2f``; PID: integral, derivative filter, last error;
-STW: the twisting integral), the ESMO estimate ``xh1, xh2, xh3, xhe`` and the delay line.
+(plus the pump speed ``n`` when the motor has a lag), the controller's dynamic memory (as
+its class declares in ``linear_states``; ESMOBC: the DSC filter states ``a1f, a2f``; PID:
+integral, derivative filter, last error), the observer's estimate (ESMO: ``xh1, xh2,
+xh3, xhe``) and the delay line.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import types
 
 from ehakit._jit import njit
-from ehakit.control.base import KIND, N_CTRL_STATE, Controller
+from ehakit.control.base import Controller
 from ehakit.control.sample import control_sample
 from ehakit.params.rig import Rig
-from ehakit.plant import PUMP, THETA, driver_output, hold, plant_health
+from ehakit.plant import N_STATE, PUMP, THETA, driver_output, hold, plant_health
 from ehakit.reference import reference_at
 from ehakit.scenario import Scenario
-from ehakit.sim.kernel import measure
+from ehakit.sim.kernel import FUNCS, VECTOR, estimate_finite, measure
 from ehakit.sim.run import prepare
 
-# Dynamic controller-memory slots and their names, per controller kind (control/*.py).
-MEMORY_SLOTS = {
-    0: ((0, "a1f"), (1, "a2f")),
-    1: ((0, "integral"), (1, "dfilt"), (2, "eprev")),
-    2: ((0, "v_stw"),),
-}
-# Slot holding the "started" flag, per kind (set after the first sample).
-STARTED_SLOT = {0: 2, 1: 3, 2: None}
 PLANT_NAMES = ("theta", "omega", "P1", "P2", "n")
-OBSERVER_NAMES = ("xh1", "xh2", "xh3", "xhe")
+F8, I64 = types.float64, types.int64
+ADVANCE_SIGNATURE = types.Tuple((I64, F8))(
+    *FUNCS, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, F8, VECTOR, VECTOR, VECTOR, VECTOR, I64,
+    I64, F8, I64, types.boolean,
+)  # fmt: skip
+CONTROLLER_ADVANCE_SIGNATURE = F8(
+    *FUNCS, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, F8, I64, F8
+)
 
 
-@njit
-def advance(p, c, m, o, ref, counts, x, cs, xh, queue, k0, n, ts, substeps, ideal_motor):
+@njit(signature=ADVANCE_SIGNATURE)
+def advance(
+    step, correct, predict, p, c, m, o, ref, counts, x, cs, xh, queue, k0, n, ts, substeps,
+    ideal_motor,
+):  # fmt: skip
     """Run samples ``k0 .. k0+n-1`` of the loop in place; return ``(status, u_last)``.
 
     The body is :func:`ehakit.sim.kernel.closed_loop`'s, without noise and logging:
@@ -61,11 +64,14 @@ def advance(p, c, m, o, ref, counts, x, cs, xh, queue, k0, n, ts, substeps, idea
     h = ts / substeps
     d = queue.shape[0]
     u = 0.0
+    truth = np.empty(N_STATE)
     for k in range(k0, k0 + n):
         t = k * ts
         r, rd, rdd = reference_at(ref, t)
         y = measure(x[THETA], 0.0, counts)
-        u, _v = control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts)
+        for i in range(N_STATE):
+            truth[i] = x[i]
+        u, _v = control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)
         if d > 0:
             u_applied = queue[0]
             for i in range(d - 1):
@@ -78,7 +84,7 @@ def advance(p, c, m, o, ref, counts, x, cs, xh, queue, k0, n, ts, substeps, idea
             x[PUMP] = u_drive
         hold(x, u_drive, p, h, substeps)
         status = plant_health(x, p)
-        if status == 0 and not (math.isfinite(u) and math.isfinite(xh[1] + xh[2] + xh[3])):
+        if status == 0 and not estimate_finite(u, xh):
             status = 4
         if status != 0:
             return status, u
@@ -94,15 +100,16 @@ def plant_advance(p, x, u_applied, ts, substeps, ideal_motor):
     hold(x, u_drive, p, ts / substeps, substeps)
 
 
-@njit
-def controller_advance(c, m, o, ref, cs, xh, queue, y, k, ts):
+@njit(signature=CONTROLLER_ADVANCE_SIGNATURE)
+def controller_advance(step, correct, predict, c, m, o, ref, cs, xh, queue, truth, y, k, ts):
     """The controller's part of sample ``k`` for measured angle ``y`` [rad] (in place).
 
-    Returns the command that reaches the driver this sample (the delay line's oldest entry
-    if there is a delay, else the fresh command) [rad/s].
+    ``truth`` is the plant state the controller may see. Returns the command that reaches
+    the driver this sample (the delay line's oldest entry if there is a delay, else the
+    fresh command) [rad/s].
     """
     r, rd, rdd = reference_at(ref, k * ts)
-    u, _v = control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts)
+    u, _v = control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)
     d = queue.shape[0]
     if d == 0:
         return u
@@ -118,8 +125,8 @@ class LoopState:
     """Everything that evolves from sample to sample, plus the sample index ``k``."""
 
     x: np.ndarray  # plant [theta, omega, P1, P2, n] [rad, rad/s, Pa, Pa, rad/s]
-    cs: np.ndarray  # controller memory (layout per controller, see MEMORY_SLOTS)
-    xh: np.ndarray  # ESMO estimate [rad, rad/s, rad/s², rad/s³]
+    cs: np.ndarray  # controller memory (layout per controller class)
+    xh: np.ndarray  # observer estimate (ESMO: [rad, rad/s, rad/s², rad/s³])
     queue: np.ndarray  # delayed commands, oldest first [rad/s]
     k: int
 
@@ -147,6 +154,12 @@ class LoopMap:
     substeps: int
     ideal_motor: bool
     x0: np.ndarray
+    parts: tuple = ()
+    settings: Controller | None = None
+    controller_class: type[Controller] = Controller
+    observer_names: tuple[str, ...] = ()
+    memory0: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    estimate0: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     @classmethod
     def from_parts(
@@ -170,7 +183,15 @@ class LoopMap:
         if ideal_sensor:
             rig = rig.with_overrides({"sensor.counts_per_rev": 0, "sensor.noise_std": 0.0})
         inputs = prepare(controller, scenario, rig)
+        y0 = float(measure(inputs.x0[THETA], 0.0, float(inputs.sensor[0])))
+        state = controller.init(y0)
         return cls(
+            parts=inputs.parts,
+            settings=controller,
+            controller_class=type(controller),
+            observer_names=_estimate_names(controller),
+            memory0=state.memory,
+            estimate0=state.estimate,
             plant=inputs.plant,
             controller=inputs.controller,
             model=inputs.model,
@@ -193,24 +214,19 @@ class LoopMap:
             o[getattr(esmo, key.upper())] = value
         return dataclasses.replace(self, observer=o)
 
-    @property
-    def kind(self) -> int:
-        """Controller kind code (0 ESMOBC, 1 PID/PIDVFF, 2 STW)."""
-        return int(self.controller[KIND])
-
     # ----- state handling -------------------------------------------------------------
     def initial_state(self) -> LoopState:
-        """The state a run starts from, as in the kernel: plant at rest, x^ = [y0, 0, 0, 0]."""
-        x = self.x0.copy()
-        y0 = measure(x[THETA], 0.0, self.counts)
+        """The state a run starts from, as in the kernel: plant at rest, the controller's
+        ``init`` at the first (noise-free) measurement."""
         return LoopState(
-            x, np.zeros(N_CTRL_STATE), np.array([y0, 0.0, 0.0, 0.0]), np.zeros(self.delay), 0
+            self.x0.copy(), self.memory0.copy(), self.estimate0.copy(), np.zeros(self.delay), 0
         )
 
     def run(self, state: LoopState, n: int) -> LoopState:
         """Return the state ``n`` samples after ``state`` (raise if the loop breaks)."""
         s = state.copy()
         status, _ = advance(
+            *self.parts,
             self.plant,
             self.controller,
             self.model,
@@ -247,15 +263,20 @@ class LoopMap:
     @property
     def memory_slots(self) -> tuple[int, ...]:
         """Indices of the controller memory that are dynamic states."""
-        return tuple(i for i, _ in MEMORY_SLOTS[self.kind])
+        return tuple(i for i, _, _ in self.controller_class.linear_states)
+
+    @property
+    def n_estimate(self) -> int:
+        """Slots of the observer's estimate."""
+        return len(self.estimate0)
 
     @property
     def names(self) -> tuple[str, ...]:
-        """Names of the coordinates of ``z``: plant, controller memory, ESMO, delay line."""
+        """Names of the coordinates of ``z``: plant, controller memory, observer, delay line."""
         plant = tuple(PLANT_NAMES[i] for i in self.plant_slots)
-        memory = tuple(name for _, name in MEMORY_SLOTS[self.kind])
+        memory = tuple(name for _, name, _ in self.controller_class.linear_states)
         queue = tuple(f"u_delay{i + 1}" for i in range(self.delay))
-        return plant + memory + OBSERVER_NAMES + queue
+        return plant + memory + self.observer_names + queue
 
     @property
     def n_plant(self) -> int:
@@ -278,12 +299,12 @@ class LoopMap:
         for j in self.memory_slots:
             s.cs[j] = z[i]
             i += 1
-        s.xh[:] = z[i : i + 4]
-        i += 4
+        ne = self.n_estimate
+        s.xh[:] = z[i : i + ne]
+        i += ne
         s.queue[:] = z[i : i + self.delay]
-        started = STARTED_SLOT[self.kind]
-        if started is not None:
-            s.cs[started] = 1.0
+        for slot in self.controller_class.flag_slots:
+            s.cs[slot] = 1.0
         return s
 
     def step(self, z: np.ndarray, template: LoopState) -> np.ndarray:
@@ -294,22 +315,30 @@ class LoopMap:
         """A magnitude per coordinate of ``z`` for finite-difference steps and scaling.
 
         Angles 10 mrad, speeds 10 mrad/s, pressures 1 bar, pump speed and commands 10 rad/s,
-        x^3 1 rad/s², x^e 100 rad/s³. PID memory in its own units (integral as a command).
+        the ESMO's x^3 1 rad/s², x^e 100 rad/s³ (another observer: 1 per slot); the
+        controller memory as its class declares (``linear_states``).
         """
         plant = {0: 1e-2, 1: 1e-2, 2: 1e5, 3: 1e5, 4: 10.0}
-        memory = {
-            0: {0: 1e-2, 1: 1.0},
-            1: {0: 10.0, 1: 1e-2, 2: 1e-2},
-            2: {0: 10.0},
-        }[self.kind]
+        esmo = (1e-2, 1e-2, 1.0, 1e2)
+        est = esmo if self.observer_names == ("xh1", "xh2", "xh3", "xhe") else (1.0,) * len(
+            self.observer_names
+        )
         return np.concatenate(
             [
                 [plant[j] for j in self.plant_slots],
-                [memory[j] for j in self.memory_slots],
-                [1e-2, 1e-2, 1.0, 1e2],
+                [scale for _, _, scale in self.controller_class.linear_states],
+                est,
                 np.full(self.delay, 10.0),
             ]
         )
+
+
+def _estimate_names(controller: Controller) -> tuple[str, ...]:
+    obs = controller.active_observer
+    names = tuple(obs.estimate_names)
+    if len(names) != obs.estimate_size:
+        names = tuple(f"{obs.name}{i + 1}" for i in range(obs.estimate_size))
+    return names
 
 
 def _taum_index() -> int:

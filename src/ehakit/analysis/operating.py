@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehakit.analysis.linearize import Linearization, jacobian, linearize_at
-from ehakit.analysis.loop import STARTED_SLOT, LoopMap, LoopState
-from ehakit.control.base import ESCALE, USCALE, Controller
+from ehakit.analysis.loop import LoopMap, LoopState
+from ehakit.control.base import Controller
 from ehakit.model import f1, f2, g2, stribeck_shape
 from ehakit.params.rig import Rig
 from ehakit.plant import P1, P2, PUMP, THETA
@@ -81,18 +81,16 @@ def _guess(loop: LoopMap, rig: Rig, angle: float, rate: float, mass: float, k: i
     x[P1], x[P2] = (low + pl, low) if pl >= 0 else (low, low - pl)
     m = loop.model
     xh3 = -f1(m, rate)
-    xh = np.array([angle, rate, xh3, -f2(m, angle, rate, xh3) - g2(m, angle) * n])
-    cs = np.zeros(4)
-    c = loop.controller
-    if loop.kind == 0:
-        cs[0], cs[1] = rate, xh3
-    elif loop.kind == 1:
-        from ehakit.control.pid import KV
-
-        cs[0] = n / c[USCALE] - c[KV] * rate * c[ESCALE]
-    started = STARTED_SLOT[loop.kind]
-    if started is not None:
-        cs[started] = 1.0
+    if loop.n_estimate == 0:
+        xh = np.zeros(0)
+    elif loop.observer_names == ("xh1", "xh2", "xh3", "xhe"):
+        xh = np.array([angle, rate, xh3, -f2(m, angle, rate, xh3) - g2(m, angle) * n])
+    else:
+        raise ValueError(
+            "sliding operating points are built for the ESMO's estimate (or no observer); "
+            f"this loop's observer has slots {', '.join(loop.observer_names)}"
+        )
+    cs = loop.settings.steady_memory(rate, xh3, n)
     return LoopState(x, cs, xh, np.full(loop.delay, n), k)
 
 

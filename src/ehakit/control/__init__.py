@@ -1,27 +1,37 @@
-"""Controllers: ESMOBC and the paper's baselines, in one registry."""
+"""Controllers: ESMOBC and the paper's baselines, registered like any plug-in."""
 
 from __future__ import annotations
 
 from ehakit.control.base import GAIN_UNITS, Controller, ControllerState
 from ehakit.control.esmobc import ESMOBC
+from ehakit.control.interface import PluginError
 from ehakit.control.pid import PID, PIDVFF
+from ehakit.control.registry import (
+    CONTROLLERS,
+    OBSERVERS,
+    PAPER_CONTROLLERS,
+    controller_class,
+    controller_names,
+    register_controller,
+    register_observer,
+)
 from ehakit.control.stw import STW
-from ehakit.params.spec import ParameterError
+from ehakit.observers.base import NoObserver, Observer
+from ehakit.observers.esmo import ESMO
 
-CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (ESMOBC, PID, PIDVFF, STW)}
+for _cls in (ESMOBC, PID, PIDVFF, STW):
+    register_controller(_cls)
+for _cls in (ESMO, NoObserver):
+    register_observer(_cls)
 
 
 def make_controller(name: str, **settings) -> Controller:
-    """Build a registered controller by name with the paper's gains, overridden by ``settings``.
+    """Build a registered controller by name with its default settings, overridden by
+    ``settings``. ``name`` may also be ``path/to/file.py:ClassName``.
 
     ``settings`` may use dotted keys for the observer and model: ``{"observer.eta": 3}``.
     """
-    try:
-        cls = CONTROLLERS[name.lower()]
-    except KeyError:
-        raise ParameterError(
-            f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}"
-        ) from None
+    cls = controller_class(name)
     return cls().with_overrides(settings) if settings else cls()
 
 
@@ -29,10 +39,18 @@ __all__ = [
     "CONTROLLERS",
     "ESMOBC",
     "GAIN_UNITS",
+    "OBSERVERS",
+    "PAPER_CONTROLLERS",
     "PID",
     "PIDVFF",
     "STW",
     "Controller",
     "ControllerState",
+    "Observer",
+    "PluginError",
+    "controller_class",
+    "controller_names",
     "make_controller",
+    "register_controller",
+    "register_observer",
 ]

@@ -14,38 +14,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from ehakit._jit import njit
-from ehakit.control.base import GAINS, ULIM, Controller
+import numpy as np
+
+from ehakit.control.base import ULIM, Controller
 from ehakit.model import f1, f2, g2
-from ehakit.observers.esmo import OMEGA
 from ehakit.params.spec import spec
 
-K1, K2, K3, T1, T2, PRINTED = (GAINS + i for i in range(6))
+# settings: [u_limit, k1, k2, k3, T1, T2, printed_law, observer omega]
+K1, K2, K3, T1, T2, PRINTED, OMEGA = range(1, 8)
+# memory: DSC filter states and the started flag
 A1F, A2F, STARTED = 0, 1, 2
 
 
-@dataclass(frozen=True)
-class ESMOBC(Controller):
-    """The paper's controller with its published gains (Sec. 4.1)."""
-
-    kind: ClassVar[int] = 0
-    name: ClassVar[str] = "esmobc"
-
-    k1: float = spec(80.0, 0, 1e6, "1/s", "angle error gain", lo_open=True)
-    k2: float = spec(505.0, 0, 1e6, "1/s", "velocity error gain", lo_open=True)
-    k3: float = spec(30.0, 0, 1e6, "1/s", "pressure-term error gain", lo_open=True)
-    T1: float = spec(0.01, 0, 10, "s", "first DSC filter time constant", lo_open=True)
-    T2: float = spec(0.01, 0, 10, "s", "second DSC filter time constant", lo_open=True)
-    printed_law: bool = False
-
-    def _gains(self) -> list[float]:
-        return [self.k1, self.k2, self.k3, self.T1, self.T2, float(self.printed_law)]
-
-
-@njit
-def esmobc_output(c, m, o, cs, xh, v, y, r, rd, ts):
+def esmobc_step(c, m, cs, xh, truth, y, r, rd, rdd, ts, v):
     """Pump command [rad/s] from the estimate ``xh`` and injection ``v``; updates filters."""
-    w = o[OMEGA]
+    w = c[OMEGA]
     e1 = y - r
     a1 = -c[K1] * e1 + rd - v
     if cs[STARTED] < 0.5:
@@ -66,3 +49,53 @@ def esmobc_output(c, m, o, cs, xh, v, y, r, rd, ts):
     cs[A2F] += ts * da2f
     lim = c[ULIM]
     return min(max(u, -lim), lim)
+
+
+@dataclass(frozen=True)
+class ESMOBC(Controller):
+    """The paper's controller with its published gains (Sec. 4.1)."""
+
+    name: ClassVar[str] = "esmobc"
+    memory_size: ClassVar[int] = 3
+    uses_observer: ClassVar[str | None] = "esmo"
+    linear_states: ClassVar[tuple] = ((A1F, "a1f", 1e-2), (A2F, "a2f", 1.0))
+    flag_slots: ClassVar[tuple] = (STARTED,)
+    step = staticmethod(esmobc_step)
+
+    k1: float = spec(80.0, 0, 1e6, "1/s", "angle error gain", lo_open=True)
+    k2: float = spec(505.0, 0, 1e6, "1/s", "velocity error gain", lo_open=True)
+    k3: float = spec(30.0, 0, 1e6, "1/s", "pressure-term error gain", lo_open=True)
+    T1: float = spec(0.01, 0, 10, "s", "first DSC filter time constant", lo_open=True)
+    T2: float = spec(0.01, 0, 10, "s", "second DSC filter time constant", lo_open=True)
+    printed_law: bool = False
+
+    def values(self) -> list[float]:
+        """k1, k2, k3, T1, T2, printed_law, then the observer's omega (the law needs w)."""
+        return [self.k1, self.k2, self.k3, self.T1, self.T2, float(self.printed_law),
+                self.observer.omega]  # fmt: skip
+
+    def steady_memory(self, rate: float, xh3: float, pump: float) -> np.ndarray:
+        """Memory at steady sliding at ``rate`` [rad/s] (analysis): a1f = v0, a2f = x^3."""
+        return np.array([rate, xh3, 1.0])
+
+    @classmethod
+    def search_space(cls):
+        """A decade either side of the paper's gains; ESMO as (omega, L/omega, eps)."""
+        from ehakit.tuning.space import L_RATIO, Gain, around
+
+        paper = cls()
+        dec = "a decade either side of the paper's value"
+        filt = "1 ms (one sample: forward-Euler DSC filter monotone) to 0.1 s (10x the paper)"
+        return (
+            around("k1", paper.k1, 1, "1/s", dec),
+            around("k2", paper.k2, 1, "1/s", dec),
+            around("k3", paper.k3, 1, "1/s", dec),
+            Gain("T1", 1e-3, 0.1, "s", filt),
+            Gain("T2", 1e-3, 0.1, "s", filt),
+            around("observer.omega", paper.observer.omega, 0.7, "rad/s",
+                   "x5 either side of the paper's 120 rad/s"),
+            Gain(L_RATIO, 1.45, 25.0, "-",
+                 "L = eta/eps over omega: from 1.25 x the worst-slope stability bound "
+                 "(about 1.16, reduced model 9/8) to 12x the paper's 2.08"),
+            around("observer.eps", paper.observer.eps, 1, "rad", dec),
+        )  # fmt: skip

@@ -12,49 +12,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from ehakit._jit import njit
-from ehakit.control.base import ESCALE, GAINS, ULIM, USCALE, Controller, check_gain_units
+import numpy as np
+
+from ehakit.control.base import ULIM, Controller, check_gain_units
 from ehakit.params.spec import spec
 
-KP, KI, KD, KV, TF = (GAINS + i for i in range(5))
+# settings: [u_limit, error scale, output scale, Kp, Ki, Kd, Kv, Tf]
+ESCALE, USCALE, KP, KI, KD, KV, TF = range(1, 8)
+# memory: integral (as a command), filtered derivative, last error, started flag
 INTEGRAL, DFILT, EPREV, STARTED = 0, 1, 2, 3
 
 
-@dataclass(frozen=True)
-class PID(Controller):
-    """The paper's PID baseline: Kp = 2.25e3, Ki = 1.25e2, Kd = 11.5."""
-
-    kind: ClassVar[int] = 1
-    name: ClassVar[str] = "pid"
-
-    Kp: float = spec(2.25e3, 0, 1e9, "u/e", "proportional gain")
-    Ki: float = spec(1.25e2, 0, 1e9, "u/(e·s)", "integral gain")
-    Kd: float = spec(11.5, 0, 1e9, "u·s/e", "derivative gain")
-    Kv: float = spec(0.0, 0, 1e9, "u·s/e", "velocity feed-forward gain (PIDVFF)")
-    Tf: float = spec(2e-3, 0, 10, "s", "derivative filter time constant", lo_open=True)
-    gain_units: str = "rad-rad/s"
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_gain_units(self.gain_units)
-
-    def _scales(self) -> tuple[float, float]:
-        return check_gain_units(self.gain_units)
-
-    def _gains(self) -> list[float]:
-        return [self.Kp, self.Ki, self.Kd, self.Kv, self.Tf]
-
-
-@dataclass(frozen=True)
-class PIDVFF(PID):
-    """PID plus velocity feed-forward, Kv = 1.15e2 (the paper's PIDVFF)."""
-
-    name: ClassVar[str] = "pidvff"
-    Kv: float = spec(1.15e2, 0, 1e9, "u·s/e", "velocity feed-forward gain")
-
-
-@njit
-def pid_output(c, cs, y, r, rd, ts):
+def pid_step(c, m, cs, xh, truth, y, r, rd, rdd, ts, v):
     """Pump command [rad/s]; updates integral and derivative-filter memory in ``cs``."""
     es = c[ESCALE]
     e = (r - y) * es
@@ -71,3 +40,61 @@ def pid_output(c, cs, y, r, rd, ts):
     if not saturated:
         cs[INTEGRAL] += c[KI] * e * ts
     return min(max(u, -lim), lim)
+
+
+@dataclass(frozen=True)
+class PID(Controller):
+    """The paper's PID baseline: Kp = 2.25e3, Ki = 1.25e2, Kd = 11.5."""
+
+    name: ClassVar[str] = "pid"
+    memory_size: ClassVar[int] = 4
+    linear_states: ClassVar[tuple] = (
+        (INTEGRAL, "integral", 10.0), (DFILT, "dfilt", 1e-2), (EPREV, "eprev", 1e-2),
+    )  # fmt: skip
+    flag_slots: ClassVar[tuple] = (STARTED,)
+    step = staticmethod(pid_step)
+
+    Kp: float = spec(2.25e3, 0, 1e9, "u/e", "proportional gain")
+    Ki: float = spec(1.25e2, 0, 1e9, "u/(e·s)", "integral gain")
+    Kd: float = spec(11.5, 0, 1e9, "u·s/e", "derivative gain")
+    Kv: float = spec(0.0, 0, 1e9, "u·s/e", "velocity feed-forward gain (PIDVFF)")
+    Tf: float = spec(2e-3, 0, 10, "s", "derivative filter time constant", lo_open=True)
+    gain_units: str = "rad-rad/s"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_gain_units(self.gain_units)
+
+    def values(self) -> list[float]:
+        """Error and output scales of ``gain_units``, then Kp, Ki, Kd, Kv, Tf."""
+        return [*check_gain_units(self.gain_units), self.Kp, self.Ki, self.Kd, self.Kv, self.Tf]
+
+    def steady_memory(self, rate: float, xh3: float, pump: float) -> np.ndarray:
+        """Memory at steady sliding (analysis): the integral carries the command ``pump``."""
+        e_scale, u_scale = check_gain_units(self.gain_units)
+        return np.array([pump / u_scale - self.Kv * rate * e_scale, 0.0, 0.0, 1.0])
+
+    @classmethod
+    def search_space(cls):
+        """Two decades below, three above the paper's gains (their units are not stated)."""
+        from ehakit.tuning.space import Gain, around
+
+        paper = cls()
+        wide = "two decades below, three above the paper's value (gain units not stated)"
+        gains = (
+            around("Kp", paper.Kp, 2, "u/e", wide, up=3),
+            around("Ki", paper.Ki, 2, "u/(e·s)", wide, up=3),
+            around("Kd", paper.Kd, 2, "u·s/e", wide, up=3),
+            Gain("Tf", 2e-4, 2e-2, "s", "0.2 to 20 samples at 1 kHz"),
+        )
+        if paper.Kv > 0:
+            gains = (*gains, around("Kv", paper.Kv, 2, "u·s/e", wide, up=3))
+        return gains
+
+
+@dataclass(frozen=True)
+class PIDVFF(PID):
+    """PID plus velocity feed-forward, Kv = 1.15e2 (the paper's PIDVFF)."""
+
+    name: ClassVar[str] = "pidvff"
+    Kv: float = spec(1.15e2, 0, 1e9, "u·s/e", "velocity feed-forward gain")

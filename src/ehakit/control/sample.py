@@ -1,32 +1,50 @@
-"""One controller sample, compiled: observer injection, control law, observer update.
+"""One controller sample, compiled: observer correction, control law, observer prediction.
 
-This is the only per-sample code path. The simulation engine, the batch engine and
-:meth:`Controller.update` (for a real rig) all call :func:`control_sample`.
+This is the only per-sample code path. The simulation engine, the batch engine, the
+analysis map and :meth:`Controller.update` (for a real rig) all call
+:func:`control_sample`, with the controller's step and the observer's parts as
+first-class function values (:mod:`ehakit.control.interface`).
 """
 
 from __future__ import annotations
 
+import numpy as np
+from numba import types
+
 from ehakit._jit import njit
-from ehakit.control.base import KIND
-from ehakit.control.esmobc import esmobc_output
-from ehakit.control.pid import pid_output
-from ehakit.control.stw import stw_output
-from ehakit.observers.esmo import injection, propagate
+from ehakit.control.interface import (
+    CORRECT_TYPE,
+    PREDICT_TYPE,
+    READONLY,
+    STEP_TYPE,
+    VECTOR,
+)
+
+#: The ``truth`` a controller sees on a real rig: NaN for every plant state.
+TRUTH_ON_RIG = np.full(5, np.nan)
+TRUTH_ON_RIG.setflags(write=False)
 
 
-@njit
-def control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts):
-    """Return ``(u, v)``: pump command [rad/s] and ESMO injection [rad/s].
+@njit(inline="always")
+def control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts):
+    """Return ``(u, v)``: pump command [rad/s] and observer correction (ESMO: injection).
 
-    ``cs`` (controller memory) and ``xh`` (ESMO estimate) are advanced in place.
+    ``cs`` (controller memory) and ``xh`` (observer estimate) are advanced in place.
     """
-    v = injection(o, xh, y)
-    kind = int(c[KIND])
-    if kind == 0:
-        u = esmobc_output(c, m, o, cs, xh, v, y, r, rd, ts)
-    elif kind == 1:
-        u = pid_output(c, cs, y, r, rd, ts)
-    else:
-        u = stw_output(c, cs, y, r, ts)
-    propagate(o, m, xh, y, u, ts)
+    v = correct(o, m, xh, y)
+    u = step(c, m, cs, xh, truth, y, r, rd, rdd, ts, v)
+    predict(o, m, xh, y, u, ts)
     return u, v
+
+
+F8 = types.float64
+UPDATE_SIGNATURE = types.UniTuple(F8, 2)(
+    STEP_TYPE, CORRECT_TYPE, PREDICT_TYPE, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, READONLY,
+    F8, F8, F8, F8, F8,
+)  # fmt: skip
+
+
+@njit(signature=UPDATE_SIGNATURE)
+def update_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts):
+    """:func:`control_sample` as a Python entry point (compiled once for every controller)."""
+    return control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)

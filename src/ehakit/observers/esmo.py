@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from ehakit._jit import njit
 from ehakit.model import f1, f2, g2
-from ehakit.params.spec import ParameterError, spec, validate
+from ehakit.observers.base import Observer
+from ehakit.params.spec import ParameterError, spec
 
 SWITCHING = ("tanh", "sign")
 N_OBS = 4
@@ -32,7 +34,7 @@ OMEGA, ETA, EPS, SIGN, SUBSTEPS = range(5)
 
 
 @dataclass(frozen=True)
-class ESMO:
+class ESMO(Observer):
     """ESMO settings. eta and eps are not in the paper; defaults give L = eta/eps = 250 1/s.
 
     Inside the tanh boundary layer the observer is linear with fast gain L = eta/eps and
@@ -52,19 +54,20 @@ class ESMO:
     substeps: float = spec(10, 1, 1000, "-", "Euler steps per sample", integer=True)
     switching: str = "tanh"
 
+    name: ClassVar[str] = "esmo"
+    estimate_size: ClassVar[int] = N_OBS
+    estimate_names: ClassVar[tuple[str, ...]] = ("xh1", "xh2", "xh3", "xhe")
+
     def __post_init__(self) -> None:
-        validate(self, "observer.")
+        super().__post_init__()
         if self.switching not in SWITCHING:
             raise ParameterError(
                 f"observer.switching = {self.switching!r}; allowed: {', '.join(SWITCHING)}"
             )
 
-    def pack(self) -> np.ndarray:
-        """Packed float64 vector read by the kernels."""
-        return np.array(
-            [self.omega, self.eta, self.eps, float(self.switching == "sign"), self.substeps],
-            dtype=np.float64,
-        )
+    def values(self) -> list[float]:
+        """Packed layout: omega, eta, eps, sign flag, substeps (see OMEGA ... SUBSTEPS)."""
+        return [self.omega, self.eta, self.eps, float(self.switching == "sign"), self.substeps]
 
     def initial_estimate(self, y0: float) -> np.ndarray:
         """x^(0) = [y0, 0, 0, 0]: only the angle is known at start [rad, rad/s, rad/s², rad/s³]."""
@@ -83,6 +86,17 @@ def _inject(o, e):
 def injection(o, xh, y):
     """Switching term v = eta s((y - x^1)/eps) [rad/s]."""
     return _inject(o, y - xh[0])
+
+
+def esmo_correct(o, m, xh, y):
+    """The observer's ``correct`` part: the injection v [rad/s] (the estimate is unchanged)."""
+    return injection(o, xh, y)
+
+
+def esmo_predict(o, m, xh, y, u, ts):
+    """The observer's ``predict`` part: :func:`propagate` over one sample."""
+    propagate(o, m, xh, y, u, ts)
+    return 0.0
 
 
 @njit(inline="always")
@@ -107,3 +121,7 @@ def propagate(o, m, xh, y, u, ts):
     for _ in range(steps):
         x1, x2, x3, xe = euler_step(o, m, x1, x2, x3, xe, y, gain_u, h)
     xh[0], xh[1], xh[2], xh[3] = x1, x2, x3, xe
+
+
+ESMO.correct = staticmethod(esmo_correct)
+ESMO.predict = staticmethod(esmo_predict)

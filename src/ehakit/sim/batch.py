@@ -22,10 +22,9 @@ import pandas as pd
 from ehakit.control.base import Controller
 from ehakit.metrics import INDEXES, all_indexes
 from ehakit.params.rig import Rig
-from ehakit.plant import HEALTH_MESSAGES
 from ehakit.scenario import Scenario
 from ehakit.sim.kernel import COL, FULL_COLUMNS, LANES, METRIC_COLUMNS, closed_loop_lanes
-from ehakit.sim.run import LoopInputs, prepare
+from ehakit.sim.run import LoopInputs, failure_message, prepare
 
 # Bytes of log one chunk may hold, and lane groups per thread in a chunk; chunks set how
 # often ``progress`` is called.
@@ -60,8 +59,8 @@ class BatchResult:
 
 
 def _run_many(
-    plant, ctrl, model, obs, sensor, ref, x0, noise, n_steps, ts, substeps, log_start, full,
-    logs, fail, status, k_end, workers,
+    parts, plant, ctrl, model, obs, sensor, ref, x0, mem, est, noise, n_steps, ts, substeps,
+    log_start, full, logs, fail, status, k_end, workers,
 ):  # fmt: skip
     """Run the stacked runs (equal n_steps, ts, substeps) in lane groups on ``workers`` threads.
 
@@ -74,8 +73,8 @@ def _run_many(
 
     def group(first: int) -> None:
         closed_loop_lanes(
-            first, min(LANES, n - first), plant, ctrl, model, obs, sensor, ref, x0, n_steps,
-            ts, substeps, noise, log_start, full, logs, fail, status, k_end,
+            *parts, first, min(LANES, n - first), plant, ctrl, model, obs, sensor, ref, x0,
+            mem, est, n_steps, ts, substeps, noise, log_start, full, logs, fail, status, k_end,
         )  # fmt: skip
 
     if workers <= 1 or len(starts) == 1:
@@ -99,6 +98,7 @@ def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
     status = np.zeros(n, dtype=np.int64)
     k_end = np.zeros(n, dtype=np.int64)
     _run_many(
+        inputs[0].parts,
         np.stack([p.plant for p in inputs]),
         np.stack([p.controller for p in inputs]),
         np.stack([p.model for p in inputs]),
@@ -106,6 +106,8 @@ def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
         np.stack([p.sensor for p in inputs]),
         np.stack([p.reference for p in inputs]),
         np.stack([p.x0 for p in inputs]),
+        _stack([p.memory for p in inputs]),
+        _stack([p.estimate for p in inputs]),
         noise,
         n_steps,
         inputs[0].sample_time,
@@ -119,6 +121,11 @@ def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
         workers,
     )
     return logs, status, k_end
+
+
+def _stack(rows: list[np.ndarray]) -> np.ndarray:
+    """Stack equal-length vectors into a C-contiguous (n, width) matrix (width may be 0)."""
+    return np.ascontiguousarray(np.stack(rows).reshape(len(rows), -1))
 
 
 def _indexes(e1, u, u_drive, u_limit):
@@ -138,8 +145,9 @@ def simulate_batch(
     Parameters
     ----------
     runs : sequence of RunSpec
-        The runs; they may differ in controller (kind, gains, model, observer), scenario,
-        rig (plant, sensor, timing) and seed.
+        The runs; they may differ in controller (class, gains, model, observer: runs
+        that share a controller class and observer share lanes), scenario, rig (plant,
+        sensor, timing) and seed.
     workers : int, optional
         Threads to use; None uses every core (``os.cpu_count()``).
     keep_logs : bool
@@ -163,16 +171,18 @@ def simulate_batch(
     reason = [""] * n
     logs: list[np.ndarray | None] = [None] * n
 
-    # Group runs that can share lanes (same sample count, period and substeps) and whose
-    # index windows have equal length, so the indexes reduce row-wise.
+    # Group runs that can share lanes: same controller step and observer (the compiled
+    # parts, with equal vector sizes), same sample count, period and substeps, and index
+    # windows of equal length, so the indexes reduce row-wise.
     groups: dict[tuple, list[int]] = {}
     for i, p in enumerate(inputs):
-        key = (p.n_steps, p.sample_time, p.substeps, p.n_steps - p.eval_start)
+        sizes = (p.controller.size, p.memory.size, p.observer.size, p.estimate.size)
+        key = (p.n_steps, p.sample_time, p.substeps, p.n_steps - p.eval_start, p.parts, sizes)
         groups.setdefault(key, []).append(i)
 
     use = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     done = 0
-    for (n_steps, _, _, n_eval), members in groups.items():
+    for (n_steps, _, _, n_eval, _, _), members in groups.items():
         rows = n_steps if keep_logs else n_eval
         cols = len(FULL_COLUMNS) if keep_logs else len(METRIC_COLUMNS)
         # A chunk: a few lane groups per thread (progress is reported per chunk), at
@@ -200,7 +210,7 @@ def simulate_batch(
                 else:
                     diverged[i] = True
                     t_div[i] = k_end[j] * chunk[j].sample_time
-                    reason[i] = HEALTH_MESSAGES[int(status[j])]
+                    reason[i] = failure_message(int(status[j]), chunk[j])
                 if keep_logs:
                     # A failed run logged rows 0..k_end-1 (row k_end-1 is the sample
                     # whose integration broke the state).

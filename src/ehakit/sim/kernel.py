@@ -11,9 +11,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import types
 
 from ehakit._jit import njit
-from ehakit.control.base import N_CTRL_STATE
+from ehakit.control.interface import CORRECT_TYPE, PREDICT_TYPE, STEP_TYPE, VECTOR
 from ehakit.control.sample import control_sample
 from ehakit.model import DA as M_DA
 from ehakit.model import JA as M_JA
@@ -92,23 +93,28 @@ def measure(theta, noise, counts):
 
 
 @njit(inline="always")
-def sample_front(k, ts, p, c, m, o, sensor, ref, noise_k, cs, xh, pending, x, log, row, full):
-    """Controller side of sample ``k``: encoder, controller + ESMO, delay line, driver, log.
+def sample_front(
+    step, correct, predict, k, ts, p, c, m, o, sensor, ref, noise_k, cs, xh, truth, pending, x,
+    log, row, full,
+):  # fmt: skip
+    """Controller side of sample ``k``: encoder, controller + observer, delay line, driver, log.
 
-    ``x`` holds the plant state at t_k; for an ideal motor its pump speed is set to the
-    driver output. Writes log row ``row`` (if >= 0) and returns ``(u, u_drive)`` [rad/s].
+    ``x`` holds the plant state at t_k (copied into the scratch ``truth`` the controller
+    sees); for an ideal motor its pump speed is set to the driver output. Writes log row
+    ``row`` (if >= 0) and returns ``(u, u_drive)`` [rad/s].
     """
     t = k * ts
     r, rd, rdd = reference_at(ref, t)
     y = measure(x[THETA], noise_k, sensor[COUNTS])
     if full and row >= 0:
         # The estimate at t_k, the one u_k and v_k are computed from; control_sample
-        # then advances it to t_k+1.
-        log[row, 11] = xh[0]
-        log[row, 12] = xh[1]
-        log[row, 13] = xh[2]
-        log[row, 14] = xh[3]
-    u, v = control_sample(c, m, o, cs, xh, y, r, rd, rdd, ts)
+        # then advances it to t_k+1. Observers with fewer slots log NaN.
+        n_est = xh.shape[0]
+        for i in range(4):
+            log[row, 11 + i] = xh[i] if i < n_est else np.nan
+    for i in range(N_STATE):
+        truth[i] = x[i]
+    u, v = control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)
     delay = int(sensor[DELAY])
     if delay > 0:
         slot = k % delay
@@ -153,34 +159,57 @@ def sample_front(k, ts, p, c, m, o, sensor, ref, noise_k, cs, xh, pending, x, lo
 
 
 @njit(inline="always")
+def estimate_finite(u, xh):
+    """Are the command and every estimate slot finite."""
+    total = u
+    for i in range(xh.shape[0]):
+        total += xh[i]
+    return math.isfinite(total)
+
+
+@njit(inline="always")
 def sample_status(x, p, u, xh):
     """Health code after a sample: the plant's, or 4 if the controller output broke."""
     status = health(x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP], p)
-    if status == 0 and not (math.isfinite(u) and math.isfinite(xh[1] + xh[2] + xh[3])):
+    if status == 0 and not estimate_finite(u, xh):
         status = 4
     return status
 
 
-@njit
+I64 = types.int64
+MATRIX = types.float64[:, ::1]
+FUNCS = (STEP_TYPE, CORRECT_TYPE, PREDICT_TYPE)
+CLOSED_LOOP_SIGNATURE = types.UniTuple(I64, 2)(
+    *FUNCS, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, VECTOR, I64,
+    types.float64, I64, VECTOR, I64, types.boolean, MATRIX, VECTOR,
+)  # fmt: skip
+
+
+@njit(signature=CLOSED_LOOP_SIGNATURE)
 def closed_loop(
-    p, c, m, o, sensor, ref, x0, n_steps, ts, substeps, noise, log_start, full, log, fail_state
-):
+    step, correct, predict, p, c, m, o, sensor, ref, x0, cs0, xh0, n_steps, ts, substeps,
+    noise, log_start, full, log, fail_state,
+):  # fmt: skip
     """Run the loop for ``n_steps`` samples; fill ``log`` from sample ``log_start`` on.
 
-    ``full`` selects :data:`FULL_COLUMNS` (else :data:`METRIC_COLUMNS`). Returns
-    ``(status, k)``: status 0 on success, else a :data:`ehakit.plant.HEALTH_MESSAGES` code
-    with ``k`` the sample at whose end the state broke (copied into ``fail_state``).
+    ``step``, ``correct``, ``predict`` are the controller's and observer's compiled parts
+    (first-class functions, :mod:`ehakit.control.interface`); ``cs0``/``xh0`` the memory
+    and estimate from ``Controller.init``. ``full`` selects :data:`FULL_COLUMNS` (else
+    :data:`METRIC_COLUMNS`). Returns ``(status, k)``: status 0 on success, else a
+    :data:`ehakit.plant.HEALTH_MESSAGES` code with ``k`` the sample at whose end the state
+    broke (copied into ``fail_state``).
     """
     x = x0.copy()
-    cs = np.zeros(N_CTRL_STATE)
-    y0 = measure(x[THETA], noise[0], sensor[COUNTS])
-    xh = np.array([y0, 0.0, 0.0, 0.0])
+    cs = cs0.copy()
+    xh = xh0.copy()
+    truth = np.empty(N_STATE)
     pending = np.zeros(max(int(sensor[DELAY]), 1))
     h = ts / substeps
     for k in range(n_steps):
         u, u_drive = sample_front(
-            k, ts, p, c, m, o, sensor, ref, noise[k], cs, xh, pending, x, log, k - log_start, full
-        )
+            step, correct, predict, k, ts, p, c, m, o, sensor, ref, noise[k], cs, xh, truth,
+            pending, x, log, k - log_start, full,
+        )  # fmt: skip
         hold(x, u_drive, p, h, substeps)
         status = sample_status(x, p, u, xh)
         if status != 0:
@@ -242,12 +271,23 @@ def rk4_lanes(buf, h, lag):
             buf[4 * L + j] = x4 + w * a4 if last else x4
 
 
-@njit(nogil=True)
+I64_VECTOR = types.int64[::1]
+LANES_SIGNATURE = types.void(
+    *FUNCS, I64, I64, MATRIX, MATRIX, MATRIX, MATRIX, MATRIX, MATRIX, MATRIX, MATRIX, MATRIX,
+    I64, types.float64, I64, MATRIX, I64_VECTOR, types.boolean, types.float64[:, :, ::1],
+    MATRIX, I64_VECTOR, I64_VECTOR,
+)  # fmt: skip
+
+
+@njit(nogil=True, signature=LANES_SIGNATURE)
 def closed_loop_lanes(
-    first, count, p, c, m, o, sensor, ref, x0, n_steps, ts, substeps, noise, log_start, full,
-    logs, fail_state, status, k_end,
+    step, correct, predict, first, count, p, c, m, o, sensor, ref, x0, cs0, xh0, n_steps, ts,
+    substeps, noise, log_start, full, logs, fail_state, status, k_end,
 ):  # fmt: skip
     """:func:`closed_loop` for runs ``first .. first+count-1`` (count <= LANES) at once.
+
+    All runs share one controller step and observer (``step``, ``correct``, ``predict``);
+    ``cs0``/``xh0`` hold each run's initial memory and estimate.
 
     Inputs are stacked one run per row (``p[i]`` is run i's packed plant, ``noise[i]`` its
     noise, ``logs[i]`` its log); the runs share ``n_steps``, ``ts`` and ``substeps``. The
@@ -259,8 +299,9 @@ def closed_loop_lanes(
     L = LANES
     buf = np.empty(N_ROWS * L)
     x = np.empty((L, N_STATE))
-    cs = np.zeros((L, N_CTRL_STATE))
-    xh = np.zeros((L, 4))
+    cs = np.zeros((L, cs0.shape[1]))
+    xh = np.zeros((L, xh0.shape[1]))
+    truth = np.empty(N_STATE)
     width = 1
     for j in range(count):
         width = max(width, int(sensor[first + j, DELAY]))
@@ -269,7 +310,8 @@ def closed_loop_lanes(
     for j in range(L):
         i = first + min(j, count - 1)  # idle lanes repeat the last run, results unused
         x[j] = x0[i]
-        xh[j, 0] = measure(x0[i, THETA], noise[i, 0], sensor[i, COUNTS])
+        cs[j] = cs0[i]
+        xh[j] = xh0[i]
         for r in range(N_PACKED):
             buf[(P_ROW + r) * L + j] = p[i, r]
         buf[U_ROW * L + j] = 0.0
@@ -285,8 +327,9 @@ def closed_loop_lanes(
             if alive[j]:
                 i = first + j
                 u[j], buf[U_ROW * L + j] = sample_front(
-                    k, ts, p[i], c[i], m[i], o[i], sensor[i], ref[i], noise[i, k], cs[j],
-                    xh[j], pending[j], x[j], logs[i], k - log_start[i], full,
+                    step, correct, predict, k, ts, p[i], c[i], m[i], o[i], sensor[i], ref[i],
+                    noise[i, k], cs[j], xh[j], truth, pending[j], x[j], logs[i],
+                    k - log_start[i], full,
                 )  # fmt: skip
         for j in range(L):
             for r in range(N_STATE):

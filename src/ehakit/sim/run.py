@@ -15,7 +15,7 @@ from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError
 from ehakit.plant import HEALTH_MESSAGES, MIN_VOLUME_SHARE, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
-from ehakit.sim.kernel import FULL_COLUMNS, METRIC_COLUMNS, closed_loop
+from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
 
 
 class SimulationError(RuntimeError):
@@ -32,10 +32,14 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class LoopInputs:
-    """Everything the compiled loop reads for one run, as packed arrays."""
+    """Everything the compiled loop reads for one run: the controller's compiled parts
+    ``(step, correct, predict)`` and packed arrays."""
 
+    parts: tuple
     plant: np.ndarray
     controller: np.ndarray
+    memory: np.ndarray
+    estimate: np.ndarray
     model: np.ndarray
     observer: np.ndarray
     sensor: np.ndarray
@@ -47,6 +51,7 @@ class LoopInputs:
     substeps: int
     eval_start: int
     u_limit: float
+    name: str = ""
 
 
 def resolve(controller: Controller, rig: Rig) -> Controller:
@@ -77,20 +82,30 @@ def prepare(
     if rig.sensor.noise_std > 0:
         noise = np.random.default_rng(seed).normal(0.0, rig.sensor.noise_std, n)
     ctrl = resolve(controller, rig)
+    from ehakit.control.registry import check_controller
+
+    check_controller(ctrl)
+    sensor = np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float)
+    x0 = initial_state(plant, theta0)
+    state = ctrl.init(float(measure(x0[0], noise[0], sensor[COUNTS])))
     return LoopInputs(
+        parts=ctrl.parts(),
         plant=pack_plant(plant),
         controller=ctrl.pack(),
+        memory=state.memory,
+        estimate=state.estimate,
         model=pack_model(ctrl.model),
-        observer=ctrl.observer.pack(),
-        sensor=np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float),
-        reference=scenario.reference.pack(),
-        x0=initial_state(plant, theta0),
+        observer=ctrl.active_observer.pack(),
+        sensor=sensor,
+        reference=np.ascontiguousarray(scenario.reference.pack()),
+        x0=x0,
         noise=noise,
         n_steps=n,
         sample_time=ts,
         substeps=int(rig.timing.substeps),
         eval_start=scenario.eval_start(ts),
         u_limit=min(ctrl.u_limit, plant.pump_speed_max),
+        name=ctrl.name,
     )
 
 
@@ -101,6 +116,7 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
     log = np.zeros((inputs.n_steps - start, cols))
     fail = np.zeros_like(inputs.x0)
     status, k = closed_loop(
+        *inputs.parts,
         inputs.plant,
         inputs.controller,
         inputs.model,
@@ -108,6 +124,8 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
         inputs.sensor,
         inputs.reference,
         inputs.x0,
+        inputs.memory,
+        inputs.estimate,
         inputs.n_steps,
         inputs.sample_time,
         inputs.substeps,
@@ -118,8 +136,15 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
         fail,
     )
     if status != 0:
-        raise SimulationError(HEALTH_MESSAGES[status], k * inputs.sample_time, fail)
+        raise SimulationError(failure_message(status, inputs), k * inputs.sample_time, fail)
     return log
+
+
+def failure_message(status: int, inputs: LoopInputs) -> str:
+    """The health message, naming the controller when its output broke (code 4)."""
+    if status == 4:
+        return f"{HEALTH_MESSAGES[4]} (controller {inputs.name!r})"
+    return HEALTH_MESSAGES[status]
 
 
 def simulate(

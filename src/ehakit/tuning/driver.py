@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit.control import CONTROLLERS, make_controller
+from ehakit.control import controller_class, make_controller
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario, load_scenario, scenario_names
 from ehakit.tuning.objective import Evaluation, Objective, Weights, tuning_scenarios
@@ -95,10 +95,7 @@ class TuneSettings:
     weights: Weights = field(default_factory=Weights)
 
     def __post_init__(self) -> None:
-        if self.controller.lower() not in CONTROLLERS:
-            raise ValueError(
-                f"unknown controller {self.controller!r}; known: {', '.join(CONTROLLERS)}"
-            )
+        controller_class(self.controller)  # raises naming the known ones
         if self.budget < 1:
             raise ValueError(f"budget must be at least 1 evaluation, got {self.budget}")
         if self.n_variations < 1 or self.holdout < 1:
@@ -109,7 +106,8 @@ class TuneSettings:
         from ehakit.params import presets
 
         rig = self.rig or presets.DEFAULT_RIG
-        return replace(self, controller=self.controller.lower(), rig=rig)
+        name = self.controller if ".py:" in self.controller else self.controller.lower()
+        return replace(self, controller=name, rig=rig)
 
     def to_dict(self) -> dict:
         """Plain-data form (checkpoint, reports)."""

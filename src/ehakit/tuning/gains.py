@@ -31,7 +31,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ehakit.control import CONTROLLERS, Controller, make_controller
+from ehakit.control import Controller, controller_names, make_controller
 from ehakit.params.rig import ModelParams
 from ehakit.params.spec import ParameterError, read_toml
 
@@ -122,9 +122,10 @@ def controllers_from_dict(data: Mapping[str, Any], source: str = "") -> dict[str
         raise ParameterError(f"{where}no [controllers.NAME] table")
     out: dict[str, Controller] = {}
     for name, items in tables.items():
-        if name.lower() not in CONTROLLERS:
+        if name.lower() not in controller_names():
             raise ParameterError(
-                f"{where}unknown controller [controllers.{name}]; known: {', '.join(CONTROLLERS)}"
+                f"{where}unknown controller [controllers.{name}]; "
+                f"known: {', '.join(controller_names())}"
             )
         if not isinstance(items, dict):
             raise ParameterError(f"{where}[controllers.{name}] must be a table")

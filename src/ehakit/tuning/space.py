@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ehakit.control import CONTROLLERS, Controller, make_controller
+from ehakit.control.base import Controller
 
 #: Derived search key: the ESMO's fast gain over its bandwidth, L/ω = η/(ε ω) [-].
 L_RATIO = "observer.L/omega"
@@ -79,7 +79,7 @@ class Gain:
                 "reason": self.reason}  # fmt: skip
 
 
-def _around(
+def around(
     key: str, paper: float, decades: float, unit: str, reason: str, up: float | None = None
 ) -> Gain:
     """Bounds ``decades`` below and ``up`` (default: as many) decades above ``paper``."""
@@ -150,43 +150,17 @@ class SearchSpace:
 
 
 def default_space(name: str) -> SearchSpace:
-    """The shipped search space for controller ``name`` (esmobc, pid, pidvff, stw)."""
-    name = name.lower()
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    paper = make_controller(name)
-    dec = "a decade either side of the paper's value"
-    wide = "two decades below, three above the paper's value (gain units not stated)"
-    if name == "esmobc":
-        filt = "1 ms (one sample: forward-Euler DSC filter monotone) to 0.1 s (10x the paper)"
-        gains = (
-            _around("k1", paper.k1, 1, "1/s", dec),
-            _around("k2", paper.k2, 1, "1/s", dec),
-            _around("k3", paper.k3, 1, "1/s", dec),
-            Gain("T1", 1e-3, 0.1, "s", filt),
-            Gain("T2", 1e-3, 0.1, "s", filt),
-            _around("observer.omega", paper.observer.omega, 0.7, "rad/s",
-                    "x5 either side of the paper's 120 rad/s"),
-            Gain(L_RATIO, 1.45, 25.0, "-",
-                 "L = eta/eps over omega: from 1.25 x the worst-slope stability bound "
-                 "(about 1.16, reduced model 9/8) to 12x the paper's 2.08"),
-            _around("observer.eps", paper.observer.eps, 1, "rad", dec),
-        )  # fmt: skip
-    elif name in ("pid", "pidvff"):
-        gains = (
-            _around("Kp", paper.Kp, 2, "u/e", wide, up=3),
-            _around("Ki", paper.Ki, 2, "u/(e·s)", wide, up=3),
-            _around("Kd", paper.Kd, 2, "u·s/e", wide, up=3),
-            Gain("Tf", 2e-4, 2e-2, "s", "0.2 to 20 samples at 1 kHz"),
+    """The search space controller ``name`` declares (its class's ``search_space``)."""
+    from ehakit.control import controller_class
+
+    cls = controller_class(name)
+    declared = getattr(cls, "search_space", None)
+    if declared is None:
+        raise ValueError(
+            f"controller {cls.name!r} declares no search space (a classmethod search_space "
+            "returning Gain objects); it cannot be tuned"
         )
-        if name == "pidvff":
-            gains = (*gains, _around("Kv", paper.Kv, 2, "u·s/e", wide, up=3))
-    else:
-        gains = (
-            _around("l1", paper.l1, 2, "u/e^0.5", wide, up=3),
-            _around("l2", paper.l2, 2, "u/s", wide, up=3),
-        )
-    return SearchSpace(name, gains)
+    return SearchSpace(cls.name, tuple(declared()))
 
 
-__all__ = ["L_RATIO", "Gain", "SearchSpace", "default_space"]
+__all__ = ["L_RATIO", "Gain", "SearchSpace", "around", "default_space"]
