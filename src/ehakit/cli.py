@@ -201,6 +201,15 @@ def reproduce(
     force: Annotated[
         bool, typer.Option("--force", help="Write into OUT even if it is not empty.")
     ] = False,
+    controllers: Annotated[
+        str,
+        typer.Option(
+            "--controllers",
+            metavar="NAME,...",
+            help="Comma-separated controllers (registered names or path/to/file.py:Class); "
+            "default: the paper's four.",
+        ),
+    ] = "esmobc,pid,pidvff,stw",
 ) -> None:
     """Run the paper's comparison: 4 controllers x 3 scenarios (Tables 2-4, Figures 4-11).
 
@@ -210,11 +219,16 @@ def reproduce(
 
     A diverged run is reported (table and JSON) and the others go on.
     """
-    _run_guarded(lambda: _reproduce(out, rig, seed, gains, force))
+    _run_guarded(lambda: _reproduce(out, rig, seed, gains, force, controllers))
 
 
 def _reproduce(
-    out: Path, rig_name: str | None, seed: int, gains: list[Path] | None, force: bool
+    out: Path,
+    rig_name: str | None,
+    seed: int,
+    gains: list[Path] | None,
+    force: bool,
+    controllers: str = "esmobc,pid,pidvff,stw",
 ) -> None:
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {out} exists and is not a directory")
@@ -224,7 +238,7 @@ def _reproduce(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from ehakit import report
-    from ehakit.control import CONTROLLERS, make_controller
+    from ehakit.control import make_controller
     from ehakit.params.presets import load_rig
     from ehakit.scenario import load_scenario, scenario_names
     from ehakit.sim.run import SimulationError, simulate
@@ -232,11 +246,19 @@ def _reproduce(
 
     the_rig = load_rig(rig_name or DEFAULT_RIG)
     tuned = load_gains(*gains) if gains else {}
+    chosen: dict[str, Any] = {}
+    for item in (c.strip() for c in controllers.split(",")):
+        if not item:
+            raise CliError(f"--controllers {controllers!r}: empty name in the list")
+        ctrl = make_controller(item)
+        if ctrl.name in chosen:
+            raise CliError(f"--controllers: {ctrl.name!r} is listed twice")
+        chosen[ctrl.name] = tuned.get(ctrl.name) or ctrl
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
     started = time.perf_counter()
-    n_runs = len(scenarios) * len(CONTROLLERS)
+    n_runs = len(scenarios) * len(chosen)
     with Progress(
         "[progress.description]{task.description}",
         BarColumn(),
@@ -246,10 +268,9 @@ def _reproduce(
     ) as progress:
         runs = progress.add_task("simulating", total=n_runs)
         for scenario in scenarios:
-            for name in CONTROLLERS:
+            for name, ctrl in chosen.items():
                 progress.update(runs, description=f"simulating {scenario.name} / {name}")
                 try:
-                    ctrl = tuned.get(name) or make_controller(name)
                     result = simulate(ctrl, scenario, the_rig, seed=seed)
                     outcomes.append(report.Outcome(scenario, name, result=result))
                 except SimulationError as exc:
@@ -288,7 +309,13 @@ def _reproduce(
 @app.command()
 def simulate(
     controller: Annotated[
-        str, typer.Option("--controller", "-c", help="esmobc, pid, pidvff or stw.")
+        str,
+        typer.Option(
+            "--controller",
+            "-c",
+            help="esmobc, pid, pidvff, stw, a plug-in name (ehakit list) or "
+            "path/to/file.py:ClassName.",
+        ),
     ],
     scenario: Annotated[
         str,
@@ -394,9 +421,18 @@ def list_(
         bool,
         typer.Option("--params", help="Also print every parameter: unit, range, default, reason."),
     ] = False,
+    plugins: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--controller",
+            "-c",
+            metavar="FILE.py:CLASS",
+            help="Also load and list this controller file (repeatable).",
+        ),
+    ] = None,
 ) -> None:
     """List the controllers (with their gains), scenarios and rig presets."""
-    _run_guarded(lambda: _list(params))
+    _run_guarded(lambda: _list(params, plugins or []))
 
 
 def _gains(obj: Any) -> str:
@@ -409,25 +445,43 @@ def _gains(obj: Any) -> str:
     return ", ".join(parts)
 
 
-def _list(params: bool) -> None:
+def _declared(cls) -> str:
+    """What a controller class declares, in a few words (ehakit list)."""
+    parts = [f"memory {cls.memory_size}", f"observer {cls.uses_observer or '-'}"]
+    if getattr(cls, "python", False):
+        parts.append("plain Python")
+    if cls.simulator_only:
+        parts.append("simulator only")
+    if not cls.linearizable:
+        parts.append("not linearisable")
+    if getattr(cls, "search_space", None) is None:
+        parts.append("not tunable")
+    return ", ".join(parts)
+
+
+def _list(params: bool, plugins: list[str] | None = None) -> None:
     from rich import box
     from rich.markup import escape
     from rich.table import Table
 
-    from ehakit.control import CONTROLLERS
+    from ehakit.control import controller_class, controller_names, registry
     from ehakit.params.presets import load_rig, preset_names
     from ehakit.scenario import load_scenario, scenario_names
 
+    for spec_ in plugins or []:
+        controller_class(spec_)
     con = _console()
     table = Table(title="Controllers (ehakit simulate --controller NAME)", box=box.SIMPLE_HEAD)
     table.add_column("name", no_wrap=True)
     table.add_column("description")
+    table.add_column("declares")
     table.add_column("gains (override with --set controller.NAME=VALUE)")
-    for name, cls in CONTROLLERS.items():
-        ctrl = cls()
-        doc = escape((cls.__doc__ or "").strip().splitlines()[0])
-        table.add_row(name, doc, escape(_gains(ctrl)))
+    for name in controller_names():
+        cls = controller_class(name)
+        table.add_row(name, escape(cls.help()), _declared(cls), escape(_gains(cls())))
     con.print(table)
+    for name, message in registry.BROKEN.items():
+        _console(stderr=True).print(f"warning: plug-in {name!r} is unusable: {escape(message)}")
 
     table = Table(title="Scenarios (--scenario NAME)", box=box.SIMPLE_HEAD)
     for col in ("name", "description", "reference x1d(t)", "load", "run / window"):
@@ -464,7 +518,7 @@ def _print_params(con) -> None:
     from rich.markup import escape
     from rich.table import Table
 
-    from ehakit.control import CONTROLLERS
+    from ehakit.control import CONTROLLERS, controller_names
     from ehakit.observers.esmo import ESMO
     from ehakit.params.rig import ModelParams, PlantParams, SensorParams, TimingParams
     from ehakit.params.spec import field_table
@@ -477,7 +531,7 @@ def _print_params(con) -> None:
         ("timing.NAME", TimingParams),
         ("controller.model.NAME (the controller's nominal model)", ModelParams),
         ("controller.observer.NAME (the ESMO)", ESMO),
-        *[(f"controller.NAME for {name}", cls) for name, cls in CONTROLLERS.items()],
+        *[(f"controller.NAME for {name}", CONTROLLERS[name]) for name in controller_names()],
         ("scenario.NAME", Scenario),
         ("scenario.reference.NAME", Sine),
     ]

@@ -6,6 +6,7 @@ from ehakit.control.base import GAIN_UNITS, Controller, ControllerState
 from ehakit.control.esmobc import ESMOBC
 from ehakit.control.interface import PluginError
 from ehakit.control.pid import PID, PIDVFF
+from ehakit.control.python import PythonController
 from ehakit.control.registry import (
     CONTROLLERS,
     OBSERVERS,
@@ -48,6 +49,7 @@ __all__ = [
     "ControllerState",
     "Observer",
     "PluginError",
+    "PythonController",
     "controller_class",
     "controller_names",
     "make_controller",

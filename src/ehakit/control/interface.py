@@ -69,6 +69,7 @@ import numba
 from numba import types
 
 import ehakit._jit  # noqa: F401  (sets the kernel cache folder before anything compiles)
+from ehakit.params.spec import ParameterError
 
 VECTOR = types.float64[::1]
 READONLY = types.Array(types.float64, 1, "C", readonly=True)
@@ -90,7 +91,7 @@ CORRECT_ARGS = ("settings", "model", "estimate", "y")
 PREDICT_ARGS = ("settings", "model", "estimate", "y", "u", "ts")
 
 
-class PluginError(ValueError):
+class PluginError(ParameterError):
     """A controller or observer plug-in is unusable; the message names it."""
 
 

@@ -87,7 +87,7 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     size = cls.memory_size
     if isinstance(size, bool) or not isinstance(size, int) or size < 0:
         raise PluginError(f"{label}: memory_size must be a whole number >= 0, got {size!r}")
-    if not callable(getattr(cls, "step", None)):
+    if not getattr(cls, "python", False) and not callable(getattr(cls, "step", None)):
         raise PluginError(f"{label} declares no step (a staticmethod with the contract's "
                           "signature, see ehakit.control.interface)")  # fmt: skip
     if not isinstance(cls.simulator_only, bool):

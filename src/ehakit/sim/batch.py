@@ -86,8 +86,26 @@ def _run_many(
             pass
 
 
+def _execute_python(inputs: list[LoopInputs], full: bool):
+    """Plain-Python controllers: one run after another (they hold the GIL)."""
+    from ehakit.sim.python_loop import python_loop
+
+    n_steps = inputs[0].n_steps
+    start = 0 if full else inputs[0].eval_start
+    cols = len(FULL_COLUMNS) if full else len(METRIC_COLUMNS)
+    logs = np.zeros((len(inputs), n_steps - start, cols))
+    status = np.zeros(len(inputs), dtype=np.int64)
+    k_end = np.zeros(len(inputs), dtype=np.int64)
+    fail = np.zeros(inputs[0].x0.shape[0])
+    for j, p in enumerate(inputs):
+        status[j], k_end[j] = python_loop(p.python, p, full, logs[j], fail)
+    return logs, status, k_end
+
+
 def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
     """Run packed inputs of equal timing and log length; return (logs, status, k_end)."""
+    if inputs[0].python is not None:
+        return _execute_python(inputs, full)
     n = len(inputs)
     n_steps = inputs[0].n_steps
     start = np.array([0 if full else p.eval_start for p in inputs], dtype=np.int64)
@@ -177,7 +195,8 @@ def simulate_batch(
     groups: dict[tuple, list[int]] = {}
     for i, p in enumerate(inputs):
         sizes = (p.controller.size, p.memory.size, p.observer.size, p.estimate.size)
-        key = (p.n_steps, p.sample_time, p.substeps, p.n_steps - p.eval_start, p.parts, sizes)
+        parts = p.parts or id(p.python)
+        key = (p.n_steps, p.sample_time, p.substeps, p.n_steps - p.eval_start, parts, sizes)
         groups.setdefault(key, []).append(i)
 
     use = (os.cpu_count() or 1) if workers is None else max(1, int(workers))

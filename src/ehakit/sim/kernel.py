@@ -115,6 +115,14 @@ def sample_front(
     for i in range(N_STATE):
         truth[i] = x[i]
     u, v = control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)
+    u_drive = sample_back(k, t, p, m, sensor, pending, x, log, row, full, r, rd, y, u, v)
+    return u, u_drive
+
+
+@njit(inline="always")
+def sample_back(k, t, p, m, sensor, pending, x, log, row, full, r, rd, y, u, v):
+    """Plant side of sample ``k`` once the command ``u`` [rad/s] is known: delay line,
+    driver, log row ``row`` (if >= 0). Returns the driver output [rad/s]."""
     delay = int(sensor[DELAY])
     if delay > 0:
         slot = k % delay
@@ -155,7 +163,7 @@ def sample_front(
             log[row, 0] = th - r
             log[row, 1] = u
             log[row, 2] = u_drive
-    return u, u_drive
+    return u_drive
 
 
 @njit(inline="always")

@@ -52,6 +52,7 @@ class LoopInputs:
     eval_start: int
     u_limit: float
     name: str = ""
+    python: Controller | None = None  # a plain-Python controller runs its own loop
 
 
 def resolve(controller: Controller, rig: Rig) -> Controller:
@@ -82,18 +83,22 @@ def prepare(
     if rig.sensor.noise_std > 0:
         noise = np.random.default_rng(seed).normal(0.0, rig.sensor.noise_std, n)
     ctrl = resolve(controller, rig)
-    from ehakit.control.registry import check_controller
-
-    check_controller(ctrl)
     sensor = np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float)
     x0 = initial_state(plant, theta0)
-    state = ctrl.init(float(measure(x0[0], noise[0], sensor[COUNTS])))
+    if is_python(ctrl):
+        parts, memory, estimate = (), np.zeros(0), np.zeros(0)
+    else:
+        from ehakit.control.registry import check_controller
+
+        check_controller(ctrl)
+        state = ctrl.init(float(measure(x0[0], noise[0], sensor[COUNTS])))
+        parts, memory, estimate = ctrl.parts(), state.memory, state.estimate
     return LoopInputs(
-        parts=ctrl.parts(),
+        parts=parts,
         plant=pack_plant(plant),
         controller=ctrl.pack(),
-        memory=state.memory,
-        estimate=state.estimate,
+        memory=memory,
+        estimate=estimate,
         model=pack_model(ctrl.model),
         observer=ctrl.active_observer.pack(),
         sensor=sensor,
@@ -106,16 +111,35 @@ def prepare(
         eval_start=scenario.eval_start(ts),
         u_limit=min(ctrl.u_limit, plant.pump_speed_max),
         name=ctrl.name,
+        python=ctrl if is_python(ctrl) else None,
     )
 
 
+def is_python(controller: Controller) -> bool:
+    """Is this a plain-Python controller (:class:`ehakit.PythonController`)."""
+    return bool(getattr(controller, "python", False))
+
+
 def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
-    """Run the compiled loop; return the log or raise :class:`SimulationError`."""
+    """Run the compiled loop (for a plain-Python controller, :mod:`ehakit.sim.python_loop`);
+    return the log or raise :class:`SimulationError`."""
     start = 0 if full else inputs.eval_start
     cols = len(FULL_COLUMNS) if full else len(METRIC_COLUMNS)
     log = np.zeros((inputs.n_steps - start, cols))
     fail = np.zeros_like(inputs.x0)
-    status, k = closed_loop(
+    if inputs.python is not None:
+        from ehakit.sim.python_loop import python_loop
+
+        status, k = python_loop(inputs.python, inputs, full, log, fail)
+    else:
+        status, k = _compiled(inputs, start, full, log, fail)
+    if status != 0:
+        raise SimulationError(failure_message(status, inputs), k * inputs.sample_time, fail)
+    return log
+
+
+def _compiled(inputs: LoopInputs, start: int, full: bool, log, fail):
+    return closed_loop(
         *inputs.parts,
         inputs.plant,
         inputs.controller,
@@ -135,9 +159,6 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
         log,
         fail,
     )
-    if status != 0:
-        raise SimulationError(failure_message(status, inputs), k * inputs.sample_time, fail)
-    return log
 
 
 def failure_message(status: int, inputs: LoopInputs) -> str:

@@ -427,6 +427,9 @@ def _load_controllers(value: Any, ctx: _Context, table: str) -> list[Controller]
         raise ctx.error(table, "controllers", "must be a non-empty list of controller names")
     out = []
     for item in value:
+        if ".py:" in item and not Path(item.rpartition(":")[0]).is_absolute():
+            # A plug-in file is relative to the spec file, like the spec's other paths.
+            item = str(Path(ctx.source).parent / item)
         try:
             out.append(make_controller(item))
         except ParameterError as exc:
