@@ -344,3 +344,61 @@ def test_an_installed_package_appears_through_its_entry_point(tutorial, tmp_path
     finally:
         subprocess.run([*pip, "uninstall", "-y", "ehakit-test-pdff"], capture_output=True)
     assert "pdff-pkg" not in registry.CONTROLLERS  # this process never loaded it
+
+
+# ----- a user observer ---------------------------------------------------------------------
+def _lv_correct(settings, model, estimate, y):
+    return 0.0
+
+
+def _lv_predict(settings, model, estimate, y, u, ts):
+    e = y - estimate[0]
+    estimate[0] += ts * (estimate[1] + settings[0] * e)
+    estimate[1] += ts * settings[1] * e
+    return 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearVelocity(ek.Observer):
+    """Second-order linear velocity observer (x^1 angle, x^2 speed)."""
+
+    name: ClassVar[str] = "test-lv"
+    estimate_size: ClassVar[int] = 2
+    estimate_names: ClassVar[tuple[str, ...]] = ("th_hat", "om_hat")
+    correct = staticmethod(_lv_correct)
+    predict = staticmethod(_lv_predict)
+    l1: float = ek.spec(200.0, 0, 1e5, "1/s", "angle gain", lo_open=True)
+    l2: float = ek.spec(1e4, 0, 1e9, "1/s²", "speed gain", lo_open=True)
+
+
+def test_a_user_observer_feeds_a_user_controller(pdff, short):
+    ek.register_observer(LinearVelocity)
+
+    def lv_step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+        u = settings[1] * (r - y) + settings[2] * (rd - estimate[1]) + settings[3] * rd
+        return min(max(u, -settings[0]), settings[0])
+
+    @dataclasses.dataclass(frozen=True)
+    class PDFFLinear(ek.Controller):
+        """PDFF on the linear observer."""
+
+        name: ClassVar[str] = "test-pdff-lv"
+        uses_observer: ClassVar[str] = "test-lv"
+        step = staticmethod(lv_step)
+        observer: ek.Observer | None = dataclasses.field(default_factory=LinearVelocity)
+        Kp: float = 2.25e3
+        Kd: float = 11.5
+        Kv: float = 115.0
+
+    ctrl = ek.register_controller(PDFFLinear)()
+    rig = ek.load_rig("default-rig")
+    run = ek.simulate(ctrl, short, rig)
+    assert np.isfinite(run["xh2"]).all() and np.isnan(run["xh3"]).all()  # 2 slots logged
+    # The observer's speed estimate follows the true speed, and the loop tracks.
+    err = np.abs(run["xh2"][200:] - run["omega"][200:]).mean()
+    assert err < 0.2 * np.abs(run["omega"][200:]).mean()
+    assert run.metrics()["Me_deg"] < 2 * ek.simulate(pdff, short, rig).metrics()["Me_deg"]
+    with pytest.raises(ek.ParameterError, match="reads the 'test-lv' observer's estimate"):
+        PDFFLinear(observer=ek.ESMO())
+    batch = simulate_batch([RunSpec(ctrl, short, rig)], keep_logs=True)
+    np.testing.assert_array_equal(batch.logs[0], run.log)

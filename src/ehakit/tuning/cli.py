@@ -20,7 +20,11 @@ ALL = ("esmobc", "pid", "pidvff", "stw")
 def tune_command(
     controller: Annotated[
         str,
-        typer.Option("--controller", "-c", help="esmobc, pid, pidvff, stw, or all (each in turn)."),
+        typer.Option(
+            "--controller",
+            "-c",
+            help="esmobc, pid, pidvff, stw, all (each in turn), a plug-in or FILE.py:CLASS.",
+        ),
     ],
     rig: RigOption = None,
     budget: Annotated[
@@ -67,7 +71,10 @@ def tune_command(
     from ehakit.tuning.driver import TuneSettings, preflight
     from ehakit.tuning.pipeline import tune
 
-    names = list(ALL) if controller.lower() == "all" else [controller.lower()]
+    if controller.lower() == "all":
+        names = list(ALL)
+    else:
+        names = [controller if ".py:" in controller else controller.lower()]
     err = Console(stderr=True, highlight=False)
     con = Console(highlight=False)
     started = time.perf_counter()

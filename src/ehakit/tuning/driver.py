@@ -149,8 +149,8 @@ class Problem:
 
 
 def paths(out: Path, controller: str) -> dict[str, Path]:
-    """The files a run of ``controller`` writes into ``out``."""
-    c = controller.lower()
+    """The files a run of ``controller`` writes into ``out`` (named by its registry name)."""
+    c = controller_class(controller).name if ".py:" in controller else controller.lower()
     return {
         "checkpoint": out / f"{c}-checkpoint.pkl",
         "evaluations": out / f"{c}-evaluations.jsonl",
