@@ -402,3 +402,17 @@ def test_a_user_observer_feeds_a_user_controller(pdff, short):
         PDFFLinear(observer=ek.ESMO())
     batch = simulate_batch([RunSpec(ctrl, short, rig)], keep_logs=True)
     np.testing.assert_array_equal(batch.logs[0], run.log)
+
+
+def _nan_later(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    memory[0] += ts  # time since the start [s]
+    return np.nan if memory[0] > 0.5 else settings[1] * (r - y)
+
+
+def test_a_nan_command_mid_run_stops_it_naming_the_controller(short):
+    ctrl = _controller("bad-later", _nan_later)  # passes the 20-sample probe
+    with pytest.raises(ek.SimulationError, match="controller 'bad-later'") as info:
+        ek.simulate(ctrl, short)
+    assert info.value.time == pytest.approx(0.5, abs=2e-3)
+    table = simulate_batch([RunSpec(ctrl, short, ek.load_rig())]).table
+    assert table.loc[0, "diverged"] and "controller 'bad-later'" in table.loc[0, "reason"]
