@@ -416,3 +416,16 @@ def test_a_nan_command_mid_run_stops_it_naming_the_controller(short):
     assert info.value.time == pytest.approx(0.5, abs=2e-3)
     table = simulate_batch([RunSpec(ctrl, short, ek.load_rig())]).table
     assert table.loc[0, "diverged"] and "controller 'bad-later'" in table.loc[0, "reason"]
+
+
+def test_a_log_without_an_estimate_writes_empty_csv_cells_not_nan(short, tmp_path):
+    import pandas as pd
+
+    run = ek.simulate(CompiledPFF(), short)
+    assert np.isnan(run["xh1"]).all()
+    run.to_csv(tmp_path / "log.csv")
+    text = (tmp_path / "log.csv").read_text()
+    assert "nan" not in text.lower()
+    frame = pd.read_csv(tmp_path / "log.csv")
+    assert frame["xh1 [rad]"].isna().all() and frame["u [rad/s]"].notna().all()
+    np.testing.assert_allclose(frame["theta [rad]"], run["theta"], rtol=1e-8)

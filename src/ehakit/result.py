@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,9 +101,12 @@ class RunResult:
         return frame
 
     def to_csv(self, path: str | Path) -> None:
-        """Write the log as CSV with a units header row."""
+        """Write the log as CSV with a units header row. Columns a controller does not
+        have (the estimate of an observer it runs without) are left empty, not NaN."""
         header = ",".join(f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS)
-        np.savetxt(path, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
+        buffer = io.StringIO()
+        np.savetxt(buffer, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
+        Path(path).write_text(re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
 
     def plot(self, ax=None):
         """Plot reference and angle (deg) over time; returns the matplotlib Axes."""
