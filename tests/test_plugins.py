@@ -429,3 +429,12 @@ def test_a_log_without_an_estimate_writes_empty_csv_cells_not_nan(short, tmp_pat
     frame = pd.read_csv(tmp_path / "log.csv")
     assert frame["xh1 [rad]"].isna().all() and frame["u [rad/s]"].notna().all()
     np.testing.assert_allclose(frame["theta [rad]"], run["theta"], rtol=1e-8)
+
+
+def test_reproduce_controllers_option_refuses_bad_lists(tmp_path):
+    for value, message in (("esmobc,esmobc", "listed twice"), ("esmobc,,pid", "empty name"),
+                           ("esmobc,nosuch", "unknown controller 'nosuch'")):  # fmt: skip
+        out = subprocess.run([EHAKIT, "reproduce", "--controllers", value, "--out",
+                              str(tmp_path / "r")], capture_output=True, text=True)  # fmt: skip
+        assert out.returncode == 2 and message in out.stderr, out.stderr
+        assert not (tmp_path / "r").exists()

@@ -45,8 +45,9 @@ Each sample runs ``v = correct(...)``, ``u = step(...)``, ``predict(..., u, ts)`
 (:func:`ehakit.control.sample.control_sample`).
 
 Rules a step must keep (checked where they can be): touch no slot beyond its declared
-``memory_size`` (``estimate_size`` for an observer): a probe run at registration puts NaN
-canaries after the arrays and refuses a step that writes or reads them; return a finite
+``memory_size`` (``estimate_size`` for an observer): a probe run before its first use
+(:func:`ehakit.control.registry.check_controller`) puts NaN canaries after the arrays and
+refuses a step that writes or reads them; return a finite
 command (a NaN stops the run with an error naming the controller); no Python objects,
 no allocation per sample if you want speed; no global state (batches run controllers on
 several threads).
