@@ -130,7 +130,7 @@ def test_reproduce_adds_a_column_for_a_user_controller(tutorial, tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("pdff") >= 3  # one row per scenario table
-    assert (tmp_path / "r" / "logs" / "fast-light_pdff.csv").is_file()
+    assert (tmp_path / "r" / "logs" / "fast-light_pdff.parquet").is_file()
 
 
 # ----- plain-Python fallback ---------------------------------------------------------------
@@ -429,6 +429,11 @@ def test_a_log_without_an_estimate_writes_empty_csv_cells_not_nan(short, tmp_pat
     frame = pd.read_csv(tmp_path / "log.csv")
     assert frame["xh1 [rad]"].isna().all() and frame["u [rad/s]"].notna().all()
     np.testing.assert_allclose(frame["theta [rad]"], run["theta"], rtol=1e-8)
+    import pyarrow.parquet as pq
+
+    run.to_parquet(tmp_path / "log.parquet")
+    table = pq.read_table(tmp_path / "log.parquet")
+    assert table.column("xh1 [rad]").null_count == len(run.time)
 
 
 def test_reproduce_controllers_option_refuses_bad_lists(tmp_path):

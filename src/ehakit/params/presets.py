@@ -8,7 +8,10 @@ from pathlib import Path
 from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError, read_toml
 
-DEFAULT_RIG = "default-rig"
+DEFAULT_RIG = "table1-low-leak"
+#: Names that stand for another preset. ``default-rig`` always means the current default;
+#: the rig it named until issue 15 (Table 1 + air + friction) is now ``air-friction-rig``.
+ALIASES = {"default-rig": DEFAULT_RIG}
 
 
 def _preset_dir() -> Path:
@@ -24,8 +27,10 @@ PRESETS = tuple(preset_names())
 
 
 def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
-    """Load a preset by name (``table1``, ``default-rig``) or a rig TOML file by path."""
+    """Load a preset by name (``table1-low-leak``, ``table1``, ...) or a rig TOML file by path."""
     text = str(name_or_path)
+    if text in ALIASES and not Path(text).exists():
+        text = ALIASES[text]
     candidate = _preset_dir() / f"{text}.toml"
     if candidate.is_file():
         return Rig.from_dict(read_toml(candidate), name=text, source=f"preset {text}")

@@ -149,6 +149,25 @@ class SearchSpace:
         return {"controller": self.controller, "gains": [g.to_dict() for g in self.gains]}
 
 
+#: ESMO Euler steps per sample of every controller ``ehakit tune`` builds. The ESMO's default
+#: is one step per sample (what a rig computes), but tune's observer check is the linear
+#: Euler bound at the standstill friction slope (-3840 1/s), which one 1-ms step never meets
+#: whatever the gains (observers/esmo.py), so tune keeps the ten steps its results were
+#: measured with; gain files record ``substeps`` explicitly.
+TUNE_OBSERVER_SUBSTEPS = 10
+
+
+def paper_controller(name: str) -> Controller:
+    """The paper's controller ``name`` as ``ehakit tune`` starts from it (ten ESMO steps,
+    if it runs the ESMO)."""
+    from ehakit.control import make_controller
+
+    ctrl = make_controller(name)
+    if ctrl.observer is not None and ctrl.observer.name == "esmo":
+        ctrl = ctrl.with_overrides({"observer.substeps": TUNE_OBSERVER_SUBSTEPS})
+    return ctrl
+
+
 def default_space(name: str) -> SearchSpace:
     """The search space controller ``name`` declares (its class's ``search_space``)."""
     from ehakit.control import controller_class
