@@ -182,25 +182,31 @@ def user_vs_builtin(repeats: int, batch: int) -> dict:
     user, builtin = UserESMOBC(), ek.make_controller("esmobc")
     np.testing.assert_array_equal(ek.simulate(user, scen, rig).log,
                                   ek.simulate(builtin, scen, rig).log)  # fmt: skip
+    ctrls = {"user": user, "builtin": builtin}
     singles = {"user": [], "builtin": []}
-    for _ in range(repeats):  # interleaved, so both see the same load
-        singles["user"].append(_median_time(lambda: ek.simulate(user, scen, rig), 1))
-        singles["builtin"].append(_median_time(lambda: ek.simulate(builtin, scen, rig), 1))
+    for i in range(repeats):  # interleaved, order alternating, so both see the same load
+        for k in ("user", "builtin") if i % 2 == 0 else ("builtin", "user"):
+            singles[k].append(_median_time(lambda k=k: ek.simulate(ctrls[k], scen, rig), 1))
     short = scen.with_overrides({"duration": 2.0, "eval_window": 1.0})
     runs = {k: [RunSpec(c, short, rig, seed=i) for i in range(batch)]
             for k, c in (("user", user), ("builtin", builtin))}  # fmt: skip
     batches = {"user": [], "builtin": []}
-    for _ in range(3):
-        for k in ("user", "builtin"):
+    for i in range(max(3, repeats)):
+        for k in ("user", "builtin") if i % 2 == 0 else ("builtin", "user"):
             batches[k].append(_median_time(lambda k=k: simulate_batch(runs[k]), 1))
     s = {k: statistics.median(v) for k, v in singles.items()}
     b = {k: statistics.median(v) for k, v in batches.items()}
+    # Best of the interleaved repeats: the least disturbed by other jobs on the machine.
+    s_min = {k: min(v) for k, v in singles.items()}
+    b_min = {k: min(v) for k, v in batches.items()}
     return {
         "single_s": s,
         "single_ratio": s["user"] / s["builtin"],
+        "single_ratio_best": s_min["user"] / s_min["builtin"],
         "batch_s": b,
         "batch_runs": batch,
         "batch_ratio": b["user"] / b["builtin"],
+        "batch_ratio_best": b_min["user"] / b_min["builtin"],
     }
 
 
