@@ -443,3 +443,16 @@ def test_reproduce_controllers_option_refuses_bad_lists(tmp_path):
                               str(tmp_path / "r")], capture_output=True, text=True)  # fmt: skip
         assert out.returncode == 2 and message in out.stderr, out.stderr
         assert not (tmp_path / "r").exists()
+
+
+def test_gain_files_name_a_plugin_by_its_registry_name(tutorial, tmp_path):
+    gains = tmp_path / "pdff-gains.toml"
+    gains.write_text("[controllers.pdff]\nKp = 3000.0\n")
+    out = subprocess.run(
+        [EHAKIT, "simulate", "-c", f"{tutorial}/my_controller.py:PDFF", "-s", "fast-light",
+         "--gains", str(gains), "--set", "scenario.duration=0.5",
+         "--set", "scenario.eval_window=0.25", "--json"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert '"Kp": 3000.0' in out.stdout

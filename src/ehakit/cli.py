@@ -254,7 +254,6 @@ def _reproduce(
     from ehakit.tuning.gains import load_gains
 
     the_rig = load_rig(rig_name or DEFAULT_RIG)
-    tuned = load_gains(*gains) if gains else {}
     chosen: dict[str, Any] = {}
     for item in (c.strip() for c in controllers.split(",")):
         if not item:
@@ -262,7 +261,9 @@ def _reproduce(
         ctrl = make_controller(item)
         if ctrl.name in chosen:
             raise CliError(f"--controllers: {ctrl.name!r} is listed twice")
-        chosen[ctrl.name] = tuned.get(ctrl.name) or ctrl
+        chosen[ctrl.name] = ctrl
+    tuned = load_gains(*gains) if gains else {}  # after the plug-ins are registered
+    chosen = {name: tuned.get(name) or ctrl for name, ctrl in chosen.items()}
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []

@@ -161,6 +161,10 @@ def load_gains(*paths: str | Path) -> dict[str, Controller]:
 def controller_from_gains(name: str, *paths: str | Path) -> Controller:
     """Controller ``name`` from gain files (later files win); raise :class:`ParameterError`
     if none of them holds it. For ``ehakit simulate --gains FILE``."""
+    if ".py:" in name:  # a plug-in file: register it, then look for its registry name
+        from ehakit.control import controller_class
+
+        name = controller_class(name).name
     found = load_gains(*paths)
     key = name.lower()
     if key not in found:
