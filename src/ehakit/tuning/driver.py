@@ -14,7 +14,7 @@ search. The budget may be raised on resume; every other setting must match.
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
 import os
 import pickle
@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehakit import jsonio
 from ehakit.control import controller_class
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario, load_scenario, scenario_names
@@ -100,6 +101,12 @@ class TuneSettings:
             raise ValueError(f"budget must be at least 1 evaluation, got {self.budget}")
         if self.n_variations < 1 or self.holdout < 1:
             raise ValueError("need at least one tuning and one held-out variation")
+        if not 0 <= self.spread < 1:
+            raise ValueError(f"--spread {self.spread:g}: must be in [0, 1)")
+        if self.popsize != 0 and self.popsize < 2:
+            raise ValueError(f"--popsize {self.popsize}: 0 (CMA-ES default) or at least 2")
+        if self.tune_duration < 0 or not math.isfinite(self.tune_duration):
+            raise ValueError(f"--tune-duration {self.tune_duration:g}: 0 (whole) or positive [s]")
 
     def resolved(self) -> TuneSettings:
         """Copy with the controller lower-cased and the rig name fixed (DEFAULT_RIG now)."""
@@ -257,7 +264,7 @@ def _check_resumable(saved: dict, now: dict, path: Path) -> None:
 def _append_log(path: Path, evals: list[Evaluation]) -> None:
     with open(path, "a") as fh:
         for e in evals:
-            fh.write(json.dumps(_clean(e.to_dict()), allow_nan=False) + "\n")
+            fh.write(jsonio.dumps(_clean(e.to_dict()), indent=None) + "\n")
 
 
 def _truncate_log(path: Path, keep: int) -> None:
@@ -270,13 +277,13 @@ def _truncate_log(path: Path, keep: int) -> None:
 
 
 def _clean(obj):
-    """Replace non-finite floats with None, recursively (JSON files never hold NaN)."""
+    """NaN to None, numpy scalars to Python, recursively (±inf stays: jsonio writes "inf")."""
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
+        return None if math.isnan(obj) else float(obj)  # ±inf: written as "inf" (jsonio)
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.bool_):
@@ -288,9 +295,15 @@ def preflight(settings: TuneSettings, out: Path, resume: bool, force: bool) -> N
     """Raise the error a run with these arguments would meet at its start, changing
     nothing: an existing earlier run without ``force``/``resume``, ``resume`` without a
     checkpoint or with settings that differ from the checkpoint's."""
+    from ehakit.params.presets import DEFAULT_RIG, load_rig
+
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} exists and is not a directory")
+    load_rig(settings.rig or DEFAULT_RIG)  # a bad rig file is refused before OUT is touched
+    s = settings.resolved()
+    names = list(s.scenarios) or scenario_names()
+    tuning_scenarios([load_scenario(n) for n in names], s.tune_duration or None)
     files = paths(out, settings.controller)
     if resume:
         if not files["checkpoint"].exists():
@@ -304,11 +317,24 @@ def preflight(settings: TuneSettings, out: Path, resume: bool, force: bool) -> N
             f"{present[0]} exists (an earlier tuning of {settings.controller}); use --resume "
             "to continue it or --force to start afresh"
         )
+    from ehakit.outdir import check_output
+
+    names = tuple(p.name for p in files.values())
+    check_output(out, "tune", force=force, resume=resume, accumulate=True,
+                 planned=names + SUMMARY_FILES, can_resume=True)  # fmt: skip
+    lam = popsize_of(settings, default_space(settings.controller).dim)
+    if settings.budget < 1 + lam:
+        raise ValueError(
+            f"--budget {settings.budget} is below one CMA-ES population ({lam} candidates "
+            f"for {settings.controller}, after the start point): the search would evaluate "
+            f"only the start point; give --budget {1 + lam} or more"
+        )
 
 
 def prepare_out(out: Path, controller: str, resume: bool, force: bool) -> None:
     """Refuse to overwrite an earlier run of ``controller`` in ``out`` unless ``force``
-    (which deletes it) or ``resume`` (which needs its checkpoint); create ``out``."""
+    or ``resume`` (which needs its checkpoint); create ``out``. Run it inside
+    :func:`tune_folder`, whose output-folder rule deletes (``force``) only ehakit's files."""
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} exists and is not a directory")
     files = paths(out, controller)
@@ -322,9 +348,25 @@ def prepare_out(out: Path, controller: str, resume: bool, force: bool) -> None:
             f"{present[0]} exists (an earlier tuning of {controller}); use --resume to "
             "continue it or --force to start afresh"
         )
-    for p in present:
-        p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)  # --force: the output-folder rule deleted them
+
+
+SUMMARY_FILES = ("summary.md", "summary.json")
+
+
+@contextlib.contextmanager
+def tune_folder(out: Path, controller: str, resume: bool, force: bool):
+    """The output-folder rule for ``tune``: OUT collects one tuning per controller (runs of
+    other controllers are kept); ``force`` replaces only this controller's files that
+    ehakit wrote, and a file of that name that ehakit did not write is refused."""
+    from ehakit.outdir import output_folder
+
+    names = tuple(p.name for p in paths(Path(out), controller).values())
+    with output_folder(
+        out, "tune", force=force, resume=resume, accumulate=True,
+        planned=names + SUMMARY_FILES, replace=names if force else (), can_resume=True,
+    ) as folder:  # fmt: skip
+        yield folder
 
 
 def run_search(
