@@ -40,34 +40,33 @@ def continuous_gains(n: int, wo: float) -> np.ndarray:
 
 
 @njit
-def discrete_gains(n, wo, ts, out):
-    """Current-estimator gains into ``out[:n]``: all poles of (I - L C) Ad at exp(-wo ts).
+def discrete_gains(n, wo, ts):
+    """Current-estimator gains ``(l1, l2, l3, l4)``: all poles of (I - L C) Ad at exp(-wo ts).
 
-    Closed forms for n = 2, 3, 4 (n = 2 and 3 are pyadrc's); other n leave NaN.
+    Closed forms for n = 2, 3, 4 (n = 2 and 3 are pyadrc's); entries past n are 0, and an
+    unsupported n gives NaN.
     """
     z = math.exp(-wo * ts)
     a = 1.0 - z
     if n == 2:
-        out[0] = 1.0 - z * z
-        out[1] = a * a / ts
-    elif n == 3:
-        out[0] = 1.0 - z * z * z
-        out[1] = 1.5 * a * a * (1.0 + z) / ts
-        out[2] = a * a * a / (ts * ts)
-    elif n == 4:
-        out[0] = 1.0 - z * z * z * z
-        out[1] = a * a * (11.0 * z * z + 14.0 * z + 11.0) / (6.0 * ts)
-        out[2] = 2.0 * a * a * a * (1.0 + z) / (ts * ts)
-        out[3] = a * a * a * a / (ts * ts * ts)
-    else:
-        for i in range(n):
-            out[i] = math.nan
+        return 1.0 - z * z, a * a / ts, 0.0, 0.0
+    if n == 3:
+        return 1.0 - z * z * z, 1.5 * a * a * (1.0 + z) / ts, a * a * a / (ts * ts), 0.0
+    if n == 4:
+        return (
+            1.0 - z * z * z * z,
+            a * a * (11.0 * z * z + 14.0 * z + 11.0) / (6.0 * ts),
+            2.0 * a * a * a * (1.0 + z) / (ts * ts),
+            a * a * a * a / (ts * ts * ts),
+        )
+    return math.nan, math.nan, math.nan, math.nan
 
 
 @njit
 def chain_predict(z, n, b0, u, ts):
     """``z <- Ad z + Bd u`` for the n-state integrator chain, exactly (in place)."""
-    # Ad[i, j] = ts^(j-i) / (j-i)!; the input enters state n-2 (the last before f).
+    # Ad[i, j] = ts^(j-i) / (j-i)!; the input enters state n-2 (the last before f) with
+    # Bd[i] = b0 ts^(n-1-i) / (n-1-i)!.
     for i in range(n):
         acc = 0.0
         term = 1.0
@@ -75,10 +74,8 @@ def chain_predict(z, n, b0, u, ts):
             acc += term * z[j]
             term *= ts / (j - i + 1)
         if i <= n - 2:
-            # Bd[i] = b0 ts^(n-1-i) / (n-1-i)!
-            k = n - 1 - i
             coef = 1.0
-            for q in range(1, k + 1):
+            for q in range(1, n - i):
                 coef *= ts / q
             acc += coef * b0 * u
         z[i] = acc
@@ -86,7 +83,8 @@ def chain_predict(z, n, b0, u, ts):
 
 @njit
 def correct(z, n, gains, y):
-    """``z <- z + L (y - z1)`` (in place); returns the innovation ``y - z1``."""
+    """``z <- z + L (y - z1)`` (in place, ``gains`` from :func:`discrete_gains`); returns
+    the innovation ``y - z1`` [rad]."""
     e = y - z[0]
     for i in range(n):
         z[i] += gains[i] * e
@@ -102,17 +100,17 @@ def _binom(m, i):
 
 
 @njit
-def law(z, n, wc, b0, ref, u_limit):
-    """Linear ADRC law: ``(sum k_i (r^(i) - z_i+1) + r^(m) - f) / b0``, clipped.
+def law(z, n, wc, b0, r, rd, rdd, jerk, u_limit):
+    """Linear ADRC law ``(r^(m) + sum k_i (r^(i) - z_i+1) - f) / b0``, clipped to ±u_limit.
 
-    ``ref`` holds r, r', ..., r^(m) (m = n - 1; the highest one is feedforward only); the
-    gains ``k_i = C(m, i) wc^(m-i)`` put the closed-loop poles of the chain at ``-wc``.
+    m = n - 1 is the plant's order; ``(r, rd, rdd, jerk)`` are the reference and its
+    derivatives (those past r^(m) are unused; r^(m) is feedforward only). The gains
+    ``k_i = C(m, i) wc^(m-i)`` put the chain's closed-loop poles at ``-wc``.
     """
+    refs = (r, rd, rdd, jerk)
     m = n - 1
-    acc = ref[m] - z[m]
+    acc = refs[m] - z[m]
     for i in range(m):
-        acc += _binom(m, i) * wc ** (m - i) * (ref[i] - z[i])
+        acc += _binom(m, i) * wc ** (m - i) * (refs[i] - z[i])
     u = acc / b0
     return min(max(u, -u_limit), u_limit)
-
-
