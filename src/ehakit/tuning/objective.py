@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ehakit.control import Controller, make_controller
+from ehakit.observers.esmo import ESMO
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
 from ehakit.tuning.space import SearchSpace
@@ -260,8 +261,10 @@ class Objective:
                     Evaluation(z, values, "rejected", REJECTED * 2, reason=f"invalid: {exc}")
                 )
                 continue
-            check = check_observer(ctrl.observer, self._slopes, ts, self.rules)
-            if not check.ok:
+            # The observer margins are the ESMO's; other observers (e.g. the LESO) skip them.
+            esmo = isinstance(ctrl.observer, ESMO)
+            check = check_observer(ctrl.observer, self._slopes, ts, self.rules) if esmo else None
+            if check is not None and not check.ok:
                 evals.append(
                     Evaluation(z, values, "rejected", REJECTED * (1 + check.violation),
                                reason=check.reason)

@@ -162,6 +162,13 @@ def summarize_holdout(
     }
 
 
+def _observer_summary(observer, slopes, ts: float) -> dict | None:
+    """The ESMO's margins, or None for another observer (their margins are the ESMO's)."""
+    from ehakit.observers.esmo import ESMO
+
+    return observer_summary(observer, slopes, ts) if isinstance(observer, ESMO) else None
+
+
 def stability_info(
     tuned: Controller,
     paper: Controller,
@@ -177,8 +184,8 @@ def stability_info(
     points = sliding_points(scenarios)
     none = [None] * len(points)
     out = {
-        "observer": {"tuned": observer_summary(tuned.observer, slopes, ts),
-                     "paper": observer_summary(paper.observer, slopes, ts)},
+        "observer": {"tuned": _observer_summary(tuned.observer, slopes, ts),
+                     "paper": _observer_summary(paper.observer, slopes, ts)},
         "loop_points": [{"angle_deg": math.degrees(a), "rate": v, "load_mass": m}
                         for a, v, m in points],
         "ts_margin": rules.ts_margin,
@@ -364,9 +371,12 @@ def markdown_report(doc: dict) -> str:
         "",
     ]
     ob = doc["stability"]["observer"]
-    lines += ["| ESMO | omega [rad/s] | L = eta/eps [1/s] | smallest stable L [1/s] | "
-              "largest stable Ts of its update [ms] |", "|---|---|---|---|---|"]  # fmt: skip
-    for lab in ("paper", "tuned"):
+    if ob["paper"] is None or ob["tuned"] is None:
+        lines.append("The controller's observer is not the ESMO: no ESMO margins apply.")
+    else:
+        lines += ["| ESMO | omega [rad/s] | L = eta/eps [1/s] | smallest stable L [1/s] | "
+                  "largest stable Ts of its update [ms] |", "|---|---|---|---|---|"]  # fmt: skip
+    for lab in ("paper", "tuned") if ob["paper"] is not None and ob["tuned"] is not None else ():
         o = ob[lab]
         lines.append(
             f"| {lab} | {o['omega']:.4g} | {o['L']:.4g} | {_f(o['L_min'])} | "
