@@ -147,10 +147,11 @@ def test_oracle_tracks_at_least_as_well_as_esmobc_on_a_matched_plant(matched_rig
 
     Measured (oracle vs ESMOBC): Me 0.061 vs 0.129, 0.122 vs 0.137, 0.134 vs 0.456°;
     mu_e 0.027 vs 0.045, 0.059 vs 0.045, 0.021 vs 0.292°. The exception, mu_e on
-    slow-heavy, is the Stribeck stick-slip cycle of the slow references, which exact
-    states do not remove (docs/analysis.md: the linearised loop is unstable there for
-    every controller): with the heavy load the oracle's cycle is larger but its worst
-    error smaller (docs/comparison.md).
+    slow-heavy, is the law's own ~20 Hz cycle on the slow reference, which exact states
+    do not remove: both errors oscillate at 20-21 Hz with a 0.12° swing
+    (ehakit.metrics.oscillation, 0.01° prominence: 395 vs 424 peaks per period); the
+    oracle's velocity no longer reverses (2 sign changes in the window against ESMOBC's
+    54) but its error sits 0.013° further from zero on average (docs/comparison.md).
     """
     oracle, esmobc = ek.make_controller("oracle"), ek.make_controller("esmobc")
     for scen in SCENARIOS:
