@@ -163,7 +163,14 @@ def test_oracle_tracks_at_least_as_well_as_esmobc_on_a_matched_plant(matched_rig
 
 
 def test_oracle_is_simulator_only_and_gives_no_number_without_truth():
+    from ehakit.realtime import SimulatedHardware, run_loop
+
     oracle = ek.make_controller("oracle")
+    rig = ek.load_rig("default-rig")
+    hardware = SimulatedHardware(rig, theta0=0.1)
+    with pytest.raises(ek.ParameterError, match=r"simulator-only.*ehakit\.simulate"):
+        run_loop(oracle, hardware, ek.load_scenario("fast-light").reference, 1e-3, 10,
+                 clock=lambda: 0.0, sleep=lambda s: None)  # fmt: skip
     assert type(oracle).simulator_only and not type(ek.make_controller("adrc")).simulator_only
     state = oracle.init(0.1)
     u, _ = oracle.update(state, 0.1, (0.1, 0.0, 0.0), 1e-3)  # as on a rig: truth is NaN

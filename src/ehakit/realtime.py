@@ -19,6 +19,7 @@ import numpy as np
 from ehakit._jit import njit
 from ehakit.control.base import Controller
 from ehakit.params.rig import Rig
+from ehakit.params.spec import ParameterError
 from ehakit.plant import PUMP, TAUM, driver_output, hold, initial_state, pack_plant
 from ehakit.reference import Sine, reference_at
 from ehakit.sim.kernel import measure
@@ -103,6 +104,11 @@ def run_loop(
     """
     if sample_time <= 0 or n_samples < 1:
         raise ValueError("sample_time must be > 0 s and n_samples >= 1")
+    if type(controller).simulator_only:
+        raise ParameterError(
+            f"controller {controller.name!r} is simulator-only: it reads the true plant "
+            "state, which a rig does not provide; run it with ehakit.simulate instead"
+        )
     ctrl = controller
     if np.isinf(ctrl.u_limit) and np.isfinite(pump_speed_max):
         ctrl = dataclasses.replace(ctrl, u_limit=pump_speed_max)
