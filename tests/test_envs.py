@@ -158,3 +158,22 @@ def test_controller_policy_fills_in_the_pump_limit():
     assert policy.controller.u_limit == env.rig.plant.pump_speed_max
     obs, _ = env.reset(seed=0)
     assert env.action_space.contains(policy(obs).astype(np.float32))
+
+
+def test_observed_esmo_estimates_are_the_ones_simulate_logs():
+    """With observe_estimates, obs[6:9] at sample k = simulate's xh2, xh3, xhe at row k."""
+    scen = ek.load_scenario("fast-light").with_overrides({"duration": 1.0, "eval_window": 0.5})
+    env = EHAEnv(scen, observe_estimates=True)
+    policy = ControllerPolicy.for_env(ek.make_controller("pid"), env)
+    obs, _ = env.reset(seed=0, options={"noise_seed": 0})
+    policy.reset(obs)
+    rows = [obs[6:9].copy()]
+    done = False
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        rows.append(obs[6:9].copy())
+        done = terminated or truncated
+    log = ek.simulate(policy.controller, scen, "default-rig", seed=0).to_pandas()
+    expected = log[["xh2", "xh3", "xhe"]].to_numpy()
+    got = np.array(rows[: len(expected)])
+    assert np.allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max(axis=0))
