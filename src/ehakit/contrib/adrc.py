@@ -29,9 +29,8 @@ Why the defaults (Table 1 design model, the default rig's 20000-count encoder, 1
   correction by L q and the command by ``(wc³ l1 + 3 wc² l2 + 3 wc l3 + l4) q / b0``: 291
   rad/s at (omega_o, wc) = (400, 100), 2450 rad/s at (600, 300), i.e. the whole pump limit
   of 3000 rad/s. Keeping that jump near 10 % of the pump limit caps the model-free form at
-  omega_o = 400 rad/s, wc = 100 rad/s, below the 761 rad/s it would need: it is
-  quantisation-limited, and it is the form the comparison calls *untuned* (its measured
-  total variation of u is about ESMOBC's).
+  omega_o = 400 rad/s, wc = 100 rad/s, below the 761 rad/s it would need: this form is
+  quantisation-limited (docs/comparison.md has the measurements).
 * **The sample time bounds omega_o.** omega_o Ts = 0.4 at 400 rad/s and 1 ms: the
   discrete poles sit at exp(-0.4) = 0.67, still a smooth (non-deadbeat) observer.
 * **The model-assisted form** need not estimate the leakage and spring (they are in f2),
