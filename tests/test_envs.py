@@ -177,3 +177,25 @@ def test_observed_esmo_estimates_are_the_ones_simulate_logs():
     expected = log[["xh2", "xh3", "xhe"]].to_numpy()
     got = np.array(rows[: len(expected)])
     assert np.allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max(axis=0))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{"sensor.delay_samples": 2}, {"plant.motor_time_constant": 0.002}, {"sensor.noise_std": 2e-5}],
+)
+def test_policy_reproduces_simulate_with_delay_motor_lag_and_noise(overrides):
+    """The delay line, the motor-lag branch and the noise stream follow simulate too."""
+    rig = ek.load_rig("default-rig").with_overrides(overrides)
+    scen = ek.load_scenario("fast-light").with_overrides({"duration": 2.0, "eval_window": 1.0})
+    env = EHAEnv(scen, rig)
+    policy = ControllerPolicy.for_env(ek.make_controller("pidvff"), env)
+    obs, _ = env.reset(seed=0, options={"noise_seed": 7})
+    policy.reset(obs)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        done = terminated or truncated
+    assert truncated
+    sim = ek.simulate(policy.controller, scen, rig, seed=7).metrics()
+    for key, value in sim.items():
+        assert info["metrics"][key] == pytest.approx(value, rel=1e-12, abs=1e-300), key
