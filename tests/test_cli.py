@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 import ehakit as ek
 from ehakit import report
 from ehakit.cli import app
+from ehakit.control import PAPER_CONTROLLERS
 from ehakit.params.presets import DEFAULT_RIG
 
 runner = CliRunner()
@@ -76,7 +77,7 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
     assert doc["plant"] == ek.load_rig(DEFAULT_RIG).to_dict()
     assert list(doc["scenarios"]) == ek.scenario_names()
     for scenario, runs in doc["scenarios"].items():
-        assert list(runs) == list(ek.CONTROLLERS), scenario
+        assert list(runs) == list(PAPER_CONTROLLERS), scenario
         for controller, entry in runs.items():
             assert entry["diverged"] is False, (scenario, controller)
             for key in INDEX_KEYS:
@@ -113,7 +114,7 @@ def test_reproduce_writes_a_finite_csv_per_run_and_the_eight_figures(reproduced)
     out, _ = reproduced
     for scenario in ek.scenario_names():
         n_rows = ek.load_scenario(scenario).n_steps(1e-3)
-        for controller in ek.CONTROLLERS:
+        for controller in PAPER_CONTROLLERS:
             frame = pd.read_csv(out / "logs" / f"{scenario}_{controller}.csv")
             assert len(frame) == n_rows
             assert "theta [rad]" in frame.columns and "u [rad/s]" in frame.columns
@@ -130,7 +131,7 @@ def test_reproduce_prints_tables_2_to_4_with_the_paper_beside(reproduced):
     doc = strict_json((out / "results.json").read_text())
     for number in (2, 3, 4):
         assert f"Table {number}" in result.stdout
-    for controller in ek.CONTROLLERS:
+    for controller in PAPER_CONTROLLERS:
         assert controller in result.stdout
     assert "0.4426" in result.stdout  # the paper's ESMOBC Me, slow-light (Table 2)
     me = doc["scenarios"]["slow-light"]["esmobc"]["Me_deg"]
@@ -157,7 +158,7 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     doc = strict_json((out / "results.json").read_text())
     assert doc["plant"]["name"] == "coarse"
     for runs in doc["scenarios"].values():
-        assert len(runs) == len(ek.CONTROLLERS)
+        assert len(runs) == len(PAPER_CONTROLLERS)
         for entry in runs.values():
             assert entry["diverged"] is True
             assert entry["Me_deg"] is None and entry["u_tv"] is None
