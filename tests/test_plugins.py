@@ -130,7 +130,7 @@ def test_reproduce_adds_a_column_for_a_user_controller(tutorial, tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("pdff") >= 3  # one row per scenario table
-    assert (tmp_path / "r" / "logs" / "fast-light_pdff.csv").is_file()
+    assert (tmp_path / "r" / "logs" / "fast-light_pdff.parquet").is_file()
 
 
 # ----- plain-Python fallback ---------------------------------------------------------------
@@ -416,3 +416,30 @@ def test_a_nan_command_mid_run_stops_it_naming_the_controller(short):
     assert info.value.time == pytest.approx(0.5, abs=2e-3)
     table = simulate_batch([RunSpec(ctrl, short, ek.load_rig())]).table
     assert table.loc[0, "diverged"] and "controller 'bad-later'" in table.loc[0, "reason"]
+
+
+def test_a_log_without_an_estimate_writes_empty_csv_cells_not_nan(short, tmp_path):
+    import pandas as pd
+
+    run = ek.simulate(CompiledPFF(), short)
+    assert np.isnan(run["xh1"]).all()
+    run.to_csv(tmp_path / "log.csv")
+    text = (tmp_path / "log.csv").read_text()
+    assert "nan" not in text.lower()
+    frame = pd.read_csv(tmp_path / "log.csv")
+    assert frame["xh1 [rad]"].isna().all() and frame["u [rad/s]"].notna().all()
+    np.testing.assert_allclose(frame["theta [rad]"], run["theta"], rtol=1e-8)
+    import pyarrow.parquet as pq
+
+    run.to_parquet(tmp_path / "log.parquet")
+    table = pq.read_table(tmp_path / "log.parquet")
+    assert table.column("xh1 [rad]").null_count == len(run.time)
+
+
+def test_reproduce_controllers_option_refuses_bad_lists(tmp_path):
+    for value, message in (("esmobc,esmobc", "listed twice"), ("esmobc,,pid", "empty name"),
+                           ("esmobc,nosuch", "unknown controller 'nosuch'")):  # fmt: skip
+        out = subprocess.run([EHAKIT, "reproduce", "--controllers", value, "--out",
+                              str(tmp_path / "r")], capture_output=True, text=True)  # fmt: skip
+        assert out.returncode == 2 and message in out.stderr, out.stderr
+        assert not (tmp_path / "r").exists()
