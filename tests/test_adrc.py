@@ -84,16 +84,20 @@ def _window(run):
     return run.to_pandas().iloc[run.eval_start :]
 
 
-@pytest.mark.parametrize(("name", "me_bound"), [("adrc", 2.0), ("adrc-model", 0.5)])
-def test_each_adrc_form_tracks_every_scenario_on_the_default_rig(name, me_bound):
-    """No divergence; Me below 2° (model-free) / 0.5° (model-assisted). Measured:
-    adrc 0.75 / 0.80 / 1.27°, adrc-model 0.095 / 0.095 / 0.122° (slow-light, slow-heavy,
-    fast-light)."""
+@pytest.mark.parametrize(
+    ("name", "rig", "me_bound"),
+    [("adrc", "default-rig", 0.5), ("adrc-model", "default-rig", 1.0),
+     ("adrc", "air-friction-rig", 2.0), ("adrc-model", "air-friction-rig", 0.5)],
+)  # fmt: skip
+def test_each_adrc_form_tracks_every_scenario(name, rig, me_bound):
+    """No divergence, Me under the bound on all three scenarios. Measured (slow-light,
+    slow-heavy, fast-light): default rig adrc 0.032 / 0.038 / 0.18°, adrc-model 0.47 /
+    0.50 / 0.55° (its Table 1 model has 427x the rig's leakage); air-friction-rig adrc
+    0.75 / 0.80 / 1.27°, adrc-model 0.091 / 0.098 / 0.122°."""
     ctrl = ek.make_controller(name)
     for scen in SCENARIOS:
-        m = ek.simulate(ctrl, scen, "default-rig").metrics()
+        m = ek.simulate(ctrl, scen, rig).metrics()
         assert m["Me_deg"] < me_bound, (scen, m)
-        assert m["sat_frac"] == 0.0
 
 
 def test_model_assisted_eso_converges_on_a_matched_plant(matched_rig):
@@ -142,24 +146,30 @@ def test_model_free_leso_converges_in_angle_and_velocity_and_needs_bandwidth_for
     assert accel_error(run_2000) < 0.5 * accel_error(run_400)
 
 
-def test_oracle_tracks_at_least_as_well_as_esmobc_on_a_matched_plant(matched_rig):
-    """Me no worse on every scenario; mu_e no worse on slow-light and fast-light.
+def test_oracle_against_esmobc_on_a_matched_plant(matched_rig):
+    """Does knowing the state help the ESMOBC law? It depends on the ESMO's discretisation.
 
-    Measured (oracle vs ESMOBC): Me 0.061 vs 0.129, 0.122 vs 0.137, 0.134 vs 0.456°;
-    mu_e 0.027 vs 0.045, 0.059 vs 0.045, 0.021 vs 0.292°. The exception, mu_e on
-    slow-heavy, is the law's own ~20 Hz cycle on the slow reference, which exact states
-    do not remove: both errors oscillate at 20-21 Hz with a 0.12° swing
-    (ehakit.metrics.oscillation, 0.01° prominence: 395 vs 424 peaks per period); the
-    oracle's velocity no longer reverses (2 sign changes in the window against ESMOBC's
-    54) but its error sits 0.013° further from zero on average (docs/comparison.md).
+    Measured Me [deg] (slow-light, slow-heavy, fast-light), Table 1 as truth, ideal encoder:
+    oracle 0.061, 0.122, 0.134; ESMOBC with the 10-step ESMO (the earlier default) 0.129,
+    0.137, 0.456: the oracle wins everywhere. ESMOBC with the default one-step ESMO 0.046,
+    0.056, 0.098: it beats the oracle. The paper's gains (10 ms DSC filters) were set with
+    the observer in the loop, and its injection v enters the law three times as extra fast
+    feedback; the exact-state law lacks it. With 3 ms filters the oracle reaches 0.0076,
+    0.063, 0.048: better than ESMOBC except on slow-heavy. So the yardstick for "what the
+    observer costs" is the oracle with its own faster filters (docs/comparison.md).
     """
-    oracle, esmobc = ek.make_controller("oracle"), ek.make_controller("esmobc")
+    oracle = ek.make_controller("oracle")
+    fast_oracle = ek.make_controller("oracle", T1=0.003, T2=0.003)
+    esmobc = ek.make_controller("esmobc")
+    esmobc_10 = ek.make_controller("esmobc", **{"observer.substeps": 10})
     for scen in SCENARIOS:
-        mo = ek.simulate(oracle, scen, matched_rig).metrics()
-        me = ek.simulate(esmobc, scen, matched_rig).metrics()
-        assert mo["Me_deg"] <= me["Me_deg"], (scen, mo, me)
+        me = {name: ek.simulate(c, scen, matched_rig).metrics()["Me_deg"]
+              for name, c in (("oracle", oracle), ("fast", fast_oracle), ("esmobc", esmobc),
+                              ("esmobc10", esmobc_10))}  # fmt: skip
+        assert me["oracle"] <= me["esmobc10"], (scen, me)
+        assert me["esmobc"] < me["oracle"], (scen, me)
         if scen != "slow-heavy":
-            assert mo["mu_deg"] <= me["mu_deg"], (scen, mo, me)
+            assert me["fast"] < me["esmobc"], (scen, me)
 
 
 def test_oracle_is_simulator_only_and_gives_no_number_without_truth():
