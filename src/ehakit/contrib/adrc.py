@@ -18,27 +18,31 @@ that an extended state observer estimates (:mod:`ehakit.contrib.leso` has the ma
 ``r'''`` is the backward difference of the reference acceleration (the step receives r,
 r', r''); both observers are current estimators (the law at sample k uses y[k]).
 
-Why the defaults (Table 1 design model, the default rig's 20000-count encoder, 1 ms):
+Why the defaults (Table 1 design model, the paper's 20000-count encoder, 1 ms):
 
 * **b0** = g2 at theta = 0 with Table 1: Kb Da Dp / Ja = 67.2 rad/s³ per rad/s.
-* **What the model-free form must estimate.** Its f holds the leakage and the oil spring:
-  from the pump speed to the velocity the EHA has poles at about -33 and -761 1/s
-  (``s² + Kb Ct s + Kb Da²/Ja`` with Kb Ct = 794 1/s, Kb Da²/Ja = 25400 1/s²), so a
-  LESO meant to cancel them needs omega_o well above 761 rad/s.
+* **What the model-free form must estimate.** Its f holds the oil spring and the
+  leakage: from the pump speed to the velocity the plant has the poles of
+  ``s² + Kb Ct s + Kb Da²/Ja`` (Kb Da²/Ja = 25400 1/s²). With the default rig's leakage
+  (Ct = 1e-14) that is a lightly damped resonance at 159 rad/s, which omega_o = 400 rad/s
+  covers; with Table 1's leakage (``air-friction-rig``, Kb Ct = 794 1/s) the poles are at
+  -33 and -761 1/s, beyond what the encoder lets the observer reach.
 * **The encoder bounds omega_o.** One count (q = 2π/20000 = 0.31 mrad) jumps the
   correction by L q and the command by ``(wc³ l1 + 3 wc² l2 + 3 wc l3 + l4) q / b0``: 291
-  rad/s at (omega_o, wc) = (400, 100), 2450 rad/s at (600, 300), i.e. the whole pump limit
-  of 3000 rad/s. Keeping that jump near 10 % of the pump limit caps the model-free form at
-  omega_o = 400 rad/s, wc = 100 rad/s, below the 761 rad/s it would need: this form is
-  quantisation-limited (docs/comparison.md has the measurements).
+  rad/s at (omega_o, wc) = (400, 100), 2450 rad/s at (600, 300), more than the pump
+  limit (2000 rad/s on the default rig, 3000 on ``air-friction-rig``). Keeping the jump
+  at 10-15 % of the pump limit gives omega_o = 400 rad/s, wc = 100 rad/s.
 * **The sample time bounds omega_o.** omega_o Ts = 0.4 at 400 rad/s and 1 ms: the
   discrete poles sit at exp(-0.4) = 0.67, still a smooth (non-deadbeat) observer.
-* **The model-assisted form** need not estimate the leakage and spring (they are in f2),
-  so omega_o = 200 rad/s (omega_o Ts = 0.2) suffices. wc = 160 rad/s is where a scan on
-  fast-light (omega_o 100-300, wc 120-250) stops improving both Me and TV(u): beyond
-  it Me still falls but TV(u) doubles; its one-count jump is 123 rad/s (4 % of the limit).
-  The Euler prediction takes 10 substeps a sample, as the ESMO does, because f1's slope
-  near zero speed (-3840 1/s) makes one step per millisecond unstable.
+* **The model-assisted form** need not estimate the spring and the leakage (they are in
+  f2), so omega_o = 200 rad/s (omega_o Ts = 0.2) suffices. wc = 160 rad/s is where a scan
+  on fast-light of ``air-friction-rig`` (omega_o 100-300, wc 120-250) stops improving both
+  Me and TV(u): beyond it Me still falls but TV(u) doubles; its one-count jump is 123
+  rad/s. It is only as good as its model: with Table 1's leakage on the default rig
+  (427x the rig's) it is far worse than with ``model.Ct = 1e-14`` (docs/comparison.md).
+  The Euler prediction takes 10 substeps a sample: with f1's slope near zero speed
+  (-3840 1/s), one forward-Euler step of x2' = f1(x2) per millisecond has the factor
+  1 - 3.84 = -2.84 (0.62 with 10 substeps).
 """
 
 from __future__ import annotations
