@@ -4,9 +4,12 @@
 The controller's ``init``/``update`` map each observation of ``ehakit/EHA-v0`` to an
 action (its command over the pump limit); the env's end-of-episode ``metrics`` must equal
 ``simulate``'s indexes for the same controller, scenario and rig. The env multiplies the
-action by the pump limit, which can round the command's last bit; PID on fast-light
-agrees to 5e-16, the chattering ESMOBC loop on slow-light to 6e-13, so the check allows
-1e-9 relative. Usage::
+action by the pump limit; where no float64 action gives the command back exactly (one
+command in a few hundred with the default rig's 2000 rad/s limit) the applied command
+differs in its last bit. A smooth loop forgets that: PID on fast-light agrees to 4e-15,
+so the check allows 1e-9 relative. A chaotic loop amplifies it: ESMOBC, at the pump limit
+40 % of the time on the default rig, drifts by 1-2 % in its indexes (reported as a
+MISMATCH, exit 1). Usage::
 
     python examples/controller_as_policy.py [CONTROLLER] [SCENARIO] [RIG]
     # defaults: pid fast-light default-rig; exits 1 if an index differs

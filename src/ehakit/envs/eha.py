@@ -26,8 +26,8 @@ Reward of step k: ``-(|e1(t_k+1)| in degrees + du_weight * |a_k - a_k-1|)``, wit
 is ``-(sum of |e1| [deg] + du_weight * total variation of the action)``: the mean error
 mu_e and the command's total variation TV(u) of the indexes, over the whole episode. With
 the default ``du_weight = 10``, a command change of 1 % of the pump limit per sample costs
-as much as 0.1° of error; the paper-gain ESMOBC pays ~0.15 per sample in that term on
-fast-light, against a mean error of ~0.3°.
+as much as 0.1° of error; on the default rig's fast-light the paper-gain ESMOBC pays ~1.4
+per sample in that term (mean error 0.43°), the PID 0.005 (mean error 6°).
 
 The episode is truncated after the scenario's samples. If the plant breaks (a chamber
 collapses, a pressure leaves the physical range, a state turns non-finite) the episode

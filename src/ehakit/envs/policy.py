@@ -2,8 +2,9 @@
 
 The controller sees what it sees in :func:`ehakit.simulate`: the measured angle and the
 reference from the observation, one sample period per step; its command is divided by
-the rig's pump limit to give the action. Run through the environment, the indexes equal
-``simulate``'s (tested to 1e-12 relative; ``examples/controller_as_policy.py``).
+the rig's pump limit to give the action. Run through the environment, a smooth loop's
+indexes equal ``simulate``'s (PID: 4e-15, tested to 1e-12 relative;
+``examples/controller_as_policy.py`` says when a chaotic loop drifts).
 """
 
 from __future__ import annotations
@@ -48,4 +49,15 @@ class ControllerPolicy:
         u, self.state = self.controller.update(
             self.state, float(obs[1]), (float(obs[2]), float(obs[3]), float(obs[4])), self.ts
         )
-        return np.array([u / self.u_scale], dtype=np.float64)
+        return np.array([command_to_action(u, self.u_scale)], dtype=np.float64)
+
+
+def command_to_action(u: float, u_scale: float) -> float:
+    """``u / u_scale``, nudged by one ulp where that makes the env's ``a * u_scale`` give
+    back ``u`` exactly (a chaotic loop would otherwise drift from ``simulate``)."""
+    a = u / u_scale
+    if a * u_scale != u:
+        for cand in (math.nextafter(a, math.inf), math.nextafter(a, -math.inf)):
+            if cand * u_scale == u:
+                return cand
+    return a
