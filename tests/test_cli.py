@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 import ehakit as ek
 from ehakit import report
 from ehakit.cli import app
+from ehakit.control import PAPER_CONTROLLERS
 from ehakit.params.presets import DEFAULT_RIG
 
 runner = CliRunner()
@@ -79,7 +80,7 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
     assert doc["plant"] == ek.load_rig(DEFAULT_RIG).to_dict()
     assert list(doc["scenarios"]) == ek.scenario_names()
     for scenario, runs in doc["scenarios"].items():
-        assert list(runs) == list(ek.CONTROLLERS), scenario
+        assert list(runs) == list(PAPER_CONTROLLERS), scenario
         for controller, entry in runs.items():
             assert entry["diverged"] is False, (scenario, controller)
             for key in INDEX_KEYS:
@@ -126,7 +127,7 @@ def test_reproduce_writes_a_finite_parquet_log_per_run_and_the_figures(reproduce
     assert not list((out / "logs").glob("*.csv"))
     for scenario in ek.scenario_names():
         n_rows = ek.load_scenario(scenario).n_steps(1e-3)
-        for controller in ek.CONTROLLERS:
+        for controller in PAPER_CONTROLLERS:
             frame = pd.read_parquet(out / "logs" / f"{scenario}_{controller}.parquet")
             assert len(frame) == n_rows
             assert "theta [rad]" in frame.columns and "u [rad/s]" in frame.columns
@@ -143,7 +144,7 @@ def test_reproduce_prints_tables_2_to_4_with_the_paper_beside(reproduced):
     doc = strict_json((out / "results.json").read_text())
     for number in (2, 3, 4):
         assert f"Table {number}" in result.stdout
-    for controller in ek.CONTROLLERS:
+    for controller in PAPER_CONTROLLERS:
         assert controller in result.stdout
     assert "0.4426" in result.stdout  # the paper's ESMOBC Me, slow-light (Table 2)
     me = doc["scenarios"]["slow-light"]["esmobc"]["Me_deg"]
@@ -184,7 +185,7 @@ def test_report_html_renders_every_table_and_figure_offline(reproduced, chromium
         assert page.locator("table.results").count() == 3
         for scenario in ek.scenario_names():
             table = page.locator(f"#table-{scenario}")
-            assert table.locator("tbody tr").count() == len(ek.CONTROLLERS)
+            assert table.locator("tbody tr").count() == len(PAPER_CONTROLLERS)
             me = doc["scenarios"][scenario]["esmobc"]["Me_deg"]
             assert f"{me:.4g}" in table.inner_text()
         assert "0.4426" in page.locator("#table-slow-light").inner_text()
@@ -233,7 +234,7 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     assert doc["plant"]["name"] == "coarse"
     flags = []
     for runs in doc["scenarios"].values():
-        assert len(runs) == len(ek.CONTROLLERS)
+        assert len(runs) == len(PAPER_CONTROLLERS)
         for entry in runs.values():
             flags.append(entry["diverged"])
             if entry["diverged"]:
@@ -411,7 +412,7 @@ def test_simulate_errors_go_to_stderr_prefixed_error():
 def test_list_shows_controllers_with_gains_scenarios_and_presets():
     result = invoke("list")
     assert result.exit_code == 0, result.output
-    for name in [*ek.CONTROLLERS, *ek.scenario_names(), *ek.params.presets.preset_names()]:
+    for name in [*PAPER_CONTROLLERS, *ek.scenario_names(), *ek.params.presets.preset_names()]:
         assert name in result.stdout
     assert "k1=80" in result.stdout and "Kp=2250" in result.stdout
     assert f"{DEFAULT_RIG} (default)" in result.stdout

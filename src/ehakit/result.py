@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,9 +101,12 @@ class RunResult:
         return frame
 
     def to_csv(self, path: str | Path) -> None:
-        """Write the log as CSV with a units header row."""
+        """Write the log as CSV with a units header row. Columns a controller does not
+        have (the estimate of an observer it runs without) are left empty, not NaN."""
         header = ",".join(f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS)
-        np.savetxt(path, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
+        buffer = io.StringIO()
+        np.savetxt(buffer, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
+        Path(path).write_text(re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
 
     def to_parquet(self, path: str | Path) -> None:
         """Write the log as Parquet (pyarrow): the CSV's column names ("theta [rad]"), full
@@ -115,7 +120,10 @@ class RunResult:
         from ehakit.report import dump_json
 
         names = [f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS]
-        table = pa.table({n: self.log[:, i] for i, n in enumerate(names)})
+        # NaN (the estimate of an observer the controller runs without) becomes null.
+        table = pa.table(
+            {n: pa.array(self.log[:, i], from_pandas=True) for i, n in enumerate(names)}
+        )
         table = table.replace_schema_metadata({"ehakit": dump_json(self.metadata())})
         pq.write_table(table, path, compression="zstd", compression_level=9,
                        use_dictionary=False, use_byte_stream_split=True)  # fmt: skip

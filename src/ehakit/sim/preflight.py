@@ -244,8 +244,9 @@ def check_nyquist(rig, scenario) -> list[str]:
 
 
 def check_observer(controller, rig) -> list[str]:
-    """Warnings for ESMO settings outside its stable range (ESMOBC only)."""
-    if getattr(controller, "name", "") != "esmobc":
+    """Warnings for ESMO settings outside its stable range (controllers whose law reads the
+    ESMO's estimate, as their class declares: ESMOBC among the built-ins)."""
+    if getattr(type(controller), "uses_observer", None) != "esmo":
         return []
     from ehakit.analysis.boundary_layer import REDUCED, is_stable, max_stable_sample_time
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ehakit import jsonio
-from ehakit.control import CONTROLLERS
+from ehakit.control import controller_class
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario, load_scenario, scenario_names
 from ehakit.tuning.objective import Evaluation, Objective, Weights, tuning_scenarios
@@ -96,10 +96,7 @@ class TuneSettings:
     weights: Weights = field(default_factory=Weights)
 
     def __post_init__(self) -> None:
-        if self.controller.lower() not in CONTROLLERS:
-            raise ValueError(
-                f"unknown controller {self.controller!r}; known: {', '.join(CONTROLLERS)}"
-            )
+        controller_class(self.controller)  # raises naming the known ones
         if self.budget < 1:
             raise ValueError(f"budget must be at least 1 evaluation, got {self.budget}")
         if self.n_variations < 1 or self.holdout < 1:
@@ -116,7 +113,8 @@ class TuneSettings:
         from ehakit.params import presets
 
         rig = self.rig or presets.DEFAULT_RIG
-        return replace(self, controller=self.controller.lower(), rig=rig)
+        name = self.controller if ".py:" in self.controller else self.controller.lower()
+        return replace(self, controller=name, rig=rig)
 
     def to_dict(self) -> dict:
         """Plain-data form (checkpoint, reports)."""
@@ -158,8 +156,8 @@ class Problem:
 
 
 def paths(out: Path, controller: str) -> dict[str, Path]:
-    """The files a run of ``controller`` writes into ``out``."""
-    c = controller.lower()
+    """The files a run of ``controller`` writes into ``out`` (named by its registry name)."""
+    c = controller_class(controller).name if ".py:" in controller else controller.lower()
     return {
         "checkpoint": out / f"{c}-checkpoint.pkl",
         "evaluations": out / f"{c}-evaluations.jsonl",

@@ -31,7 +31,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ehakit.control import CONTROLLERS, Controller, make_controller
+from ehakit.control import Controller, controller_names, make_controller
 from ehakit.params.rig import ModelParams
 from ehakit.params.spec import ParameterError, read_toml
 
@@ -122,9 +122,10 @@ def controllers_from_dict(data: Mapping[str, Any], source: str = "") -> dict[str
         raise ParameterError(f"{where}no [controllers.NAME] table")
     out: dict[str, Controller] = {}
     for name, items in tables.items():
-        if name.lower() not in CONTROLLERS:
+        if name.lower() not in controller_names():
             raise ParameterError(
-                f"{where}unknown controller [controllers.{name}]; known: {', '.join(CONTROLLERS)}"
+                f"{where}unknown controller [controllers.{name}]; "
+                f"known: {', '.join(controller_names())}"
             )
         if not isinstance(items, dict):
             raise ParameterError(f"{where}[controllers.{name}] must be a table")
@@ -160,6 +161,10 @@ def load_gains(*paths: str | Path) -> dict[str, Controller]:
 def controller_from_gains(name: str, *paths: str | Path) -> Controller:
     """Controller ``name`` from gain files (later files win); raise :class:`ParameterError`
     if none of them holds it. For ``ehakit simulate --gains FILE``."""
+    if ".py:" in name:  # a plug-in file: register it, then look for its registry name
+        from ehakit.control import controller_class
+
+        name = controller_class(name).name
     found = load_gains(*paths)
     key = name.lower()
     if key not in found:
