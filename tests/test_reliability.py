@@ -87,6 +87,7 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "spec.toml").write_text(SPEC)
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
+    (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
     return tmp_path
 
 
@@ -123,6 +124,7 @@ BATTERY = {
     "simulate-set-group": [*SIM, "--set", "controller.observer=3"],
     "simulate-set-range": [*SIM, "--set", "timing.sample_time=-1"],
     "simulate-controller": ["simulate", "-c", "lqr", "-s", "fast-light"],
+    "simulate-plugin-exits-at-import": ["simulate", "-c", "exits.py:X", "-s", "fast-light"],
     "simulate-scenario-binary": ["simulate", "-c", "pid", "-s", "junk.toml"],
     "simulate-scenario-folder": ["simulate", "-c", "pid", "-s", "dir.toml"],
     "simulate-csv-users-file": [*SIM, "--csv", "user/notes.txt", "--force"],

@@ -137,7 +137,7 @@ def load_entry_points() -> None:
         where += f" of {ep.dist.name})" if ep.dist is not None else ")"
         try:
             obj = ep.load()
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # sys.exit() at import is a broken plug-in
             BROKEN[ep.name] = f"{where} does not import: {type(exc).__name__}: {exc}"
             continue
         try:
@@ -196,7 +196,7 @@ def _import_file(path: Path, label: str):
     except PluginError:
         del sys.modules[mod_name]
         raise
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:  # sys.exit() at import: an error, not our exit
         del sys.modules[mod_name]
         raise PluginError(
             f"{label} does not import: {type(exc).__name__}: {exc}".splitlines()[0]
