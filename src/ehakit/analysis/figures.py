@@ -105,7 +105,8 @@ def bode_figure(report, max_lines: int = 8):
         w = default_frequencies(lin.ts, 1500)
         L = loop_frequency_response(lin, w)
         label = f"{p.scenario} t={p.t:.2f}s v={p.rate:+.2f}"
-        am.semilogx(w, 20 * np.log10(np.abs(L)), lw=1, label=label)
+        with np.errstate(divide="ignore"):  # |L| = 0 (a loop with no gain) is a gap
+            am.semilogx(w, 20 * np.log10(np.abs(L)), lw=1, label=label)
         ph = np.degrees(np.unwrap(np.angle(L)))
         ph -= 360.0 * math.ceil((ph[0] - 90.0) / 360.0)  # start in (-270, 90] deg
         ap.semilogx(w, ph, lw=1)
