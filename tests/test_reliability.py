@@ -11,6 +11,7 @@ import hashlib
 import json
 import math
 import os
+import shlex
 import tracemalloc
 import warnings
 from pathlib import Path
@@ -310,14 +311,37 @@ def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypa
         return real(self, chunk, table)
 
     monkeypatch.setattr(store.StudyFolder, "write_chunk", interrupted)
-    code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "mc", "--no-figures")
-    assert code == 130 and "--resume" in err and "Traceback" not in err
-    monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
-    code, out, err = run_cli(
-        capsys, "montecarlo", "spec.toml", "--out", "mc", "--resume", "--no-figures"
+    code, _, err = run_cli(
+        capsys, "montecarlo", "spec.toml", "--out", "my mc", "--no-figures", "--force"
     )
+    assert code == 130 and "Traceback" not in err
+    # The printed command is the user's own (options kept, --force dropped, a path with a
+    # space quoted) and it works as printed.
+    hint = err.strip().splitlines()[-1].split("continue with: ")[1]
+    assert hint == "ehakit montecarlo spec.toml --out 'my mc' --no-figures --resume"
+    monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+    code, out, err = run_cli(capsys, *shlex.split(hint)[1:])
     assert code == 0, err
     assert "already done 1" in out
+
+
+def test_the_resume_command_keeps_the_users_options():
+    from ehakit import cli_common
+
+    cli_common.record_command_line(
+        ["tune", "-c", "all", "--variations", "1", "--out", "a b", "--force"]
+    )
+    try:
+        assert cli_common.resume_command("x", replace={"-c": "pid"}) == (
+            "ehakit tune -c pid --variations 1 --out 'a b' --resume"
+        )
+        cli_common.record_command_line(["calibrate", "--resume", "--controller=all"])
+        assert cli_common.resume_command("x", replace={"--controller": "stw"}) == (
+            "ehakit calibrate --resume --controller=stw"
+        )
+    finally:
+        cli_common._ARGV = None
+    assert cli_common.resume_command("fallback") == "fallback"
 
 
 # --- pre-run checks ---------------------------------------------------------------------------

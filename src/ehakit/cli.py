@@ -541,8 +541,9 @@ def main(argv: list[str] | None = None) -> None:
 
     Usage errors (unknown option, missing argument) also end as one ``error: ...`` line.
     """
-    from ehakit.cli_common import EXIT_INTERRUPTED, fail
+    from ehakit.cli_common import EXIT_INTERRUPTED, fail, record_command_line
 
+    record_command_line(sys.argv[1:] if argv is None else argv)
     try:
         code = app(args=argv, prog_name="ehakit", standalone_mode=False)
     except typer.TyperException as exc:  # click's usage errors (typer vendors click)

@@ -24,6 +24,7 @@ import contextlib
 import contextvars
 import functools
 import os
+import shlex
 import sys
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any, TypeVar
@@ -66,6 +67,41 @@ def set_interrupt_hint(text: str | Callable[[], str | None] | None) -> None:
     """What to print after ``error: interrupted`` if Ctrl-C stops the current command
     (a callable is asked at that moment, e.g. to mention --resume only if there is a run)."""
     _HINT.set(text)
+
+
+_ARGV: list[str] | None = None  # the arguments of this `ehakit` invocation (set by main)
+
+
+def record_command_line(argv: list[str]) -> None:
+    """Remember the arguments ``ehakit`` was started with (for :func:`resume_command`)."""
+    global _ARGV
+    _ARGV = list(argv)
+
+
+def resume_command(fallback: str, replace: dict[str, str] | None = None) -> str:
+    """The command that continues this run: the user's own arguments (every option that
+    fixes the run, e.g. tune's ``--variations``), ``--force`` dropped, ``--resume`` added,
+    quoted for a shell; ``replace`` maps an option to a new value (``{"-c": "pid"}``).
+    ``fallback`` (a full command) is used when the arguments are unknown (called as a
+    library, not through :func:`ehakit.cli.main`)."""
+    if _ARGV is None:
+        return fallback
+    replace = replace or {}
+    args, it = [], iter(_ARGV)
+    for a in it:
+        opt, eq, _ = a.partition("=")
+        if a == "--force":
+            continue
+        if opt in replace and eq:
+            args.append(f"{opt}={replace[opt]}")
+        elif a in replace:
+            args += [a, replace[a]]
+            next(it, None)
+        else:
+            args.append(a)
+    if "--resume" not in args:
+        args.append("--resume")
+    return shlex.join(["ehakit", *args])
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
@@ -156,5 +192,7 @@ __all__ = [
     "fail",
     "guarded",
     "print_warnings",
+    "record_command_line",
+    "resume_command",
     "set_interrupt_hint",
 ]

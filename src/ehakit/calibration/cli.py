@@ -6,13 +6,14 @@ runs :func:`~ehakit.calibration.calibrate`, and shows progress on stderr.
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import CliError, guarded, set_interrupt_hint
+from ehakit.cli_common import CliError, guarded, resume_command, set_interrupt_hint
 
 BUDGET_HELP = "Search effort: smoke (plumbing check), quick (minutes) or full (the shipped fit)."
 
@@ -68,8 +69,11 @@ def calibrate_command(
     check_output(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS,
                  can_resume=True)  # fmt: skip
     set_interrupt_hint(
-        lambda: f"finished generations are kept; continue with: ehakit calibrate --out {out} "
-        f"--seed {seed} --budget {budget} --resume"
+        lambda: "finished generations are kept; continue with: "
+        + resume_command(
+            f"ehakit calibrate --out {shlex.quote(str(out))} --seed {seed} --budget {budget} "
+            "--resume"
+        )
         if (out / "checkpoint.pkl").is_file()
         else None
     )

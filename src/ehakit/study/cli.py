@@ -7,12 +7,13 @@ and print; the work is in :mod:`ehakit.study.pipeline`.
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import guarded, set_interrupt_hint
+from ehakit.cli_common import guarded, resume_command, set_interrupt_hint
 
 SpecArg = Annotated[Path, typer.Argument(help="Study spec (TOML).", show_default=False)]
 OutOpt = Annotated[
@@ -81,8 +82,10 @@ def _run(kind: str, spec, out, workers, scheduler, resume, force, figures):
 
     console = Console()
     set_interrupt_hint(
-        lambda: f"finished chunks are kept; continue with: ehakit {kind} {spec} --out {out} "
-        "--resume"
+        lambda: "finished chunks are kept; continue with: "
+        + resume_command(
+            f"ehakit {kind} {shlex.quote(str(spec))} --out {shlex.quote(str(out))} --resume"
+        )
         if (Path(out) / "manifest.json").is_file()
         else "nothing was written"
     )

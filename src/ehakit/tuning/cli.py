@@ -5,13 +5,14 @@ Register in ``ehakit/cli.py`` with ``app.command("tune")(tune_command)``.
 
 from __future__ import annotations
 
+import shlex
 import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import RigOption, guarded, set_interrupt_hint
+from ehakit.cli_common import RigOption, guarded, resume_command, set_interrupt_hint
 
 ALL = ("esmobc", "pid", "pidvff", "stw")
 
@@ -88,8 +89,12 @@ def tune_command(
         )  # fmt: skip
         preflight(settings, out, resume, force)
         set_interrupt_hint(
-            lambda name=name: f"finished generations are kept; continue with: ehakit tune -c "
-            f"{name} --out {out} --budget {budget} --seed {seed} --resume"
+            lambda name=name: "finished generations are kept; continue with: "
+            + resume_command(
+                f"ehakit tune -c {shlex.quote(name)} --out {shlex.quote(str(out))} "
+                f"--budget {budget} --seed {seed} --resume",
+                replace={"-c": name, "--controller": name},
+            )
             if (out / f"{name}-checkpoint.pkl").is_file()
             else None
         )
