@@ -141,6 +141,7 @@ BATTERY = {
     "analyze-out-not-empty": ["analyze", "--out", "user"],
     "analyze-points": ["analyze", "--out", "new", "--points", "-1"],
     "analyze-points-huge": ["analyze", "--out", "new", "--points", "100000000"],
+    "analyze-no-esmo": ["analyze", "--out", "new", "-c", "adrc"],  # was exit 3
     "analyze-q-scale-inf": ["analyze", "--out", "new", "--q-scale", "inf"],
     "analyze-rig-binary": ["analyze", "--out", "new", "--rig", "junk.toml"],
     "analyze-set": ["analyze", "--out", "new", "--set", "controller.k1=-5"],
@@ -515,3 +516,20 @@ def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
     assert code == 0, err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is True
     assert json.loads((workspace / "res" / "results.json").read_text())["warnings"] == []
+
+
+def test_analyze_on_a_controller_that_reads_the_truth_is_a_note_not_a_crash():
+    """ORACLE's memory (11 slots) is longer than ESMOBC's steady_memory (3): the sliding
+    point ran its compiled step on too short an array and ehakit died with a heap error
+    (free(): invalid size, exit 134/139). Non-linearisable controllers are now skipped with
+    their reason before any compiled step runs, and a wrong-length memory is refused."""
+    from ehakit.analysis import analyze
+    from ehakit.analysis.operating import sliding_point
+
+    rig = load_rig("default-rig")
+    oracle = ek.make_controller("oracle")
+    with pytest.raises(ValueError, match="cannot be linearised"):
+        sliding_point(oracle, rig, 0.6, 1.0, 1.0)
+    report = analyze(oracle, rig, [load_scenario("fast-light")], n_points=1, sweep=False,
+                     scan=False)  # fmt: skip
+    assert report.points == [] and any("ORACLE" in n for n in report.notes)

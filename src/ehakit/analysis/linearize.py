@@ -50,7 +50,7 @@ def require_control():
     return control
 
 
-def _check_differentiable(loop: LoopMap) -> None:
+def check_differentiable(loop: LoopMap) -> None:
     cls = loop.controller_class
     if not cls.linearizable:
         raise ValueError(
@@ -75,7 +75,7 @@ def jacobian(loop: LoopMap, state: LoopState, rel_step: float = REL_STEP) -> np.
 
     Step of coordinate i: ``rel_step`` times its typical magnitude (LoopMap.typical_scale).
     """
-    _check_differentiable(loop)
+    check_differentiable(loop)
     z0 = loop.pack(state)
     return _central(lambda z: loop.step(z, state), z0, rel_step * loop.typical_scale())
 
@@ -294,7 +294,7 @@ def linearize_at(
 
     ``split=False`` computes Φ only (cheaper; the part matrices are then empty).
     """
-    _check_differentiable(loop)
+    check_differentiable(loop)
     Phi = jacobian(loop, state, rel_step)
     scale = loop.typical_scale()
     n = loop.n_plant

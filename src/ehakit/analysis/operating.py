@@ -33,7 +33,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ehakit.analysis.linearize import Linearization, jacobian, linearize_at
+from ehakit.analysis.linearize import (
+    Linearization,
+    check_differentiable,
+    jacobian,
+    linearize_at,
+)
 from ehakit.analysis.loop import LoopMap, LoopState
 from ehakit.control.base import Controller
 from ehakit.model import f1, f2, g2, stribeck_shape
@@ -91,6 +96,12 @@ def _guess(loop: LoopMap, rig: Rig, angle: float, rate: float, mass: float, k: i
             f"this loop's observer has slots {', '.join(loop.observer_names)}"
         )
     cs = loop.settings.steady_memory(rate, xh3, n)
+    need = loop.controller_class.memory_size
+    if cs.shape != (need,):  # the compiled step indexes memory unchecked: never pass less
+        raise ValueError(
+            f"controller {loop.controller_class.name!r}: steady_memory returned "
+            f"{cs.size} slots, its memory_size is {need}"
+        )
     return LoopState(x, cs, xh, np.full(loop.delay, n), k)
 
 
@@ -161,6 +172,7 @@ def sliding_point(
     """
     scen = sliding_scenario(angle, rate, load_mass)
     loop = LoopMap.from_parts(controller, scen, rig, sample_time=sample_time)
+    check_differentiable(loop)  # before the compiled step runs on states built for it
     k = round(T0 / loop.sample_time)
     state = _guess(loop, rig, angle, rate, load_mass, k)
     scale = loop.typical_scale()

@@ -36,6 +36,7 @@ from ehakit.analysis.theorem1 import (
 )
 from ehakit.analysis.theorem2 import Theorem2Rate, theorem2_rate
 from ehakit.control.base import Controller
+from ehakit.observers.esmo import ESMO
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario, load_scenario, scenario_names
 from ehakit.sim.run import resolve
@@ -372,14 +373,20 @@ def analyze(
     dist = disturbance_bounds(ctrl, rig, scens)
     th = theorem1_bounds(OMEGA_GRID if omega_grid is None else omega_grid, lip, dist, Q)
     o = ctrl.observer
+    if not isinstance(o, ESMO):  # Theorem 1 and the boundary layer are the ESMO's
+        raise ValueError(
+            f"ehakit analyze is built on the ESMO (Theorem 1, the boundary-layer observer): "
+            f"controller {ctrl.name!r} uses a {type(o).__name__} observer; not supported"
+        )
     ts = rig.timing.sample_time
     bl = boundary_layer_report(o.omega, o.eta, o.eps, ts, int(o.substeps), ctrl.model, env)
     notes: list[str] = []
     points: list[PointResult] = []
     sweeps: list[SampleTimeSweep] = []
     scans: list[SpeedScan] = []
-    if ctrl.name == "stw":
-        notes.append("STW is not differentiable at zero error: no linearisation, no margins.")
+    if not type(ctrl).linearizable:
+        reason = type(ctrl).not_linearizable or "its class declares linearizable = False"
+        notes.append(f"{ctrl.name.upper()}: {reason}; no linearisation, no margins.")
     else:
         for s in scens:
             for t, angle, rate in reference_points(s, n_points) if n_points else []:
