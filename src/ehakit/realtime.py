@@ -1,87 +1,44 @@
-"""Run a controller against hardware, one sample at a time, on a wall clock.
+"""Compatibility front of :mod:`ehakit.runtime`: the simple ``run_loop`` of earlier versions.
 
-The controller code is the one the simulator runs (:meth:`Controller.update`). A rig is
-anything with :class:`Hardware`'s two methods; :class:`SimulatedHardware` stands in for
-the rig with ehakit's truth plant, so a real-time loop can be dry-run and compared with
-:func:`ehakit.simulate` before it meets the bench.
+``run_loop`` is :func:`ehakit.runtime.runner.run` with a supervisor that arms on the first
+reading and enforces only the pump limit, logging to memory. A dry run against
+:class:`SimulatedHardware` (no-op clock and sleep) reproduces :func:`ehakit.simulate`
+bit for bit. For a rig, use ``ehakit run`` (docs/protocol.md).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
-from ehakit._jit import njit
 from ehakit.control.base import Controller
-from ehakit.params.rig import Rig
-from ehakit.plant import PUMP, TAUM, driver_output, hold, initial_state, pack_plant
-from ehakit.reference import Sine, reference_at
-from ehakit.sim.kernel import measure
-
-
-class Hardware(Protocol):
-    """What a rig must offer the loop: an angle in, a pump-speed command out."""
-
-    def read_angle(self) -> float:
-        """Measured actuator angle [rad]."""
-        ...
-
-    def write_command(self, u: float) -> None:
-        """Pump speed command [rad/s], held until the next call."""
-        ...
-
-
-@njit
-def _advance(x, u, p, ts, substeps):
-    """Hold ``u`` [rad/s] through the driver and integrate the plant ``ts`` seconds."""
-    u_drive = driver_output(u, p)
-    if p[TAUM] <= 0.0:
-        x[PUMP] = u_drive
-    hold(x, u_drive, p, ts / substeps, substeps)
-
-
-class SimulatedHardware:
-    """ehakit's truth plant behind the :class:`Hardware` interface (noise-free encoder).
-
-    Each :meth:`write_command` advances the plant by one sample period with that command.
-    """
-
-    def __init__(self, rig: Rig, theta0: float, load_mass: float | None = None):
-        plant = rig.plant if load_mass is None else dataclasses.replace(rig.plant, mass=load_mass)
-        self._p = pack_plant(plant)
-        self._counts = float(rig.sensor.counts_per_rev)
-        self._ts = rig.timing.sample_time
-        self._substeps = int(rig.timing.substeps)
-        self.state = initial_state(plant, theta0)
-
-    def read_angle(self) -> float:
-        """Quantised encoder angle [rad]."""
-        return float(measure(self.state[0], 0.0, self._counts))
-
-    def write_command(self, u: float) -> None:
-        """Apply ``u`` [rad/s] for one sample period."""
-        _advance(self.state, float(u), self._p, self._ts, self._substeps)
+from ehakit.reference import Sine
+from ehakit.runtime.hardware import Hardware, SimulatedHardware
+from ehakit.runtime.log import ChunkLog, MemoryChunks
+from ehakit.runtime.pacing import Pacer
+from ehakit.runtime.runner import RunSettings, run
+from ehakit.runtime.supervisor import Limits
 
 
 @dataclass
 class LoopLog:
-    """What a real-time run recorded, one row per sample."""
+    """What a real-time run recorded, one row per executed sample."""
 
     time: np.ndarray
     reference: np.ndarray
     angle: np.ndarray
     command: np.ndarray
-    late: np.ndarray
+    skipped: np.ndarray
 
     @property
     def missed_deadlines(self) -> int:
-        """Samples whose computation finished after the next sample was due."""
-        return int(self.late.sum())
+        """Deadlines skipped because a sample's work finished after them."""
+        return int(self.skipped.sum())
 
 
 def run_loop(
@@ -106,22 +63,26 @@ def run_loop(
     ctrl = controller
     if np.isinf(ctrl.u_limit) and np.isfinite(pump_speed_max):
         ctrl = dataclasses.replace(ctrl, u_limit=pump_speed_max)
-    log = LoopLog(*(np.zeros(n_samples) for _ in range(4)), late=np.zeros(n_samples, bool))
-    t_ref = reference.pack()
-    state = None
-    start = clock()
-    for k in range(n_samples):
-        t = k * sample_time
-        y = hardware.read_angle()
-        r, rd, rdd = (float(v) for v in reference_at(t_ref, t))
-        if state is None:
-            state = ctrl.init(y)
-        u, state = ctrl.update(state, y, (r, rd, rdd), sample_time)
-        hardware.write_command(u)
-        log.time[k], log.reference[k], log.angle[k], log.command[k] = t, r, y, u
-        due = start + (k + 1) * sample_time
-        now = clock()
-        log.late[k] = now > due
-        if now < due:
-            sleep(due - now)
-    return log
+    u_max = ctrl.u_limit if math.isfinite(ctrl.u_limit) else math.inf
+    settings = RunSettings(
+        sample_time=sample_time,
+        duration=n_samples * sample_time,
+        eval_window=n_samples * sample_time,
+        limits=Limits(u_max=u_max, slew=math.inf, link_timeout=math.inf, max_overruns=1 << 30),
+        healthy_ticks=1,
+        end_on_fault=False,
+        connect_timeout=math.inf,
+        read_margin=0.0,
+    )
+    sink = MemoryChunks()
+    log = ChunkLog(sink, chunk_rows=max(1, min(n_samples, 10_000)))
+    pacer = Pacer(sample_time, clock=clock, sleep=sleep, spin=0.0)
+    run(ctrl, hardware, reference, settings, log, pacer=pacer)
+    log.flush()
+    return LoopLog(
+        sink.column("t"), sink.column("ref"), sink.column("y"), sink.column("u"),
+        sink.column("skipped"),
+    )  # fmt: skip
+
+
+__all__ = ["Hardware", "LoopLog", "SimulatedHardware", "run_loop"]
