@@ -70,6 +70,12 @@ class ParquetChunks:
     thread (pyarrow releases the GIL while it encodes and writes)."""
 
     def __init__(self, directory: Path):
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        # Warm pyarrow here: a first-time import or set-up in the writer thread holds the
+        # GIL for milliseconds and would stall the loop.
+        pq.write_table(self._table({"x": np.zeros(2)}), pa.BufferOutputStream())
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self._queue: queue.Queue = queue.Queue()
@@ -92,14 +98,9 @@ class ParquetChunks:
                 self.error = exc
 
     def _write(self, chunk: dict[str, np.ndarray]) -> None:
-        import pyarrow as pa
         import pyarrow.parquet as pq
 
-        arrays = {
-            name: pa.array(values, from_pandas=values.dtype.kind == "f")
-            for name, values in chunk.items()
-        }
-        table = pa.table(arrays)
+        table = self._table(chunk)
         name = f"part-{self._index:05d}.parquet"
         tmp = self.directory / f".{name}.tmp"
         with open(tmp, "wb") as fh:
@@ -108,6 +109,16 @@ class ParquetChunks:
             os.fsync(fh.fileno())
         os.replace(tmp, self.directory / name)
         self._index += 1
+
+    @staticmethod
+    def _table(chunk: dict[str, np.ndarray]):
+        import pyarrow as pa
+
+        arrays = {
+            name: pa.array(v, mask=np.isnan(v)) if v.dtype.kind == "f" else pa.array(v)
+            for name, v in chunk.items()
+        }
+        return pa.table(arrays)
 
     def close(self) -> None:
         """Write what is queued and stop the writer; raise the first write error."""

@@ -162,6 +162,9 @@ def run(
     y = math.nan
     outcome = INTERRUPTED
     skipped = 0
+    # Load the compiled step before the clock starts (the first call loads it from the cache).
+    update(init(0.0), 0.0, (0.0, 0.0, 0.0), ts)
+    reference_at(ref_packed, 0.0)
     pacer.start()
     sup.expect_link_within(settings.connect_timeout)
     try:

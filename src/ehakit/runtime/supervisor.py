@@ -11,7 +11,12 @@ load) in the same tick it is detected. Arming re-initialises the controller from
 current measurement (the caller does that when :meth:`arm` returns True) and the slew
 limit starts from the neutral, so the first armed command is at most slew·Ts: bumpless.
 
-Faults: the link silent for ``link_timeout``; ``max_overruns`` consecutive overrun ticks;
+Faults: the link silent for ``link_timeout`` (counted in the loop's reads: one per tick
+when on time, so a late loop is not mistaken for a dead link; a backstop faults after
+:data:`LINK_BACKSTOP` timeouts of grid time however few reads that was);
+``max_overruns`` consecutive overrun ticks (executed ticks that finished after the next
+deadline, or whose reading came late because the rig's I/O overran: counted per tick as
+OROCOS does, so one long stall counts once and a systematically slow tick trips it);
 the encoder reporting an error, frozen (its sample counter repeats ``frozen_ticks``
 times) or jumping (faster than ``max_rate`` allows); a non-finite command; the angle
 outside the soft limits; a measured chamber pressure above ``pressure_max``. Inside the
@@ -32,6 +37,9 @@ from ehakit.runtime.protocol import ENCODER_ERROR
 DISARMED, ARMED, FAULTED = 0, 1, 2
 STATE_NAMES = ("DISARMED", "ARMED", "FAULTED")
 NEUTRAL = 0.0
+# A loop that runs late reads less often; the link also faults after this many link
+# timeouts of grid time without a reading, however few reads that was.
+LINK_BACKSTOP = 5
 
 FAULT_KINDS = (
     "link_silent",
@@ -129,6 +137,9 @@ class Supervisor:
         self.u_last = NEUTRAL
         self.healthy_ticks = 0  # consecutive ticks with an on-time reading
         self._link_ticks = _ticks(limits.link_timeout, sample_time)
+        self._backstop_ticks = _ticks(LINK_BACKSTOP * limits.link_timeout, sample_time)
+        self._reads_without = 0
+        self._late_io = 0
         self._last_reading_k: int | None = None
         self._last_angle = math.nan
         self._last_seq: int | None = None
@@ -151,27 +162,34 @@ class Supervisor:
         found: dict[str, str] = {}
         late_io = reading is not None and reading.late
         if skipped or late_io:
-            self._overruns += skipped + int(late_io)
+            self._overruns += 1
+            self._late_io += late_io
         else:
-            self._overruns = 0
+            self._overruns = self._late_io = 0
         if self._overruns >= lim.max_overruns:
             found["overrun"] = (
-                f"{self._overruns} consecutive overrun ticks (limit {lim.max_overruns}): "
-                f"{skipped} deadline(s) missed this tick"
-                + ("; the rig's reply came after its tick" if late_io else "")
+                f"{self._overruns} consecutive ticks overran their period (limit "
+                f"{lim.max_overruns}); in {self._late_io} of them the rig's reply came after "
+                f"the tick's deadline; {skipped} deadline(s) missed before this one"
             )
         if reading is None:
             self.healthy_ticks = 0
+            self._reads_without += 1
             last = self._last_reading_k
             if last is None:
                 if self._connect_k is not None and k >= self._connect_k:
                     found["link_silent"] = "no valid reading from the rig since the start"
-            elif k - last >= self._link_ticks:
+            elif (
+                self._reads_without >= self._link_ticks
+                or k - last >= self._backstop_ticks
+            ):
                 found["link_silent"] = (
-                    f"no valid reading for {(k - last) * self.ts * 1e3:.1f} ms "
-                    f"(limit {lim.link_timeout * 1e3:.1f} ms; last at t = {last * self.ts:.3f} s)"
+                    f"no valid reading in {self._reads_without} reads, "
+                    f"{(k - last) * self.ts * 1e3:.1f} ms (limit {lim.link_timeout * 1e3:.1f} ms;"
+                    f" last at t = {last * self.ts:.3f} s)"
                 )
         else:
+            self._reads_without = 0
             self.healthy_ticks = 0 if late_io else self.healthy_ticks + 1
             y = reading.angle
             if reading.flags & ENCODER_ERROR or not math.isfinite(y):
@@ -246,7 +264,7 @@ class Supervisor:
         if self.state != FAULTED or self.active:
             return False
         self.state = DISARMED
-        self._overruns = 0
+        self._overruns = self._late_io = 0
         self._same_seq = 0
         return True
 

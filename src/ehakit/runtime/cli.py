@@ -1,0 +1,471 @@
+"""``ehakit rig serve`` (the virtual rig) and ``ehakit run`` (the real-time runtime).
+
+Register in ``ehakit/cli.py`` with::
+
+    from ehakit.runtime.cli import rig_app, run_command
+
+    app.add_typer(rig_app, name="rig")
+    app.command("run")(run_command)
+
+Exit status of ``run``: 0 completed, 1 faulted, 130 interrupted (Ctrl-C, SIGTERM),
+2 bad input, 3 internal error. ``DIR/run.json`` is written on every exit path once the
+run has started.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ehakit.cli_common import RigOption
+
+EXIT_FAULTED = 1
+EXIT_INTERRUPTED = 130
+
+rig_app = typer.Typer(
+    help="The virtual rig: the truth plant on the wall clock behind the UDP frame protocol.",
+    no_args_is_help=True,
+)
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """Turn SIGINT/SIGTERM into a flag the loops poll; restore the handlers after."""
+    flag = {"stop": False, "signal": None}
+
+    def handler(signum, _frame):
+        flag["stop"], flag["signal"] = True, signum
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _parse_pair(text: str | None, option: str, cast=float) -> tuple | None:
+    if text is None:
+        return None
+    a, sep, b = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return float(a), cast(b)
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: expected A:B, e.g. {option} 1.0:20") from None
+
+
+# ---------------------------------------------------------------------------------------
+# ehakit rig serve
+# ---------------------------------------------------------------------------------------
+
+
+@rig_app.command("serve")
+def serve_command(
+    rig: RigOption = None,
+    load_mass: Annotated[
+        float | None, typer.Option("--load-mass", metavar="KG", help="Hanging load [kg].")
+    ] = None,
+    start_angle: Annotated[
+        float, typer.Option("--start-angle", metavar="DEG", help="Angle at rest at start [deg].")
+    ] = 5.0,
+    host: Annotated[
+        str, typer.Option(help="Address to bind; anything but loopback exposes the rig.")
+    ] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="UDP port (0: any free one; printed).")] = 5005,
+    pressure: Annotated[
+        bool, typer.Option("--pressure", help="Report chamber pressures (a rig with sensors).")
+    ] = False,
+    hold_ms: Annotated[
+        float, typer.Option("--hold-ms", help="Stop the pump after this long without a command.")
+    ] = 50.0,
+    drop: Annotated[float, typer.Option(help="Probability of losing each reply.")] = 0.0,
+    drop_burst: Annotated[
+        str | None,
+        typer.Option(metavar="S:N", help="Lose N replies in a row from S seconds on."),
+    ] = None,
+    delay: Annotated[float, typer.Option(metavar="MS", help="Send every reply late [ms].")] = 0.0,
+    corrupt: Annotated[
+        float, typer.Option(help="Probability of flipping one bit of each reply.")
+    ] = 0.0,
+    freeze_encoder_at: Annotated[
+        float | None, typer.Option(metavar="S", help="Freeze the encoder from S seconds on.")
+    ] = None,
+    encoder_jump_at: Annotated[
+        float | None,
+        typer.Option(metavar="S", help="The encoder reads 10 deg more from S seconds on."),
+    ] = None,
+    stall_at: Annotated[
+        float | None,
+        typer.Option(metavar="S", help="From S seconds on each reply takes --stall-ms."),
+    ] = None,
+    stall_ms: Annotated[
+        float | None, typer.Option(help="Reply time while stalled [ms] (default 1.5 samples).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the random fault injection.")] = 0,
+) -> None:
+    """Serve the truth plant over UDP until SIGINT/SIGTERM (docs/protocol.md).
+
+    Fault times (S) count from the first valid command of each `ehakit run`.
+
+    Example: ehakit rig serve --port 0 --drop 0.01
+    """
+    from ehakit.cli import _run_guarded
+
+    _run_guarded(
+        lambda: _serve(
+            rig, load_mass, start_angle, host, port, pressure, hold_ms, drop, drop_burst,
+            delay, corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed,
+        )
+    )  # fmt: skip
+
+
+def _serve(
+    rig_name, load_mass, start_angle, host, port, pressure, hold_ms, drop, drop_burst, delay,
+    corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed,
+) -> None:  # fmt: skip
+    from ehakit.params.presets import DEFAULT_RIG, load_rig
+    from ehakit.runtime.virtual_rig import FaultPlan, VirtualRig
+
+    if not 0 <= port < 65536:
+        raise ValueError(f"--port {port}: allowed 0..65535")
+    if load_mass is not None and not 0 <= load_mass <= 1e3:
+        raise ValueError(f"--load-mass {load_mass:g} kg: allowed 0 .. 1000 kg")
+    burst = _parse_pair(drop_burst, "--drop-burst", int)
+    plan = FaultPlan(
+        drop=drop,
+        drop_burst=burst,
+        delay=delay * 1e-3,
+        corrupt=corrupt,
+        freeze_encoder_at=freeze_encoder_at,
+        encoder_jump_at=encoder_jump_at,
+        stall_at=stall_at,
+        stall=None if stall_ms is None else stall_ms * 1e-3,
+        seed=seed,
+    )
+    the_rig = load_rig(rig_name or DEFAULT_RIG)
+    try:
+        vrig = VirtualRig(
+            the_rig,
+            load_mass=load_mass,
+            start_angle=math.radians(start_angle),
+            host=host,
+            port=port,
+            faults=plan,
+            pressure=pressure,
+            hold_timeout=hold_ms * 1e-3,
+        )
+    except OSError as exc:
+        raise ValueError(f"cannot bind udp://{host}:{port}: {exc.strerror or exc}") from None
+    if not host.startswith("127."):
+        print(f"warning: bound to {host}, not loopback: anyone on that network can drive it")
+    vrig._integrate(vrig.clock())  # warm the compiled step before the first command
+    print(f"listening on udp://{vrig.address[0]}:{vrig.port} ({the_rig.name})", flush=True)
+    with _stop_on_signals() as flag:
+        try:
+            vrig.serve(lambda: flag["stop"])
+        finally:
+            vrig.close()
+    print("stopped: " + json.dumps(vrig.summary()), flush=True)
+
+
+# ---------------------------------------------------------------------------------------
+# ehakit run
+# ---------------------------------------------------------------------------------------
+
+RUN_FILES = ("run.json",)
+
+
+def prepare_out(out: Path, force: bool) -> None:
+    """Refuse a non-empty ``out`` without ``force``; with it, remove only what ``ehakit run``
+    writes (run.json and log.parquet's chunk files). Local until a shared helper lands."""
+    from ehakit.runtime.log import LOG_NAME
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise ValueError(
+                f"--out {out} is not empty; use --force to replace the files ehakit run "
+                "wrote there (others are kept)"
+            )
+        log_dir = out / LOG_NAME
+        if log_dir.exists() and not log_dir.is_dir():
+            raise ValueError(f"{log_dir} is not a log directory written by ehakit; not touching it")
+        for name in RUN_FILES:
+            if (out / name).is_file():
+                (out / name).unlink()
+        if log_dir.is_dir():
+            for part in log_dir.iterdir():
+                if part.is_file() and (
+                    (part.name.startswith("part-") and part.suffix == ".parquet")
+                    or (part.name.startswith(".part-") and part.name.endswith(".tmp"))
+                ):
+                    part.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def write_run_json(path: Path, document: dict) -> None:
+    """Write ``run.json`` atomically (temporary file, then rename); NaN becomes null."""
+
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return v
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(clean(document), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def run_command(
+    controller: Annotated[
+        str, typer.Option("--controller", "-c", help="esmobc, pid, pidvff or stw.")
+    ],
+    scenario: Annotated[
+        str, typer.Option("--scenario", "-s", help="Scenario name or TOML (the reference).")
+    ],
+    hardware: Annotated[
+        str, typer.Option("--hardware", metavar="udp://HOST:PORT", help="The rig's address.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output directory (log, run.json).")],
+    duration: Annotated[
+        float | None,
+        typer.Option(metavar="S", help="Armed run length [s] (default: the scenario's)."),
+    ] = None,
+    dashboard: Annotated[
+        bool, typer.Option("--dashboard", help="Serve the live page; the page arms the rig.")
+    ] = False,
+    dashboard_port: Annotated[
+        int, typer.Option(help="Port of the page on 127.0.0.1 (0: any free one).")
+    ] = 8765,
+    rig: RigOption = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", metavar="KEY=VALUE", help="controller.NAME=VALUE or scenario.NAME=VALUE."
+        ),
+    ] = None,
+    link_timeout_ms: Annotated[
+        float, typer.Option("--link-timeout-ms", help="Fault after this long without a reading.")
+    ] = 20.0,
+    max_overruns: Annotated[
+        int, typer.Option(help="Fault after this many consecutive overrun ticks.")
+    ] = 5,
+    slew: Annotated[
+        float, typer.Option(help="Command slew limit [rad/s²] (per tick: slew·Ts).")
+    ] = 5e5,
+    angle_limits: Annotated[
+        str | None,
+        typer.Option(
+            metavar="LO:HI", help="Soft angle limits [deg] (default: 10 % inside the range)."
+        ),
+    ] = None,
+    angle_margin: Annotated[
+        float, typer.Option(help="Only inward commands this close to a limit [deg].")
+    ] = 5.0,
+    pressure_limit: Annotated[
+        float | None,
+        typer.Option(
+            metavar="MPA", help="Chamber pressure limit [MPa abs] if the rig measures pressure."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace the files a previous run wrote in OUT.")
+    ] = False,
+) -> None:
+    """Run a controller on a rig in real time, with the safety supervisor and a crash-safe log.
+
+    Soft real time: the loop keeps absolute 1 kHz deadlines on a general-purpose OS and
+    counts the ones it misses. Writes OUT/log.parquet (chunked) and OUT/run.json.
+
+    Example: ehakit run -c esmobc -s fast-light --hardware udp://127.0.0.1:5005 --out run1
+
+    Exit status: 0 completed, 1 faulted, 130 interrupted, 2 bad input.
+    """
+    from ehakit.cli import _run_guarded
+
+    _run_guarded(
+        lambda: _run(
+            controller, scenario, hardware, out, duration, dashboard, dashboard_port, rig,
+            settings, link_timeout_ms, max_overruns, slew, angle_limits, angle_margin,
+            pressure_limit, force,
+        )
+    )  # fmt: skip
+
+
+def _run(
+    controller, scenario, hardware_url, out, duration, dashboard, dashboard_port, rig_name,
+    items, link_timeout_ms, max_overruns, slew, angle_limits, angle_margin, pressure_limit,
+    force,
+) -> None:  # fmt: skip
+    from ehakit.cli import CliError, apply_settings, parse_settings
+    from ehakit.control import make_controller
+    from ehakit.params.presets import DEFAULT_RIG, load_rig
+    from ehakit.plant import MIN_VOLUME_SHARE
+    from ehakit.runtime.hardware import UdpHardware, parse_udp_url
+    from ehakit.runtime.supervisor import Limits
+    from ehakit.scenario import load_scenario
+    from ehakit.sim.run import resolve
+
+    parsed = parse_settings(items)
+    if parsed.rig:
+        raise CliError("ehakit run takes controller.* and scenario.* settings only")
+    the_rig, ctrl, scen = apply_settings(
+        parsed, load_rig(rig_name or DEFAULT_RIG), make_controller(controller),
+        load_scenario(scenario),
+    )  # fmt: skip
+    if getattr(ctrl, "simulator_only", False):
+        raise CliError(
+            f"controller {ctrl.name!r} is simulator-only (it reads state a rig does not "
+            "measure); ehakit run refuses it"
+        )
+    parse_udp_url(hardware_url)
+    ts = the_rig.timing.sample_time
+    run_s = scen.duration if duration is None else duration
+    if not ts <= run_s <= 1e6:
+        raise CliError(f"--duration {run_s:g} s: allowed {ts:g} .. 1e6 s")
+    eval_window = min(scen.eval_window, run_s)
+    plant = the_rig.plant
+    lo = -(1 - MIN_VOLUME_SHARE) * plant.V01 / plant.Da
+    hi = (1 - MIN_VOLUME_SHARE) * plant.V02 / plant.Da
+    if angle_limits is None:
+        span = hi - lo
+        lo_s, hi_s = lo + 0.1 * span, hi - 0.1 * span
+    else:
+        a, b = _parse_pair(angle_limits, "--angle-limits")
+        lo_s, hi_s = math.radians(a), math.radians(b)
+    if not link_timeout_ms > 0 or max_overruns < 1 or not slew > 0:
+        raise CliError("--link-timeout-ms, --max-overruns and --slew must be > 0")
+    if not 0 < dashboard_port < 65536 and dashboard_port != 0:
+        raise CliError(f"--dashboard-port {dashboard_port}: allowed 0..65535")
+    p_max = (
+        0.9 * (plant.p_tank + plant.relief_setting) if pressure_limit is None
+        else pressure_limit * 1e6
+    )  # fmt: skip
+    ctrl = resolve(ctrl, the_rig)
+    try:
+        limits = Limits(
+            u_max=min(ctrl.u_limit, plant.pump_speed_max),
+            slew=slew,
+            angle_lo=lo_s,
+            angle_hi=hi_s,
+            margin=math.radians(angle_margin),
+            pressure_max=p_max,
+            link_timeout=link_timeout_ms * 1e-3,
+            max_overruns=max_overruns,
+            max_rate=2.0 * plant.Dp * plant.pump_speed_max / plant.Da,
+            jump_slack=3 * 2 * math.pi / max(the_rig.sensor.counts_per_rev, 1),
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    hw = UdpHardware(hardware_url, ts)
+    try:
+        prepare_out(out, force)
+    except ValueError:
+        hw.close()
+        raise
+    _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port)
+
+
+def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, port) -> None:
+    from ehakit.runtime.log import LOG_NAME, ChunkLog, ParquetChunks
+    from ehakit.runtime.runner import COMPLETED, FAULTED_RUN, INTERRUPTED, RunSettings, run
+
+    settings = RunSettings(
+        sample_time=ts,
+        duration=run_s,
+        eval_window=eval_window,
+        limits=limits,
+        auto_arm=not dashboard,
+        end_on_fault=not dashboard,
+    )
+    sink = ParquetChunks(out / LOG_NAME)
+    # The first reading tells whether the rig reports pressure; the log's columns follow.
+    probe = hw.read(hw.clock() + 0.2)
+    log = ChunkLog(sink, chunk_rows=250, pressure=probe is not None and math.isfinite(probe.p1))
+    document = {
+        "state": INTERRUPTED,
+        "faults": [],
+        "missed_deadlines": 0,
+        "lateness_ms": {"p50": None, "p99": None, "max": None},
+        "metrics": dict.fromkeys(("Me_deg", "mu_deg", "sigma_deg", "rmse_deg")),
+    }
+    board = None
+    outcome = None
+    try:
+        operator = monitor = None
+        if dashboard:
+            from ehakit.runtime.dashboard import Dashboard
+
+            board = Dashboard(port=port)
+            operator, monitor = board.operator, board
+            print(f"dashboard: {board.start()}", flush=True)
+        print(
+            f"running {ctrl.name} on {scen.name} against {hw.url} for {run_s:g} s "
+            f"({'the page arms' if dashboard else 'arms when the link is healthy'}); "
+            f"log {out / LOG_NAME}",
+            flush=True,
+        )
+        with _stop_on_signals() as flag:
+            outcome = run(
+                ctrl, hw, scen.reference, settings, log, operator=operator, monitor=monitor,
+                should_stop=lambda: flag["stop"],
+            )  # fmt: skip
+        document = outcome.to_json()
+    except BaseException as exc:
+        if not isinstance(exc, KeyboardInterrupt):
+            document["state"] = FAULTED_RUN
+            document["faults"].append(
+                {"t": None, "kind": "internal_error", "detail": f"{type(exc).__name__}: {exc}"}
+            )
+        raise
+    finally:
+        try:
+            log.flush()
+            sink.close()
+        finally:
+            write_run_json(out / "run.json", document)
+            hw.close()
+            if board is not None:
+                board.stop()
+    _report(outcome, out)
+    state = outcome.state
+    if state == COMPLETED:
+        return
+    raise typer.Exit(EXIT_FAULTED if state == FAULTED_RUN else EXIT_INTERRUPTED)
+
+
+def _report(outcome, out: Path) -> None:
+    late = outcome.lateness_ms
+    fmt = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
+    print(
+        f"{outcome.state}: {outcome.ticks} ticks ({outcome.armed_ticks} armed), "
+        f"missed deadlines {outcome.missed_deadlines}, lateness ms p50 {fmt(late['p50'])} "
+        f"p99 {fmt(late['p99'])} max {fmt(late['max'])}"
+    )
+    for f in outcome.faults:
+        print(f"fault at t = {f.t:.3f} s: {f.kind}: {f.detail}", file=sys.stderr)
+    m = outcome.metrics
+    if m["Me_deg"] is not None:
+        print(
+            f"Me {m['Me_deg']:.3f} deg, mu {m['mu_deg']:.3f}, sigma {m['sigma_deg']:.3f}, "
+            f"RMSE {m['rmse_deg']:.3f} (measured angle, last eval window)"
+        )
+    link = {k: v for k, v in outcome.link.items() if v}
+    print(f"link: {json.dumps(link)}")
+    print(f"wrote {out / 'run.json'} and {out / 'log.parquet'}/")
+

@@ -1,0 +1,291 @@
+"""The virtual rig: the truth plant on the wall clock behind the UDP frame protocol.
+
+``ehakit rig serve`` runs :class:`VirtualRig` in its own process. It integrates the plant
+(:func:`ehakit.plant.hold`, the simulator's compiled step, in ``Ts/substeps`` RK4 steps)
+up to the wall-clock time of every event, applies each valid COMMAND the moment it
+arrives, answers a COMMAND with the REPLY flag by sampling the encoder, and stops the
+pump (neutral) if no valid command arrived for ``hold_timeout`` seconds.
+
+Faults it injects, so each of the runtime's fault paths can be tested (times are seconds
+after the first valid command of a session, i.e. of one ``ehakit run``):
+
+- ``drop`` P: each reply is lost with probability P; ``drop_burst`` (S, N): N replies
+  in a row are lost from time S;
+- ``delay``: every reply leaves that many seconds late;
+- ``corrupt`` P: one byte of a reply is flipped with probability P;
+- ``freeze_encoder_at`` S: from S the encoder returns its last reading and its sample
+  counter stops (a hung encoder interface);
+- ``encoder_jump_at`` S: from S the encoder reads ``encoder_jump`` rad more (a
+  miscount);
+- ``stall_at`` S: from S the rig's I/O takes ``stall`` seconds (default 1.5 samples)
+  to answer each read: a driver whose transaction outlasts the sample period.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import random
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehakit.params.rig import Rig
+from ehakit.plant import PUMP, TAUM, driver_output, health, hold, initial_state, pack_plant
+from ehakit.runtime.protocol import (
+    COMMAND,
+    ENCODER_ERROR,
+    HOLD_EXPIRED,
+    MAX_FRAME,
+    PRESSURE_VALID,
+    REPLY,
+    Receiver,
+    encode_measurement,
+)
+from ehakit.sim.kernel import measure
+
+SESSION_IDLE = 1.0  # [s] of silence after which another sender may take over the rig
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """Faults to inject (see the module notes). Probabilities in [0, 1], times in s."""
+
+    drop: float = 0.0
+    drop_burst: tuple[float, int] | None = None
+    delay: float = 0.0
+    corrupt: float = 0.0
+    freeze_encoder_at: float | None = None
+    encoder_jump_at: float | None = None
+    encoder_jump: float = math.radians(10.0)
+    stall_at: float | None = None
+    stall: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("drop", "corrupt"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"--{name} = {value!r}: a probability in [0, 1]")
+        if not 0.0 <= self.delay <= 10.0:
+            raise ValueError(f"--delay = {self.delay * 1e3:g} ms: allowed 0 .. 10000 ms")
+        for name in ("freeze_encoder_at", "encoder_jump_at", "stall_at"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0.0:
+                raise ValueError(f"--{name.replace('_', '-')} = {value!r}: a time >= 0 s")
+        if self.drop_burst is not None and not (
+            self.drop_burst[0] >= 0 and self.drop_burst[1] >= 1
+        ):
+            raise ValueError(f"--drop-burst {self.drop_burst}: need S >= 0 and N >= 1")
+
+
+class VirtualRig:
+    """The truth plant of ``rig`` served over UDP on ``host:port`` (port 0: any free one).
+
+    ``start_angle`` [rad] with the load ``load_mass`` [kg] held; ``pressure`` makes the
+    rig report p1/p2 (a rig with pressure sensors); ``hold_timeout`` [s] bounds how long
+    the last command is held without a new one.
+    """
+
+    def __init__(
+        self,
+        rig: Rig,
+        *,
+        load_mass: float | None = None,
+        start_angle: float = 0.0,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        faults: FaultPlan | None = None,
+        pressure: bool = False,
+        hold_timeout: float = 0.05,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
+        if not 0.0 < hold_timeout <= 10.0:
+            raise ValueError(f"--hold-timeout = {hold_timeout * 1e3:g} ms: allowed (0, 10000] ms")
+        plant = rig.plant if load_mass is None else dataclasses.replace(rig.plant, mass=load_mass)
+        self.rig = rig
+        self._p = pack_plant(plant)
+        self._ideal_motor = self._p[TAUM] <= 0.0
+        self._counts = float(rig.sensor.counts_per_rev)
+        self.ts = rig.timing.sample_time
+        self._h = self.ts / int(rig.timing.substeps)
+        self.x = initial_state(plant, start_angle)
+        self.faults = faults or FaultPlan()
+        self.stall = self.faults.stall if self.faults.stall is not None else 1.5 * self.ts
+        self.pressure = pressure
+        self.hold_timeout = hold_timeout
+        self.clock = clock
+        self._rng = random.Random(self.faults.seed)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.address = self.sock.getsockname()
+        self.receiver = Receiver(COMMAND, max_age=2 * self.ts)
+        self._t_plant = clock()
+        self._u = 0.0  # held command [rad/s]
+        self._t_cmd = -math.inf  # when it arrived
+        self._host = None
+        self._t_host = -math.inf
+        self._session_start = 0.0
+        self._seq = 0
+        self._enc_seq = 0
+        self._enc_angle = float(measure(self.x[0], 0.0, self._counts))
+        self._burst_left = self.faults.drop_burst[1] if self.faults.drop_burst else 0
+        self._outbox: list[tuple[float, int, bytes, tuple]] = []
+        self.broken: str | None = None
+        self.counters = {
+            "commands": 0, "replies": 0, "dropped": 0, "corrupted": 0, "delayed": 0,
+            "foreign": 0, "non_finite": 0, "hold_expired": 0,
+        }  # fmt: skip
+
+    @property
+    def port(self) -> int:
+        """The UDP port bound."""
+        return self.address[1]
+
+    # -- plant ---------------------------------------------------------------------------
+
+    def _integrate(self, until: float) -> None:
+        """Advance the plant to clock time ``until`` with the held command."""
+        if self.broken:
+            self._t_plant = until
+            return
+        expiry = self._t_cmd + self.hold_timeout
+        if self._u != 0.0 and self._t_plant < expiry <= until:
+            self._run(expiry)
+            self._u = 0.0
+            self.counters["hold_expired"] += 1
+        self._run(until)
+
+    def _run(self, until: float) -> None:
+        n = int((until - self._t_plant) / self._h)
+        if n <= 0:
+            return
+        u_drive = driver_output(self._u, self._p)
+        if self._ideal_motor:
+            self.x[PUMP] = u_drive
+        hold(self.x, u_drive, self._p, self._h, n)
+        self._t_plant += n * self._h
+        x = self.x
+        code = health(x[0], x[1], x[2], x[3], x[4], self._p)
+        if code:
+            from ehakit.plant import HEALTH_MESSAGES
+
+            self.broken = HEALTH_MESSAGES[code]
+
+    # -- frames --------------------------------------------------------------------------
+
+    def handle(self, data: bytes, addr, now: float) -> None:
+        """One datagram from ``addr`` received at ``now``."""
+        if self._host is not None and addr != self._host and now - self._t_host < SESSION_IDLE:
+            self.counters["foreign"] += 1
+            return
+        new_session = addr != self._host
+        if new_session:
+            self.receiver.reset()
+        frame = self.receiver.accept(data, now)
+        if frame is None:
+            return
+        if new_session:
+            self._host, self._session_start = addr, now
+            self._burst_left = self.faults.drop_burst[1] if self.faults.drop_burst else 0
+        self._t_host = now
+        self.counters["commands"] += 1
+        u, flags = frame.payload
+        if not math.isfinite(u):
+            self.counters["non_finite"] += 1
+            u = 0.0
+        self._u, self._t_cmd = u, now
+        if flags & REPLY:
+            self._reply(frame.seq, now)
+
+    def _reply(self, echo: int, now: float) -> None:
+        plan = self.faults
+        s = now - self._session_start
+        frozen = plan.freeze_encoder_at is not None and s >= plan.freeze_encoder_at
+        if not frozen:
+            jump = plan.encoder_jump if (
+                plan.encoder_jump_at is not None and s >= plan.encoder_jump_at
+            ) else 0.0  # fmt: skip
+            self._enc_angle = float(measure(self.x[0] + jump, 0.0, self._counts))
+            self._enc_seq += 1
+        flags = 0
+        p1 = p2 = 0.0
+        if self.pressure:
+            flags |= PRESSURE_VALID
+            p1, p2 = float(self.x[2]), float(self.x[3])
+        if now - self._t_cmd > self.hold_timeout:
+            flags |= HOLD_EXPIRED
+        if self.broken:
+            flags |= ENCODER_ERROR
+        data = encode_measurement(
+            self._seq, int(now * 1e6), echo, self._enc_seq, self._enc_angle, p1, p2,
+            self._u, flags,
+        )  # fmt: skip
+        self._seq += 1
+        if plan.drop_burst is not None and s >= plan.drop_burst[0] and self._burst_left > 0:
+            self._burst_left -= 1
+            self.counters["dropped"] += 1
+            return
+        if plan.drop and self._rng.random() < plan.drop:
+            self.counters["dropped"] += 1
+            return
+        if plan.corrupt and self._rng.random() < plan.corrupt:
+            i = self._rng.randrange(len(data))
+            data = data[:i] + bytes([data[i] ^ (1 << self._rng.randrange(8))]) + data[i + 1 :]
+            self.counters["corrupted"] += 1
+        late = plan.delay + (self.stall if plan.stall_at is not None and s >= plan.stall_at else 0)
+        if late > 0:
+            self.counters["delayed"] += 1
+            heapq.heappush(self._outbox, (now + late, self._seq, data, self._host))
+        else:
+            self._send(data, self._host)
+
+    def _send(self, data: bytes, addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+            self.counters["replies"] += 1
+        except OSError:
+            pass
+
+    # -- loop ----------------------------------------------------------------------------
+
+    def serve(self, should_stop: Callable[[], bool], housekeeping: float = 1e-3) -> None:
+        """Serve until ``should_stop()``; wakes at least every ``housekeeping`` seconds."""
+        sock, clock = self.sock, self.clock
+        while not should_stop():
+            now = clock()
+            wait = housekeeping
+            if self._outbox:
+                wait = min(wait, self._outbox[0][0] - now)
+            try:
+                sock.settimeout(max(wait, 0.0))
+                data, addr = sock.recvfrom(MAX_FRAME + 16)
+            except (TimeoutError, BlockingIOError):
+                data = None
+            except OSError:
+                data = None
+            now = clock()
+            self._integrate(now)
+            if data is not None:
+                self.handle(data, addr, now)
+            while self._outbox and self._outbox[0][0] <= now:
+                _, _, frame, addr = heapq.heappop(self._outbox)
+                self._send(frame, addr)
+
+    def summary(self) -> dict:
+        """Counters, rejected frames by reason and the plant's last state, for the exit line."""
+        return {
+            **self.counters,
+            "accepted": self.receiver.accepted,
+            "rejected": {k: v for k, v in self.receiver.rejected.items() if v},
+            "angle_deg": float(np.degrees(self.x[0])),
+            "broken": self.broken,
+        }
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
