@@ -176,6 +176,10 @@ def _serve(
         finally:
             vrig.close()
     print("stopped: " + json.dumps(vrig.summary()), flush=True)
+    sys.stderr.flush()
+    # Everything is closed and printed; skip the interpreter's final garbage collection of
+    # the compiled code (seconds), so a supervisor's SIGTERM sees a prompt exit.
+    os._exit(0)
 
 
 # ---------------------------------------------------------------------------------------

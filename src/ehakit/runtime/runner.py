@@ -94,7 +94,7 @@ class RunSettings:
     healthy_ticks: int = 20
     end_on_fault: bool = True
     connect_timeout: float = 2.0
-    read_margin: float = 2e-4  # [s] the read gives up this long before the next deadline
+    read_margin: float = 2.5e-4  # [s] the read gives up this long before the next deadline
 
 
 class Monitor:
@@ -111,18 +111,20 @@ class Monitor:
 def tracking_metrics(
     ref: np.ndarray, y: np.ndarray, armed: np.ndarray, window: int
 ) -> dict[str, float | None]:
-    """Me, mu, sigma, RMSE [deg] of y - ref over the last ``window`` armed rows with a reading.
-
-    All None if the armed part is shorter than the window (an incomplete run).
+    """Me, mu, sigma, RMSE [deg] of y - ref over the last ``window`` armed rows, using the
+    rows with a reading. All None for an incomplete run (``window`` 0, fewer armed rows
+    than the window) or if fewer than half the rows in it have a reading.
     """
     from ehakit.metrics import tracking_indexes
 
     keys = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg")
-    ok = armed & np.isfinite(y) & np.isfinite(ref)
-    e = (y - ref)[ok]
-    if window < 1 or len(e) < window:
+    if window < 1 or int(armed.sum()) < window:
         return dict.fromkeys(keys)
-    idx = tracking_indexes(e[-window:])
+    y, ref = y[armed][-window:], ref[armed][-window:]
+    ok = np.isfinite(y) & np.isfinite(ref)
+    if 2 * int(ok.sum()) < window:
+        return dict.fromkeys(keys)
+    idx = tracking_indexes((y - ref)[ok])
     return {k: float(idx[k]) for k in keys}
 
 

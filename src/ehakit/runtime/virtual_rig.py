@@ -48,7 +48,7 @@ from ehakit.runtime.protocol import (
 )
 from ehakit.sim.kernel import measure
 
-SESSION_IDLE = 1.0  # [s] of silence after which another sender may take over the rig
+SESSION_IDLE = 0.1  # [s] of silence after which another sender may take over the rig
 
 
 @dataclass(frozen=True)
