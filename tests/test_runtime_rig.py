@@ -130,7 +130,7 @@ def test_killing_the_rig_mid_run_faults_within_20_ms_plus_one_sample(rigs, tmp_p
 
 def test_a_stalled_rig_trips_the_overrun_fault(rigs, tmp_path):
     # From 0.3 s the rig answers each read 1.5 ms late: the loop waits for it and overruns.
-    result, doc = run_cli(tmp_path / "r", rigs["stall"][1], "--duration", "3")
+    _, doc = run_cli(tmp_path / "r", rigs["stall"][1], "--duration", "3")
     assert doc["state"] == "faulted" and doc["faults"][0]["kind"] == "overrun", doc
     assert 0.25 <= doc["faults"][0]["t"] <= 0.5
     log = read_log(tmp_path / "r")
@@ -142,7 +142,7 @@ def test_a_stalled_rig_trips_the_overrun_fault(rigs, tmp_path):
     ("rig", "kind"), [("freeze", "encoder_frozen"), ("jump", "encoder_jump")]
 )
 def test_encoder_faults(rigs, tmp_path, rig, kind):
-    result, doc = run_cli(tmp_path / "r", rigs[rig][1], "--duration", "3", *ROBUST)
+    _, doc = run_cli(tmp_path / "r", rigs[rig][1], "--duration", "3", *ROBUST)
     assert doc["state"] == "faulted" and doc["faults"][0]["kind"] == kind, doc
     assert doc["faults"][0]["t"] >= 0.25
 
@@ -275,7 +275,8 @@ def test_out_dir_rules_and_simulator_only_controllers(rigs, tmp_path, monkeypatc
 
 
 def test_rig_exits_cleanly_on_sigterm(rigs):
-    # Last in the module: it stops the shared rig. (The fixture's rigs all printed udp://127.0.0.1:PORT: bound to loopback by default)
+    # Last in the module: it stops the shared rig. (Every rig of the fixture printed
+    # udp://127.0.0.1:PORT: it binds loopback by default.)
     proc = rigs["plain"][0]
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=10)

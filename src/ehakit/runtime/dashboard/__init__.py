@@ -18,6 +18,7 @@ import collections
 import contextlib
 import json
 import math
+import sys
 import threading
 from importlib import resources
 
@@ -170,9 +171,12 @@ class Dashboard(Monitor):
                 await asyncio.sleep(PUSH_PERIOD)
         except (ConnectionError, RuntimeError, asyncio.CancelledError):
             return
+        except Exception as exc:  # a bug here must not pass silently
+            print(f"error: dashboard push failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            await ws.close()
 
     async def _push(self, ws, sent: int = 0) -> int:
-        samples = self._samples.copy()  # atomic under the GIL, unlike iterating it
+        samples = list(self._samples.copy())  # copy() is atomic under the GIL; iterating is not
         total = self._n // DECIMATE
         new = samples[max(0, len(samples) - (total - sent)) :] if total > sent else []
         cols = list(zip(*new, strict=True)) if new else [[], [], [], [], []]
