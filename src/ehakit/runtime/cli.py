@@ -30,6 +30,23 @@ from ehakit.cli_common import RigOption
 EXIT_FAULTED = 1
 EXIT_INTERRUPTED = 130
 
+RtOption = Annotated[
+    int,
+    typer.Option(
+        "--rt-priority",
+        help="SCHED_FIFO priority 1..99 (Linux; needs CAP_SYS_NICE, else a warning); 0: off.",
+    ),
+]
+
+
+def _realtime(priority: int) -> None:
+    from ehakit.runtime.pacing import request_realtime
+
+    warning = request_realtime(priority)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
+
+
 rig_app = typer.Typer(
     help="The virtual rig: the truth plant on the wall clock behind the UDP frame protocol.",
     no_args_is_help=True,
@@ -112,6 +129,7 @@ def serve_command(
         float | None, typer.Option(help="Reply time while stalled [ms] (default 1.5 samples).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the random fault injection.")] = 0,
+    rt_priority: RtOption = 50,
 ) -> None:
     """Serve the truth plant over UDP until SIGINT/SIGTERM (docs/protocol.md).
 
@@ -125,13 +143,14 @@ def serve_command(
         lambda: _serve(
             rig, load_mass, start_angle, host, port, pressure, hold_ms, drop, drop_burst,
             delay, corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed,
+            rt_priority,
         )
     )  # fmt: skip
 
 
 def _serve(
     rig_name, load_mass, start_angle, host, port, pressure, hold_ms, drop, drop_burst, delay,
-    corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed,
+    corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed, rt_priority,
 ) -> None:  # fmt: skip
     from ehakit.params.presets import DEFAULT_RIG, load_rig
     from ehakit.runtime.virtual_rig import FaultPlan, VirtualRig
@@ -169,6 +188,7 @@ def _serve(
     if not host.startswith("127."):
         print(f"warning: bound to {host}, not loopback: anyone on that network can drive it")
     vrig._integrate(vrig.clock())  # warm the compiled step before the first command
+    _realtime(rt_priority)
     print(f"listening on udp://{vrig.address[0]}:{vrig.port} ({the_rig.name})", flush=True)
     with _stop_on_signals() as flag:
         try:
@@ -290,6 +310,7 @@ def run_command(
     force: Annotated[
         bool, typer.Option("--force", help="Replace the files a previous run wrote in OUT.")
     ] = False,
+    rt_priority: RtOption = 50,
 ) -> None:
     """Run a controller on a rig in real time, with the safety supervisor and a crash-safe log.
 
@@ -306,7 +327,7 @@ def run_command(
         lambda: _run(
             controller, scenario, hardware, out, duration, dashboard, dashboard_port, rig,
             settings, link_timeout_ms, max_overruns, slew, angle_limits, angle_margin,
-            pressure_limit, force,
+            pressure_limit, force, rt_priority,
         )
     )  # fmt: skip
 
@@ -314,7 +335,7 @@ def run_command(
 def _run(
     controller, scenario, hardware_url, out, duration, dashboard, dashboard_port, rig_name,
     items, link_timeout_ms, max_overruns, slew, angle_limits, angle_margin, pressure_limit,
-    force,
+    force, rt_priority,
 ) -> None:  # fmt: skip
     from ehakit.cli import CliError, apply_settings, parse_settings
     from ehakit.control import make_controller
@@ -371,7 +392,7 @@ def _run(
             pressure_max=p_max,
             link_timeout=link_timeout_ms * 1e-3,
             max_overruns=max_overruns,
-            max_rate=2.0 * plant.Dp * plant.pump_speed_max / plant.Da,
+            max_rate=3.0 * plant.Dp * plant.pump_speed_max / plant.Da,
             jump_slack=3 * 2 * math.pi / max(the_rig.sensor.counts_per_rev, 1),
         )
     except ValueError as exc:
@@ -382,10 +403,14 @@ def _run(
     except ValueError:
         hw.close()
         raise
-    _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port)
+    _run_session(
+        ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port, rt_priority
+    )
 
 
-def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, port) -> None:
+def _run_session(
+    ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, port, rt_priority
+) -> None:
     from ehakit.runtime.log import LOG_NAME, ChunkLog, ParquetChunks
     from ehakit.runtime.runner import COMPLETED, FAULTED_RUN, INTERRUPTED, RunSettings, run
 
@@ -397,6 +422,9 @@ def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard,
         auto_arm=not dashboard,
         end_on_fault=not dashboard,
     )
+    # Before any thread starts, so the log writer and the dashboard inherit the priority: a
+    # thread at normal priority would be preempted while holding the GIL the loop needs.
+    _realtime(rt_priority)
     sink = ParquetChunks(out / LOG_NAME)
     # The first reading tells whether the rig reports pressure; the log's columns follow.
     probe = hw.read(hw.clock() + 0.2)

@@ -18,7 +18,8 @@ when on time, so a late loop is not mistaken for a dead link; a backstop faults 
 deadline, or whose reading came late because the rig's I/O overran: counted per tick as
 OROCOS does, so one long stall counts once and a systematically slow tick trips it);
 the encoder reporting an error, frozen (its sample counter repeats ``frozen_ticks``
-times) or jumping (faster than ``max_rate`` allows); a non-finite command; the angle
+times) or jumping (more than ``max_rate`` allows over the time between the readings plus
+2 samples, as either may be that old, plus ``jump_slack``); a non-finite command; the angle
 outside the soft limits; a measured chamber pressure above ``pressure_max``. Inside the
 soft-limit ``margin`` only commands that move the actuator inward pass.
 
@@ -207,10 +208,12 @@ class Supervisor:
                 if self._last_reading_k is not None and math.isfinite(self._last_angle):
                     dt = (k - self._last_reading_k) * self.ts
                     step = abs(y - self._last_angle)
-                    if step > lim.max_rate * dt + lim.jump_slack:
+                    # either reading may be up to 2 samples old (the staleness bound)
+                    bound = lim.max_rate * (dt + 2 * self.ts) + lim.jump_slack
+                    if step > bound:
                         found["encoder_jump"] = (
                             f"angle jumped {math.degrees(step):.3f} deg in {dt * 1e3:.1f} ms "
-                            f"(plausible at most {math.degrees(lim.max_rate * dt):.3f} deg)"
+                            f"(plausible at most {math.degrees(bound):.3f} deg)"
                         )
                 if not lim.angle_lo <= y <= lim.angle_hi:
                     found["angle_limit"] = (
