@@ -260,6 +260,7 @@ def test_out_dir_rules_and_simulator_only_controllers(rigs, tmp_path, monkeypatc
     assert result.exit_code == 2 and "not empty" in result.output
     result, doc = run_cli(out, port, "--duration", "0.2", "--force", *ROBUST)
     assert result.exit_code == 0 and doc["state"] == "completed"
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # real-time priority given back
     result, doc = run_cli(out, port, "--duration", "0.2", "--force", *ROBUST)
     assert result.exit_code == 0
     assert (out / "notes.txt").read_text() == "mine"  # --force keeps what ehakit did not write

@@ -39,12 +39,14 @@ RtOption = Annotated[
 ]
 
 
-def _realtime(priority: int) -> None:
-    from ehakit.runtime.pacing import request_realtime
+@contextlib.contextmanager
+def _realtime(priority: int):
+    from ehakit.runtime.pacing import realtime
 
-    warning = request_realtime(priority)
-    if warning:
-        print(f"warning: {warning}", file=sys.stderr)
+    with realtime(priority) as warning:
+        if warning:
+            print(f"warning: {warning}", file=sys.stderr)
+        yield
 
 
 rig_app = typer.Typer(
@@ -188,9 +190,8 @@ def _serve(
     if not host.startswith("127."):
         print(f"warning: bound to {host}, not loopback: anyone on that network can drive it")
     vrig._integrate(vrig.clock())  # warm the compiled step before the first command
-    _realtime(rt_priority)
     print(f"listening on udp://{vrig.address[0]}:{vrig.port} ({the_rig.name})", flush=True)
-    with _stop_on_signals() as flag:
+    with _realtime(rt_priority), _stop_on_signals() as flag:
         try:
             vrig.serve(lambda: flag["stop"])
         finally:
@@ -403,14 +404,13 @@ def _run(
     except ValueError:
         hw.close()
         raise
-    _run_session(
-        ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port, rt_priority
-    )
+    # Before any thread starts, so the log writer and the dashboard inherit the priority: a
+    # thread at normal priority would be preempted while holding the GIL the loop needs.
+    with _realtime(rt_priority):
+        _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port)
 
 
-def _run_session(
-    ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, port, rt_priority
-) -> None:
+def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, port) -> None:
     from ehakit.runtime.log import LOG_NAME, ChunkLog, ParquetChunks
     from ehakit.runtime.runner import COMPLETED, FAULTED_RUN, INTERRUPTED, RunSettings, run
 
@@ -422,9 +422,6 @@ def _run_session(
         auto_arm=not dashboard,
         end_on_fault=not dashboard,
     )
-    # Before any thread starts, so the log writer and the dashboard inherit the priority: a
-    # thread at normal priority would be preempted while holding the GIL the loop needs.
-    _realtime(rt_priority)
     sink = ParquetChunks(out / LOG_NAME)
     # The first reading tells whether the rig reports pressure; the log's columns follow.
     probe = hw.read(hw.clock() + 0.2)

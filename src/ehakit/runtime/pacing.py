@@ -9,6 +9,7 @@ next grid point (as ros2_control's controller manager does).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import os
@@ -111,31 +112,43 @@ class Pacer:
         }
 
 
-def request_realtime(priority: int) -> str | None:
-    """Ask the OS for SCHED_FIFO at ``priority`` (1..99) for the calling thread (threads it
-    starts later inherit it), freeze the garbage collector's view of the objects alive now
-    (so a full collection does not walk the loaded libraries) and shorten the GIL's switch
-    interval to 0.1 ms. Returns None, or a warning if the OS refused (needs root or
-    CAP_SYS_NICE; on other OSes nothing is changed). ``priority`` 0: only the gc freeze.
+@contextlib.contextmanager
+def realtime(priority: int):
+    """Run the block with SCHED_FIFO at ``priority`` (1..99) for the calling thread (threads
+    it starts inherit it), the garbage collector's view of the objects alive now frozen (a
+    full collection then skips the loaded libraries) and the GIL handed over within 0.1 ms
+    (default 5 ms). Yields None, or a warning if the OS refused SCHED_FIFO (it needs root
+    or CAP_SYS_NICE; other OSes keep normal priority). ``priority`` 0: no SCHED_FIFO.
+    Everything is restored after the block.
 
     Measured on the loaded 2-core VM (5000 ticks at 1 kHz, sleep then spin): 813 missed
     deadlines and max lateness 8.1 ms without, 12 and 4.6 ms with SCHED_FIFO 50.
     """
+    if not 0 <= priority <= 99:
+        raise ValueError(f"--rt-priority {priority}: allowed 0 (off) or 1..99")
     gc.collect()
     gc.freeze()
-    # Hand the GIL over within 0.1 ms (default 5 ms) when the loop thread wants it back.
+    interval = sys.getswitchinterval()
     sys.setswitchinterval(1e-4)
-    if priority <= 0:
-        return None
-    if not 1 <= priority <= 99:
-        raise ValueError(f"--rt-priority {priority}: allowed 0 (off) or 1..99")
-    if not hasattr(os, "sched_setscheduler"):
-        return "real-time scheduling is not available on this OS; running at normal priority"
+    warning = None
+    changed = False
+    if priority > 0:
+        if not hasattr(os, "sched_setscheduler"):
+            warning = "real-time scheduling is not available on this OS; normal priority"
+        else:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                changed = True
+            except OSError as exc:
+                warning = (
+                    f"SCHED_FIFO {priority} refused ({exc.strerror or exc}); running at "
+                    "normal priority: expect more missed deadlines (grant CAP_SYS_NICE, or "
+                    "pass --rt-priority 0 to silence this)"
+                )
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        return (
-            f"SCHED_FIFO {priority} refused ({exc.strerror or exc}); running at normal "
-            "priority: expect more missed deadlines (give CAP_SYS_NICE or use --rt-priority 0)"
-        )
-    return None
+        yield warning
+    finally:
+        if changed:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        sys.setswitchinterval(interval)
+        gc.unfreeze()
