@@ -36,6 +36,7 @@ RIGS = {
     "jump": ["--encoder-jump-at", "0.3"],
     "pressure": ["--pressure"],
     "kill": [],
+    "limits": [],
 }
 ROBUST = ["--max-overruns", "100000"]
 
@@ -58,6 +59,11 @@ def wait_port(proc: subprocess.Popen) -> int:
 
 @pytest.fixture(scope="module")
 def rigs():
+    # Compile (or load) the plant step here first, so the rigs started in parallel below
+    # all load it from the kernel cache instead of each compiling it.
+    from ehakit.runtime.hardware import SimulatedHardware
+
+    SimulatedHardware(ek.load_rig(), 0.1).write(0.0)
     procs = {name: start_rig(*args)[0] for name, args in RIGS.items()}  # start in parallel
     ports = {name: wait_port(p) for name, p in procs.items()}
     yield {name: (procs[name], ports[name]) for name in RIGS}
@@ -132,10 +138,13 @@ def test_a_stalled_rig_trips_the_overrun_fault(rigs, tmp_path):
     # From 0.3 s the rig answers each read 1.5 ms late: the loop waits for it and overruns.
     _, doc = run_cli(tmp_path / "r", rigs["stall"][1], "--duration", "3")
     assert doc["state"] == "faulted" and doc["faults"][0]["kind"] == "overrun", doc
-    assert 0.25 <= doc["faults"][0]["t"] <= 0.5
+    # Fault times on the rig count from its first command (the run's first read comes a
+    # little before the run's t = 0), so the fault is at most ~0.3 s into the run.
+    assert doc["faults"][0]["t"] <= 0.45
     log = read_log(tmp_path / "r")
-    after = log[log["t"] > 0.3]
-    assert (after["skipped"] > 0).sum() + after["y"].isna().sum() >= 3
+    assert (log["state"] == 1).sum() > 20  # armed and running before the stall
+    before = log[log["state"] == 1]
+    assert (before["skipped"] > 0).sum() + before["y"].isna().sum() >= 3
 
 
 @pytest.mark.parametrize(
@@ -144,7 +153,10 @@ def test_a_stalled_rig_trips_the_overrun_fault(rigs, tmp_path):
 def test_encoder_faults(rigs, tmp_path, rig, kind):
     _, doc = run_cli(tmp_path / "r", rigs[rig][1], "--duration", "3", *ROBUST)
     assert doc["state"] == "faulted" and doc["faults"][0]["kind"] == kind, doc
-    assert doc["faults"][0]["t"] >= 0.25
+    assert doc["faults"][0]["t"] <= 0.45  # injected 0.3 s after the rig's first command
+    log = read_log(tmp_path / "r")
+    assert (log["state"] == 1).sum() > 20  # armed and running before the encoder failed
+    assert log["u"].iloc[-1] == 0.0
 
 
 def test_pressure_limit_applies_where_pressure_is_measured(rigs, tmp_path):
@@ -161,7 +173,7 @@ def test_pressure_limit_applies_where_pressure_is_measured(rigs, tmp_path):
 
 
 def test_soft_angle_limits(rigs, tmp_path):
-    port = rigs["plain"][1]
+    port = rigs["limits"][1]  # its own rig: it must start at rest at 5 deg
     # fast-light goes to 45 deg: above 10 deg only inward (negative) commands pass
     _, doc = run_cli(tmp_path / "a", port, "--duration", "2", "--angle-limits", "-20:15", *ROBUST)
     log = read_log(tmp_path / "a")
