@@ -292,7 +292,7 @@ def run_command(
     ] = 5,
     slew: Annotated[
         float, typer.Option(help="Command slew limit [rad/s²] (per tick: slew·Ts).")
-    ] = 5e5,
+    ] = 1e6,
     angle_limits: Annotated[
         str | None,
         typer.Option(
