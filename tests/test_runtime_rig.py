@@ -37,6 +37,7 @@ RIGS = {
     "pressure": ["--pressure"],
     "kill": [],
     "limits": [],
+    "noisy": ["--corrupt", "0.1", "--drop", "0.02", "--delay", "0.2"],
 }
 ROBUST = ["--max-overruns", "100000"]
 
@@ -121,8 +122,17 @@ def test_dropping_20_consecutive_replies_faults_in_the_20th_tick(rigs, tmp_path)
 
 def test_killing_the_rig_mid_run_faults_within_20_ms_plus_one_sample(rigs, tmp_path):
     proc, port = rigs["kill"]
-    threading.Timer(0.6, proc.kill).start()
-    result, doc = run_cli(tmp_path / "r", port, "--duration", "5", *ROBUST)
+    out = tmp_path / "r"
+
+    def kill_when_running():  # once the run has logged its first chunk (250 ticks)
+        end = time.monotonic() + 30
+        while time.monotonic() < end and not list((out / "log.parquet").glob("part-*")):
+            time.sleep(0.01)
+        time.sleep(0.1)
+        proc.kill()
+
+    threading.Thread(target=kill_when_running, daemon=True).start()
+    result, doc = run_cli(out, port, "--duration", "10", *ROBUST)
     assert result.exit_code == 1
     assert doc["state"] == "faulted" and doc["faults"][0]["kind"] == "link_silent"
     log = read_log(tmp_path / "r")
@@ -239,6 +249,39 @@ def _check_tracking(rigs, tmp_path, name):
           f"missed {doc['missed_deadlines']}")  # fmt: skip
     assert me <= 2.0 * sim
     assert set(doc) == {"state", "faults", "missed_deadlines", "lateness_ms", "metrics"}
+
+
+def test_corrupted_dropped_and_delayed_replies_are_counted_and_survived(rigs, tmp_path):
+    result, doc = run_cli(tmp_path / "r", rigs["noisy"][1], "--duration", "1", *ROBUST)
+    assert doc["state"] == "completed", (doc, result.output)
+    link = json.loads(result.output.split("link: ", 1)[1].splitlines()[0])
+    assert link["rejected_crc"] > 10 and link["missing_replies"] > 10
+    assert link["accepted"] > 0.7 * link["requests"]
+
+
+def test_the_rig_holds_a_command_only_for_its_hold_time(rigs):
+    import socket
+
+    from ehakit.runtime import protocol as pr
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(1.0)
+    addr = ("127.0.0.1", rigs["plain"][1])  # --hold-ms 50 (the default)
+    time.sleep(0.2)  # let the rig's previous session go idle
+
+    def ask(seq):
+        sock.sendto(pr.encode_command(seq, int(time.monotonic() * 1e6), 50.0, pr.REPLY), addr)
+        frame = pr.parse(sock.recv(256))
+        assert not isinstance(frame, str)
+        return frame, seq + 1
+
+    frame, seq = ask(0)
+    assert frame.payload[5] == 50.0 and not frame.payload[6] & pr.HOLD_EXPIRED
+    sock.sendto(pr.encode_command(seq, int(time.monotonic() * 1e6), 50.0, 0), addr)
+    time.sleep(0.15)  # > --hold-ms without a command
+    frame, _ = ask(seq + 1)
+    assert frame.payload[6] & pr.HOLD_EXPIRED  # the rig had stopped the pump by itself
+    sock.close()
 
 
 def test_sigkill_of_ehakit_run_leaves_a_readable_log(rigs, tmp_path):

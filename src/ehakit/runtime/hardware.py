@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import select
 import socket
 import time
 from collections.abc import Callable
@@ -111,6 +112,7 @@ class UdpHardware:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         local = "127.0.0.1" if self._addr[0].startswith("127.") else ""
         self._sock.bind((local, 0))
+        self._sock.setblocking(False)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
         self.receiver = Receiver(MEASUREMENT, max_age=2 * sample_time)
         self._seq = 0
@@ -135,12 +137,14 @@ class UdpHardware:
         sock, clock, accept = self._sock, self.clock, self.receiver.accept
         best = None
         while True:
-            wait = until - clock()
             try:
-                sock.settimeout(wait if wait > 0 else 0.0)
                 data = sock.recv(MAX_FRAME + 16)
-            except (TimeoutError, BlockingIOError):
-                break
+            except BlockingIOError:
+                # select() waits with µs resolution; a socket timeout would round up to 1 ms
+                wait = until - clock()
+                if wait <= 0 or not select.select((sock,), (), (), wait)[0]:
+                    break
+                continue
             except OSError:  # e.g. an ICMP error surfacing on some platforms: no data
                 break
             frame = accept(data, 0.0, self._age_of(data))

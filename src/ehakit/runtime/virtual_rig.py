@@ -27,6 +27,7 @@ import dataclasses
 import heapq
 import math
 import random
+import select
 import socket
 import time
 from collections.abc import Callable
@@ -122,11 +123,13 @@ class VirtualRig:
         self._rng = random.Random(self.faults.seed)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
+        self.sock.setblocking(False)
         self.address = self.sock.getsockname()
         self.receiver = Receiver(COMMAND, max_age=2 * self.ts)
         self._t_plant = clock()
         self._u = 0.0  # held command [rad/s]
         self._t_cmd = -math.inf  # when it arrived
+        self._expired = False  # the hold ran out since the last command
         self._host = None
         self._t_host = -math.inf
         self._session_start = 0.0
@@ -157,6 +160,7 @@ class VirtualRig:
         if self._u != 0.0 and self._t_plant < expiry <= until:
             self._run(expiry)
             self._u = 0.0
+            self._expired = True
             self.counters["hold_expired"] += 1
         self._run(until)
 
@@ -199,10 +203,11 @@ class VirtualRig:
             self.counters["non_finite"] += 1
             u = 0.0
         self._u, self._t_cmd = u, now
+        expired, self._expired = self._expired, False
         if flags & REPLY:
-            self._reply(frame.seq, now)
+            self._reply(frame.seq, now, expired)
 
-    def _reply(self, echo: int, now: float) -> None:
+    def _reply(self, echo: int, now: float, expired: bool) -> None:
         plan = self.faults
         s = now - self._session_start
         frozen = plan.freeze_encoder_at is not None and s >= plan.freeze_encoder_at
@@ -217,7 +222,7 @@ class VirtualRig:
         if self.pressure:
             flags |= PRESSURE_VALID
             p1, p2 = float(self.x[2]), float(self.x[3])
-        if now - self._t_cmd > self.hold_timeout:
+        if expired:  # the previous command timed out before this one came
             flags |= HOLD_EXPIRED
         if self.broken:
             flags |= ENCODER_ERROR
@@ -261,13 +266,13 @@ class VirtualRig:
             wait = housekeeping
             if self._outbox:
                 wait = min(wait, self._outbox[0][0] - now)
-            try:
-                sock.settimeout(max(wait, 0.0))
-                data, addr = sock.recvfrom(MAX_FRAME + 16)
-            except (TimeoutError, BlockingIOError):
-                data = None
-            except OSError:
-                data = None
+            data = addr = None
+            # select() waits with µs resolution; a socket timeout would round up to 1 ms
+            if select.select((sock,), (), (), max(wait, 0.0))[0]:
+                try:
+                    data, addr = sock.recvfrom(MAX_FRAME + 16)
+                except OSError:  # nothing after all, or an ICMP error: no data
+                    data = None
             now = clock()
             self._integrate(now)
             if data is not None:
