@@ -162,7 +162,9 @@ class Supervisor:
         self._k = k
         found: dict[str, str] = {}
         late_io = reading is not None and reading.late
-        if skipped or late_io:
+        if self._last_reading_k is None and reading is None:
+            self._overruns = 0  # not yet connected: only the connect timeout applies
+        elif skipped or late_io:
             self._overruns += 1
             self._late_io += late_io
         else:
@@ -179,7 +181,9 @@ class Supervisor:
             last = self._last_reading_k
             if last is None:
                 if self._connect_k is not None and k >= self._connect_k:
-                    found["link_silent"] = "no valid reading from the rig since the start"
+                    found["link_silent"] = (
+                        f"no valid reading from the rig in the first {k * self.ts:.1f} s"
+                    )
             elif (
                 self._reads_without >= self._link_ticks
                 or k - last >= self._backstop_ticks
