@@ -29,7 +29,9 @@ SHORT = ["--set", "scenario.duration=1.0", "--set", "scenario.eval_window=0.5"]
 INDEX_KEYS = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv")
 FIGURES = [f"{stem}.png" for stem in report.FIGURES]
 # A rig too coarse to integrate: RK4 with one 20 ms step per sample diverges at once.
-COARSE_RIG = 'name = "coarse"\n[timing]\nsample_time = 0.02\nsubsteps = 1\n'
+# A short stroke (about +-29 deg): most references run into the end stop, so runs diverge
+# physically. (A coarse RK4 step would diverge too, but is refused before running.)
+COARSE_RIG = 'name = "coarse"\nbase = "air-friction-rig"\n[plant]\nV01 = 3e-6\nV02 = 3e-6\n'
 
 
 def invoke(*args: str):
@@ -229,12 +231,17 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     assert "diverged" in result.stdout
     doc = strict_json((out / "results.json").read_text())
     assert doc["plant"]["name"] == "coarse"
+    flags = []
     for runs in doc["scenarios"].values():
         assert len(runs) == len(ek.CONTROLLERS)
         for entry in runs.values():
-            assert entry["diverged"] is True
-            assert entry["Me_deg"] is None and entry["u_tv"] is None
-            assert entry["diverged_at_s"] > 0
+            flags.append(entry["diverged"])
+            if entry["diverged"]:
+                assert entry["Me_deg"] is None and entry["u_tv"] is None
+                assert entry["diverged_at_s"] > 0
+            else:
+                assert entry["Me_deg"] > 0
+    assert any(flags) and not all(flags)  # diverged runs reported, the others went on
     # Figures are still written (with a note), so the output set does not depend on luck.
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(FIGURES)
 
@@ -266,7 +273,7 @@ def test_reproduce_out_that_is_a_file_is_refused(tmp_path):
     target = tmp_path / "file.txt"
     target.write_text("keep")
     result = invoke("reproduce", "--out", str(target))
-    assert result.exit_code == 2 and "not a directory" in result.stderr
+    assert result.exit_code == 2 and "not a folder" in result.stderr
     assert target.read_text() == "keep"
 
 
@@ -333,9 +340,14 @@ def test_simulate_csv_refuses_to_overwrite_without_force(tmp_path):
     assert refused.exit_code == 2 and "--force" in refused.stderr
     assert csv.read_text() == "my own data\n"
 
-    forced = invoke(
-        "simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force"
-    )
+    # --force replaces only what ehakit wrote: not the user's file, but an ehakit log.
+    args = ("simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force")
+    kept = invoke(*args)
+    assert kept.exit_code == 2 and "not an ehakit log" in kept.stderr
+    assert csv.read_text() == "my own data\n"
+    csv.unlink()
+    assert invoke(*args[:-1]).exit_code == 0
+    forced = invoke(*args)
     assert forced.exit_code == 0
     assert csv.read_text().startswith("t [s],")
 
@@ -444,7 +456,9 @@ def test_every_command_has_help(command):
     assert "Usage" in result.stdout and "--" in result.stdout
 
 
-def test_json_safe_turns_non_finite_numbers_into_null():
-    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": np.int64(3)}
-    assert report.json_safe(data) == {"a": None, "b": [None, 1.5], "c": 3}
-    assert strict_json(report.dump_json(data)) == {"a": None, "b": [None, 1.5], "c": 3}
+def test_json_safe_writes_nan_as_null_and_infinity_as_text():
+    # ehakit.jsonio's one convention: NaN (undefined) -> null, ±inf (a value) -> "inf"/"-inf"
+    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5, -math.inf], "c": np.int64(3)}
+    expected = {"a": None, "b": ["inf", 1.5, "-inf"], "c": 3}
+    assert report.json_safe(data) == expected
+    assert strict_json(report.dump_json(data)) == expected

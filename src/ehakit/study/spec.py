@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.control import Controller, make_controller
 from ehakit.metrics import INDEXES
 from ehakit.params.presets import DEFAULT_RIG, load_rig
@@ -174,14 +174,8 @@ class Study:
 
 
 def json_safe(obj: Any) -> Any:
-    """JSON-safe copy: tuples to lists, non-finite floats to their names ("inf")."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return repr(obj)
-    return obj
+    """JSON-safe copy under ehakit's one convention (:func:`ehakit.jsonio.to_data`)."""
+    return jsonio.to_data(obj)
 
 
 # --------------------------------------------------------------------------- locating
@@ -268,10 +262,10 @@ def load_study(path: str | Path, kind: str | None = None) -> Study:
 
     Raises :class:`ParameterError` naming the file, line, table and key of the problem.
     """
+    from ehakit.params.spec import read_text
+
     p = Path(path)
-    if not p.is_file():
-        raise ParameterError(f"no such study spec: {p}")
-    text = p.read_text()
+    text = read_text(p, "study spec")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -385,8 +379,50 @@ def parse_study(
         study = Study(kind=SWEEP, axes=tuple(axes), **common)
         if study.n_points > MAX_POINTS:
             raise ctx.error(SWEEP, "x", f"the grid has {study.n_points} points; too many")
+    _check_memory(study, ctx, found)
     _check_first_points(study, ctx)
     return study
+
+
+def _check_memory(study: Study, ctx: _Context, table: str) -> None:
+    """Refuse a study whose sampling design or one chunk would exceed the memory limit.
+
+    A Latin hypercube holds the whole design (about 24 bytes per point and parameter:
+    draws and permutations); the summary reads every run's parameters and indexes (8 bytes
+    each, twice); a chunk's result table about 8 bytes per column per run, three times
+    over (rows, Arrow table, Parquet buffers).
+    """
+    from ehakit.sim.preflight import MEMORY_LIMIT
+
+    gib = 2**30
+    dims = len(study.random_parameters)
+    if study.kind == MONTECARLO and study.sampling == "lhs":
+        need = 24 * study.n_points * dims
+        if need > MEMORY_LIMIT:
+            raise ctx.error(
+                table, "runs",
+                f"= {study.runs}: a Latin hypercube of {dims} parameters would need "
+                f"{need / gib:.1f} GiB (limit {MEMORY_LIMIT / gib:.0f} GiB); use "
+                'sampling = "random" (drawn per run) or fewer runs',
+            )  # fmt: skip
+    total = study.n_points * study.runs_per_point
+    need = total * 8 * (len(study.columns) + len(INDEXES) + 6) * 2
+    if need > MEMORY_LIMIT:
+        key = "runs" if study.kind == MONTECARLO else "x"
+        raise ctx.error(
+            table, key,
+            f"the study has {total:,} runs; its summary reads every run's row and would need "
+            f"{need / gib:.1f} GiB (limit {MEMORY_LIMIT / gib:.0f} GiB); split it into "
+            "smaller studies",
+        )  # fmt: skip
+    rows = min(study.chunk_size, study.n_points) * study.runs_per_point
+    need = rows * 8 * (len(study.columns) + 20) * 3
+    if need > MEMORY_LIMIT:
+        raise ctx.error(
+            table, "chunk_size",
+            f"= {study.chunk_size}: one chunk of {rows} runs would need {need / gib:.1f} GiB "
+            f"(limit {MEMORY_LIMIT / gib:.0f} GiB); use a smaller chunk_size",
+        )  # fmt: skip
 
 
 def _load_rig(value: Any, base_dir: Path, ctx: _Context, table: str) -> Rig:
