@@ -153,8 +153,8 @@ def test_a_stalled_rig_trips_the_overrun_fault(rigs, tmp_path):
     assert doc["faults"][0]["t"] <= 0.45
     log = read_log(tmp_path / "r")
     assert (log["state"] == 1).sum() > 20  # armed and running before the stall
-    before = log[log["state"] == 1]
-    assert (before["skipped"] > 0).sum() + before["y"].isna().sum() >= 3
+    late = int(doc["faults"][0]["detail"].split(" in ")[1].split()[0])
+    assert late >= 3  # most of the 5 overruns: the rig's replies came after their tick
 
 
 @pytest.mark.parametrize(

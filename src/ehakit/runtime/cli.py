@@ -139,15 +139,14 @@ def serve_command(
 
     Example: ehakit rig serve --port 0 --drop 0.01
     """
-    from ehakit.cli import _run_guarded
+    from ehakit.cli_common import error_exit
 
-    _run_guarded(
-        lambda: _serve(
+    with error_exit():
+        _serve(
             rig, load_mass, start_angle, host, port, pressure, hold_ms, drop, drop_burst,
             delay, corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed,
             rt_priority,
-        )
-    )  # fmt: skip
+        )  # fmt: skip
 
 
 def _serve(
@@ -322,15 +321,14 @@ def run_command(
 
     Exit status: 0 completed, 1 faulted, 130 interrupted, 2 bad input.
     """
-    from ehakit.cli import _run_guarded
+    from ehakit.cli_common import error_exit
 
-    _run_guarded(
-        lambda: _run(
+    with error_exit():
+        _run(
             controller, scenario, hardware, out, duration, dashboard, dashboard_port, rig,
             settings, link_timeout_ms, max_overruns, slew, angle_limits, angle_margin,
             pressure_limit, force, rt_priority,
-        )
-    )  # fmt: skip
+        )  # fmt: skip
 
 
 def _run(
@@ -338,8 +336,9 @@ def _run(
     items, link_timeout_ms, max_overruns, slew, angle_limits, angle_margin, pressure_limit,
     force, rt_priority,
 ) -> None:  # fmt: skip
-    from ehakit.cli import CliError, apply_settings, parse_settings
+    from ehakit.cli_common import CliError
     from ehakit.control import make_controller
+    from ehakit.overrides import apply_settings, parse_settings
     from ehakit.params.presets import DEFAULT_RIG, load_rig
     from ehakit.plant import MIN_VOLUME_SHARE
     from ehakit.runtime.hardware import UdpHardware, parse_udp_url
