@@ -7,7 +7,7 @@ from importlib import resources
 from pathlib import Path
 
 from ehakit.params.spec import ParameterError, read_toml, replace_checked, spec, validate
-from ehakit.reference import Sine
+from ehakit.reference import REFERENCE_KINDS, Reference, Sine
 
 
 @dataclass(frozen=True)
@@ -16,7 +16,7 @@ class Scenario:
 
     name: str = "custom"
     description: str = ""
-    reference: Sine = field(default_factory=Sine)
+    reference: Reference = field(default_factory=Sine)
     load_mass: float = spec(1.0, 0, 1e3, "kg", "hanging load")
     duration: float = spec(40.0, 0, 1e5, "s", "simulated time", lo_open=True)
     eval_window: float = spec(20.0, 0, 1e5, "s", "trailing window of the indexes", lo_open=True)
@@ -38,8 +38,16 @@ class Scenario:
         ref = data.pop("reference", {})
         if not isinstance(ref, dict):
             raise ParameterError(f"{source}: [reference] must be a table")
+        ref = dict(ref)
+        kind = ref.pop("kind", "sine")
+        if kind not in REFERENCE_KINDS:
+            where = f"{source}: " if source else ""
+            raise ParameterError(
+                f"{where}scenario.reference.kind = {kind!r} is unknown; known: "
+                f"{', '.join(REFERENCE_KINDS)}"
+            )
         try:
-            reference = replace_checked(Sine(), "scenario.reference.", **ref)
+            reference = replace_checked(REFERENCE_KINDS[kind](), "scenario.reference.", **ref)
             return replace_checked(cls(), "scenario.", reference=reference, **data)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}" if source else str(exc)) from None
