@@ -501,6 +501,7 @@ def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
     from ehakit.calibration.cli import calibrate_command
+    from ehakit.ident.cli import excite_command, identify_command
     from ehakit.study.cli import montecarlo_command, sweep_command
     from ehakit.tuning.cli import tune_command
 
@@ -509,6 +510,8 @@ def _register_subsystems() -> None:
     app.command("sweep")(sweep_command)
     app.command("tune")(tune_command)
     app.command("calibrate")(calibrate_command)
+    app.command("identify")(identify_command)
+    app.command("excite")(excite_command)
 
 
 _register_subsystems()

@@ -1,0 +1,247 @@
+"""The ``ehakit identify`` and ``ehakit excite`` commands (registered by ``ehakit.cli``)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ehakit.cli_common import EXIT_BAD_INPUT, EXIT_INTERNAL, RigOption, fail
+from ehakit.params.presets import DEFAULT_RIG
+
+
+def _guard(body) -> None:
+    from ehakit.ident.logs import LogError
+    from ehakit.params.spec import ParameterError
+
+    try:
+        body()
+    except typer.Exit:
+        raise
+    except (LogError, ParameterError, FileExistsError, FileNotFoundError) as exc:
+        raise fail(str(exc), EXIT_BAD_INPUT) from None
+    except Exception as exc:
+        if os.environ.get("EHAKIT_DEBUG"):
+            raise
+        if isinstance(exc, (ValueError, OSError)):
+            raise fail(str(exc), EXIT_BAD_INPUT) from None
+        raise fail(
+            f"internal error ({type(exc).__name__}: {exc}); set EHAKIT_DEBUG=1 to see the "
+            "traceback",
+            EXIT_INTERNAL,
+        ) from None
+
+
+def identify_command(
+    logs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Logs: ehakit CSV (simulate --csv), runtime log.parquet (file or directory), "
+            "or a CSV with columns t, u, y [, p1, p2].",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output directory.")],
+    holdout: Annotated[
+        list[Path] | None,
+        typer.Option("--holdout", help="Log to predict with the identified rig (repeatable)."),
+    ] = None,
+    params: Annotated[
+        str | None,
+        typer.Option(
+            "--params",
+            metavar="NAME,...",
+            help="Plant parameters to identify. Default: Ct, Ba, Af, tau2, air_fraction, Dp, "
+            "motor_time_constant, driver_deadband, Ja. Also: tau1, beta.",
+        ),
+    ] = None,
+    base: Annotated[
+        str | None,
+        typer.Option(
+            "--base", metavar="PRESET|FILE", help=f"Rig to start from. Default: {DEFAULT_RIG}."
+        ),
+    ] = None,
+    load_mass: Annotated[
+        float | None,
+        typer.Option("--load-mass", help="Hanging load during the logs [kg]. Default: base rig's."),
+    ] = None,
+    segment: Annotated[
+        float, typer.Option("--segment", help="Multiple-shooting segment length [s].")
+    ] = 0.2,
+    angle_unit: Annotated[
+        str | None, typer.Option("--angle-unit", help="rad or deg (columns without a unit).")
+    ] = None,
+    command_unit: Annotated[
+        str | None, typer.Option("--command-unit", help="rad/s, rpm or deg/s.")
+    ] = None,
+    pressure_unit: Annotated[
+        str | None,
+        typer.Option("--pressure-unit", help="Pa, kPa, bar or MPa (absolute; 'bar g': gauge)."),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Threads for the Jacobian's replays.")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace the files an earlier identify wrote in OUT.")
+    ] = False,
+) -> None:
+    """Identify the truth-plant parameters of your rig from its logs (grey-box output error).
+
+    Writes OUT/identified.toml (a rig file for --rig), OUT/identification.json,
+    OUT/report.md and figures. Parameters the logs cannot determine are flagged and keep
+    the base rig's values.
+    """
+    _guard(
+        lambda: _identify(
+            logs,
+            out,
+            holdout or [],
+            params,
+            base,
+            load_mass,
+            segment,
+            angle_unit,
+            command_unit,
+            pressure_unit,
+            workers,
+            force,
+        )
+    )
+
+
+def _identify(
+    logs, out, holdout, params, base, load_mass, segment, angle_unit, command_unit,
+    pressure_unit, workers, force,
+) -> None:  # fmt: skip
+    from ehakit.ident import report
+    from ehakit.ident.logs import ANGLE_UNITS, COMMAND_UNITS, Units, check_plausible, read_log
+    from ehakit.ident.pipeline import identify
+    from ehakit.ident.space import parse_params
+    from ehakit.params.presets import load_rig
+    from ehakit.params.spec import ParameterError
+
+    if angle_unit is not None and angle_unit not in ANGLE_UNITS:
+        raise ParameterError(f"--angle-unit {angle_unit!r}: use {', '.join(ANGLE_UNITS)}")
+    if command_unit is not None and command_unit not in COMMAND_UNITS:
+        raise ParameterError(f"--command-unit {command_unit!r}: use {', '.join(COMMAND_UNITS)}")
+    if not segment > 0:
+        raise ParameterError(f"--segment must be > 0 s, got {segment:g}")
+    if load_mass is not None and not 0 <= load_mass <= 1e3:
+        raise ParameterError(f"--load-mass {load_mass:g} out of range; allowed [0, 1000] kg")
+    if workers is not None and workers < 1:
+        raise ParameterError("--workers must be >= 1")
+    chosen = parse_params(params)
+    rig = load_rig(base or DEFAULT_RIG)
+    units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit)
+    fit_logs = [read_log(p, units) for p in logs]
+    hold_logs = [read_log(p, units) for p in holdout]
+    for log in fit_logs + hold_logs:
+        check_plausible(log, rig)
+    report.prepare_out(out, force)
+
+    def say(text: str) -> None:
+        print(text, file=sys.stderr)
+
+    ident = identify(fit_logs, rig, chosen, hold_logs, segment, load_mass, workers, say)
+    report.write_all(ident, out)
+    _print_summary(ident, out)
+
+
+def _print_summary(ident, out: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console(highlight=False, width=None if sys.stdout.isatty() else 100)
+    table = Table(title=f"identified parameters ({ident.seconds:.1f} s)")
+    for col in ("parameter", "value", "95 % interval", "identifiable", "unit"):
+        table.add_column(col)
+    for r in ident.params:
+        table.add_row(
+            r.name,
+            f"{r.value:.4g}",
+            f"[{r.ci95[0]:.3g}, {r.ci95[1]:.3g}]",
+            "yes" if r.identifiable else "NO (base value kept)",
+            r.unit,
+        )
+    con.print(table)
+    fit = ident.fit
+    con.print(f"fit: angle RMSE {fit['rmse_deg']:.4f} deg, fit {fit['fit_percent']:.2f} %")
+    if ident.holdout:
+        h = ident.holdout
+        con.print(f"hold-out: angle RMSE {h['rmse_deg']:.4f} deg, fit {h['fit_percent']:.2f} %")
+    con.print(f"wrote {out}/identified.toml, identification.json, report.md and figures")
+    con.print(f"next: ehakit reproduce --rig {out}/identified.toml --out twin")
+
+
+def excite_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Scenario TOML to write.")],
+    kind: Annotated[str, typer.Option("--kind", help="multisine, chirp or prbs.")] = "multisine",
+    duration: Annotated[float, typer.Option("--duration", help="Length [s].")] = 60.0,
+    amplitude: Annotated[
+        float, typer.Option("--amplitude", help="Peak excursion about --center [deg].")
+    ] = 15.0,
+    center: Annotated[float, typer.Option("--center", help="Mid angle [deg].")] = 35.0,
+    f_min: Annotated[float, typer.Option("--f-min", help="Lowest frequency [Hz].")] = 0.05,
+    f_max: Annotated[
+        float,
+        typer.Option("--f-max", help="Highest frequency [Hz] (below the loop's bandwidth)."),
+    ] = 1.5,
+    tones: Annotated[int, typer.Option("--tones", help="Multisine: number of tones.")] = 12,
+    seed: Annotated[int, typer.Option("--seed", help="prbs: seed of the random sequence.")] = 0,
+    load_mass: Annotated[float, typer.Option("--load-mass", help="Hanging load [kg].")] = 1.0,
+    rig: RigOption = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Overwrite OUT if excite wrote it.")
+    ] = False,
+) -> None:
+    """Write an identification experiment as a scenario file (a reference for your controller).
+
+    Run it with `ehakit simulate -c CONTROLLER -s OUT --csv log.csv` (or on the rig), then
+    `ehakit identify log.csv --out DIR`.
+    """
+    _guard(
+        lambda: _excite(
+            out,
+            kind,
+            duration,
+            amplitude,
+            center,
+            f_min,
+            f_max,
+            tones,
+            seed,
+            load_mass,
+            rig,
+            force,
+        )
+    )
+
+
+def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
+            force) -> None:  # fmt: skip
+    from ehakit.ident.excite import Design, design, limits, scenario_toml
+    from ehakit.params.presets import load_rig
+
+    marker = "# Identification experiment written by ehakit excite"
+    if out.exists():
+        if not force:
+            raise FileExistsError(f"--out {out} exists; use --force to replace it")
+        if out.is_dir() or not out.read_text(errors="replace").startswith(marker):
+            raise FileExistsError(
+                f"--out {out} was not written by ehakit excite; --force replaces only those"
+            )
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"--out {out}: directory {out.parent} does not exist")
+    the_rig = load_rig(rig or DEFAULT_RIG)
+    d = Design(kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass)
+    scen = design(d, the_rig)
+    out.write_text(scenario_toml(scen))
+    lo, hi, speed = limits(the_rig)
+    print(
+        f"wrote {out}: {kind}, {duration:g} s, {center - amplitude:g}..{center + amplitude:g} "
+        f"deg (rig travel {lo:.0f}..{hi:.0f} deg, speed limit {speed:.0f} deg/s)\n"
+        f"next: ehakit simulate -c pid -s {out} --csv log.csv   (or record it on the rig)"
+    )

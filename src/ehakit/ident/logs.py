@@ -1,0 +1,352 @@
+"""Reading and validating rig logs for identification.
+
+Three formats, one :class:`Log`:
+
+* ehakit's own CSV (``ehakit simulate --csv``, ``reproduce``'s ``logs/``): a header
+  ``t [s],ref [rad],...,y [rad],u [rad/s],...,p1 [Pa abs],p2 [Pa abs],...``;
+* the rig runtime's ``log.parquet`` (one file or a directory of chunk files), SI units,
+  columns ``t, y, u`` and optionally ``p1, p2, ref, state``;
+* any other CSV following the convention of docs/identification.md: a header row naming
+  at least ``t`` [s], ``u`` (the command sent to the driver) and ``y`` (the measured angle),
+  optionally ``p1``, ``p2`` (chamber pressures). A unit may follow a name in brackets
+  (``y [deg]``); otherwise the ``--angle-unit``, ``--command-unit`` and ``--pressure-unit``
+  options say it.
+
+Everything is converted to SI (rad, rad/s, Pa abs). Every problem is a :class:`LogError`
+that names the file and the row (data rows count from 1; CSV messages also give the line).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REQUIRED = ("t", "u", "y")
+OPTIONAL = ("p1", "p2", "ref")
+P_ATM = 101325.0
+
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+COMMAND_UNITS = {
+    "rad/s": 1.0,
+    "rpm": 2.0 * math.pi / 60.0,
+    "deg/s": math.pi / 180.0,
+}
+PRESSURE_UNITS = {"pa": 1.0, "kpa": 1e3, "bar": 1e5, "mpa": 1e6}
+# Sample intervals may differ from the median by this share (timestamp jitter).
+DT_TOLERANCE = 0.05
+
+
+class LogError(ValueError):
+    """A log cannot be used; the message names the file and, where it can, the row."""
+
+
+@dataclass(frozen=True)
+class Log:
+    """One log in SI units: regular samples, the command and the measured angle.
+
+    Attributes
+    ----------
+    source : str
+        The file it came from (for messages and the report).
+    t : ndarray
+        Sample times [s], strictly increasing with a constant step (within 5 %).
+    u : ndarray
+        Command sent to the driver at each sample [rad/s], held until the next sample.
+    y : ndarray
+        Measured angle [rad].
+    p1, p2 : ndarray or None
+        Measured chamber pressures [Pa abs], if the log has them.
+    ref : ndarray or None
+        The reference [rad], if logged (shown in the report only).
+    """
+
+    source: str
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    p1: np.ndarray | None = None
+    p2: np.ndarray | None = None
+    ref: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return len(self.t)
+
+    @property
+    def sample_time(self) -> float:
+        """Median sample interval [s]."""
+        return float(np.median(np.diff(self.t)))
+
+    @property
+    def duration(self) -> float:
+        """Time covered [s]."""
+        return float(self.t[-1] - self.t[0]) + self.sample_time
+
+    @property
+    def has_pressures(self) -> bool:
+        """Both chamber pressures are measured."""
+        return self.p1 is not None and self.p2 is not None
+
+    def channels(self) -> np.ndarray:
+        """Measured outputs as an (n, C) array: angle, then p1, p2 if measured."""
+        cols = [self.y] + ([self.p1, self.p2] if self.has_pressures else [])
+        return np.column_stack(cols)
+
+
+@dataclass(frozen=True)
+class Units:
+    """Units of columns that carry none in their header (None: the SI default)."""
+
+    angle: str | None = None
+    command: str | None = None
+    pressure: str | None = None
+
+
+_HEADER = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:\[([^\]]*)\])?\s*$")
+
+
+def _scale(kind: str, unit: str, source: str, column: str) -> tuple[float, float]:
+    """(factor, offset) turning a column in ``unit`` into SI: si = factor·x + offset."""
+    text = unit.strip()
+    if kind == "angle":
+        table = ANGLE_UNITS
+    elif kind == "command":
+        table = COMMAND_UNITS
+    else:
+        low = text.lower().replace(" ", "")
+        gauge = low.endswith(("g", "gauge")) and low not in PRESSURE_UNITS
+        base = low.removesuffix("gauge").removesuffix("g") if gauge else low
+        base = base.removesuffix("abs")
+        if base in PRESSURE_UNITS:
+            return PRESSURE_UNITS[base], (P_ATM if gauge else 0.0)
+        raise LogError(
+            f"{source}: column {column}: unknown pressure unit {unit!r}; use Pa, kPa, bar or "
+            "MPa, absolute, or with a 'g' suffix for gauge (bar g)"
+        )
+    if text in table:
+        return table[text], 0.0
+    raise LogError(
+        f"{source}: column {column}: unknown {kind} unit {unit!r}; use {', '.join(table)}"
+    )
+
+
+def _kind(column: str) -> str:
+    return {"y": "angle", "ref": "angle", "u": "command", "p1": "pressure", "p2": "pressure"}[
+        column
+    ]
+
+
+def _unit_for(column: str, header_unit: str | None, units: Units, source: str) -> str:
+    """The unit of a column: its header's, else the option's, else SI. A conflict is an error."""
+    option = {"angle": units.angle, "command": units.command, "pressure": units.pressure}[
+        _kind(column)
+    ]
+    si = {"angle": "rad", "command": "rad/s", "pressure": "Pa"}[_kind(column)]
+    if header_unit is None:
+        return option or si
+    if option is not None and _canon(header_unit) != _canon(option):
+        raise LogError(
+            f"{source}: column {column} says its unit is [{header_unit}] but the option "
+            f"says {option}; drop the option or fix the header"
+        )
+    return header_unit
+
+
+def _canon(unit: str) -> str:
+    return unit.lower().replace(" ", "").removesuffix("abs")
+
+
+def _check_values(source: str, names: list[str], data: np.ndarray, lines: list[int] | None):
+    """Refuse non-finite cells, naming the first bad row (and line)."""
+    bad = ~np.isfinite(data)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        where = f"row {row + 1}" + (f" (line {lines[row]})" if lines else "")
+        raise LogError(
+            f"{source}: {where}: column {names[col]} is empty, NaN or not a number; "
+            "remove or repair the row"
+        )
+
+
+def _read_csv(path: Path) -> tuple[list[str], list[str | None], np.ndarray, list[int]]:
+    """Header names, header units, the data and each data row's line number."""
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise LogError(f"{path}: not a text CSV file") from None
+    rows, lines = [], []
+    header: list[str] | None = None
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        cells = [c.strip() for c in stripped.split(",")]
+        if header is None:
+            header = cells
+            continue
+        if len(cells) != len(header):
+            raise LogError(
+                f"{path}: row {len(rows) + 1} (line {number}) has {len(cells)} fields, the "
+                f"header has {len(header)}"
+            )
+        rows.append(cells)
+        lines.append(number)
+    if header is None:
+        raise LogError(f"{path}: empty file (no header row)")
+    names, units = [], []
+    for cell in header:
+        m = _HEADER.match(cell)
+        if not m:
+            raise LogError(f"{path}: header cell {cell!r} is not NAME or NAME [unit]")
+        names.append(m.group(1).lower())
+        units.append(m.group(2))
+    data = np.full((len(rows), len(names)), np.nan)
+    for i, cells in enumerate(rows):
+        for j, cell in enumerate(cells):
+            try:
+                data[i, j] = float(cell) if cell else math.nan
+            except ValueError:
+                data[i, j] = math.nan
+    return names, units, data, lines
+
+
+def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, None]:
+    """Columns of a parquet file or a directory of chunk files, in file order."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.dataset as ds
+
+    try:
+        table = ds.dataset(str(path), format="parquet").to_table()
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise LogError(f"{path}: cannot read as parquet: {exc}") from None
+    names = [n.lower() for n in table.column_names]
+    if "state" in names:
+        state = table.column(table.column_names[names.index("state")])
+        if pa.types.is_string(state.type) or pa.types.is_large_string(state.type):
+            running = pc.equal(pc.utf8_lower(state), "running")
+            if pc.any(running).as_py():
+                table = table.filter(running)
+    wanted = [n for n in (*REQUIRED, *OPTIONAL) if n in names]
+    cols = []
+    for n in wanted:
+        col = table.column(table.column_names[names.index(n)])
+        try:
+            cols.append(col.to_numpy(zero_copy_only=False).astype(float))
+        except (TypeError, ValueError, pa.ArrowInvalid):
+            raise LogError(f"{path}: column {n} is not numeric") from None
+    data = np.column_stack(cols) if cols else np.zeros((table.num_rows, 0))
+    return wanted, [None] * len(wanted), data, None
+
+
+def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20) -> Log:
+    """Read and validate one log (CSV, parquet file or parquet directory).
+
+    Raises
+    ------
+    LogError
+        Missing file or columns, a non-numeric or NaN cell, time that does not increase or
+        is irregular, fewer than ``min_samples`` rows. The message names the file and row.
+    """
+    units = units or Units()
+    p = Path(path)
+    if not p.exists():
+        raise LogError(f"{p}: no such file or directory")
+    is_parquet = p.is_dir() or p.suffix.lower() in (".parquet", ".pq")
+    names, header_units, data, lines = _read_parquet(p) if is_parquet else _read_csv(p)
+    source = str(p)
+    missing = [c for c in REQUIRED if c not in names]
+    if missing:
+        raise LogError(
+            f"{source}: missing column{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(missing)}; a log needs t [s], u (command) and y (angle), "
+            f"optionally p1, p2 (found: {', '.join(names) or 'none'})"
+        )
+    if ("p1" in names) != ("p2" in names):
+        have = "p1" if "p1" in names else "p2"
+        raise LogError(f"{source}: column {have} without its partner; give both p1 and p2")
+    if len(data) < min_samples:
+        raise LogError(f"{source}: {len(data)} rows; a log needs at least {min_samples}")
+    keep = [names.index(c) for c in (*REQUIRED, *OPTIONAL) if c in names]
+    used = [names[i] for i in keep]
+    _check_values(source, used, data[:, keep], lines)
+    columns: dict[str, np.ndarray] = {}
+    for i in keep:
+        name = names[i]
+        if name == "t":
+            columns[name] = data[:, i].copy()
+            continue
+        unit = _unit_for(name, header_units[i], units, source)
+        factor, offset = _scale(_kind(name), unit, source, name)
+        columns[name] = data[:, i] * factor + offset
+    _check_time(source, columns["t"], lines)
+    return Log(
+        source=source,
+        t=columns["t"],
+        u=columns["u"],
+        y=columns["y"],
+        p1=columns.get("p1"),
+        p2=columns.get("p2"),
+        ref=columns.get("ref"),
+    )
+
+
+def _check_time(source: str, t: np.ndarray, lines: list[int] | None) -> None:
+    """Time must increase with a constant step (the replay holds each command one step)."""
+
+    def where(i: int) -> str:
+        return f"row {i + 1}" + (f" (line {lines[i]})" if lines else "")
+
+    dt = np.diff(t)
+    back = np.flatnonzero(dt <= 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise LogError(
+            f"{source}: {where(i)}: time does not increase (t = {t[i]:.9g} s after "
+            f"{t[i - 1]:.9g} s)"
+        )
+    step = float(np.median(dt))
+    off = np.flatnonzero(np.abs(dt - step) > DT_TOLERANCE * step)
+    if off.size:
+        i = int(off[0]) + 1
+        raise LogError(
+            f"{source}: {where(i)}: irregular time step {dt[i - 1]:.6g} s (the log's step "
+            f"is {step:.6g} s; allowed ±{DT_TOLERANCE:.0%}): split the log at gaps or "
+            "resample it"
+        )
+
+
+def check_plausible(log: Log, rig, margin: float = 5.0) -> None:
+    """Refuse angles a rig could not produce: the wrong angle unit is the usual cause.
+
+    The angle must stay inside the actuator's travel (set by V01, V02 and Da), and may not
+    move between two samples by more than ``margin`` times the speed the pump can drive
+    (pump_speed_max·Dp/Da) plus two encoder counts.
+    """
+    plant, sensor = rig.plant, rig.sensor
+    lo = -plant.V01 / plant.Da
+    hi = plant.V02 / plant.Da
+    out = np.flatnonzero((log.y <= lo) | (log.y >= hi))
+    if out.size:
+        i = int(out[0])
+        raise LogError(
+            f"{log.source}: row {i + 1}: angle {log.y[i]:.6g} rad is outside the actuator's "
+            f"travel ({lo:.3g}, {hi:.3g}) rad; is the angle unit right (--angle-unit)?"
+        )
+    quantum = 2 * math.pi / sensor.counts_per_rev if sensor.counts_per_rev > 0 else 0.0
+    speed = plant.pump_speed_max * plant.Dp / plant.Da
+    limit = margin * speed * log.sample_time + 2 * quantum
+    jumps = np.flatnonzero(np.abs(np.diff(log.y)) > limit)
+    if jumps.size:
+        i = int(jumps[0]) + 1
+        raise LogError(
+            f"{log.source}: row {i + 1}: the angle jumps by {log.y[i] - log.y[i - 1]:.6g} rad "
+            f"in one sample, more than the rig can move ({limit:.3g} rad: {margin:g}x the pump's "
+            f"top speed {speed:.3g} rad/s plus 2 encoder counts); check --angle-unit and "
+            "the encoder wiring"
+        )

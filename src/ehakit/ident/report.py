@@ -1,0 +1,283 @@
+"""What ``identify`` writes: identified.toml, identification.json, figures, report.md.
+
+Files go into one output directory. A manifest (``.ehakit-identify``) lists what ehakit
+wrote there, so ``--force`` replaces those files and never one the user wrote.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ehakit.ident.pipeline import Identification, pressure_scores
+from ehakit.params.rig import SECTIONS
+
+MANIFEST = ".ehakit-identify"
+FILES = (
+    "identified.toml",
+    "identification.json",
+    "report.md",
+    "fit.png",
+    "residuals.png",
+    "correlations.png",
+    "holdout.png",
+)
+
+
+def prepare_out(out: Path, force: bool) -> None:
+    """Create ``out`` or check it may be written: empty, or ``--force`` over our own files."""
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise FileExistsError(f"--out {out} exists and is not empty; use --force")
+        ours = set()
+        if (out / MANIFEST).is_file():
+            ours = set((out / MANIFEST).read_text().split())
+        foreign = [f for f in FILES if (out / f).exists() and f not in ours]
+        if foreign:
+            raise FileExistsError(
+                f"--out {out}: {foreign[0]} was not written by ehakit identify; --force "
+                "replaces only ehakit's files, move it away first"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _toml_number(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    return repr(float(value))
+
+
+def rig_toml(ident: Identification) -> str:
+    """The identified rig with every field of every section written out."""
+    rig = ident.rig
+    fitted = {r.name: r for r in ident.params}
+    lines = [
+        "# Rig identified by ehakit identify. Every section is written in full, so this",
+        "# file does not depend on any preset's defaults. Use it with --rig FILE.",
+        f'name = "{rig.name}"',
+        "description = " + json.dumps(rig.description),
+        'provenance = "ehakit identify"',
+    ]
+    for section in SECTIONS:
+        lines += ["", f"[{section}]"]
+        for f in dataclasses.fields(getattr(rig, section)):
+            value = getattr(getattr(rig, section), f.name)
+            if f.metadata.get("integer"):
+                value = int(value)
+            note = ""
+            if section == "plant" and f.name in fitted:
+                r = fitted[f.name]
+                if r.identifiable:
+                    note = f"  # identified, 95 % CI [{r.ci95[0]:.4g}, {r.ci95[1]:.4g}] {r.unit}"
+                else:
+                    note = f"  # NOT identifiable from the log ({r.reason}): base value kept"
+            lines.append(f"{f.name} = {_toml_number(value)}{note}")
+    return "\n".join(lines) + "\n"
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def identification_json(ident: Identification) -> dict:
+    """The issue's schema: parameters, fit, holdout, correlations (stage 1, all parameters)."""
+    params = {
+        r.name: {
+            "value": r.value,
+            "ci95": [_finite(r.ci95[0]), _finite(r.ci95[1])],
+            "identifiable": r.identifiable,
+            "unit": r.unit,
+        }
+        for r in ident.params
+    }
+    held = ident.holdout
+    return {
+        "parameters": params,
+        "fit": {k: _finite(v) for k, v in ident.fit.items()},
+        "holdout": {k: _finite(v) for k, v in held.items()} if held else None,
+        "correlations": [
+            [round(float(c), 6) for c in row] for row in ident.uncertainty.correlations
+        ],
+    }
+
+
+def write_all(ident: Identification, out: Path) -> list[Path]:
+    """Write every file; returns their paths."""
+    written = []
+    (out / "identified.toml").write_text(rig_toml(ident))
+    written.append(out / "identified.toml")
+    doc = identification_json(ident)
+    (out / "identification.json").write_text(json.dumps(doc, indent=2) + "\n")
+    written.append(out / "identification.json")
+    written += write_figures(ident, out)
+    (out / "report.md").write_text(markdown(ident, [p.name for p in written]))
+    written.append(out / "report.md")
+    (out / MANIFEST).write_text("\n".join(p.name for p in written) + "\n")
+    return written
+
+
+def _traces(prob, st):
+    """Per log: (source, t, measured (n,3), simulated (n,3), mask (n,3))."""
+    out, offset = [], 0
+    for log in prob.logs:
+        sl = slice(offset, offset + log.n)
+        out.append((log.source, log.t, prob.meas[sl], st.out[sl], prob.mask[sl]))
+        offset += log.n
+    return out
+
+
+def write_figures(ident: Identification, out: Path) -> list[Path]:
+    """fit.png, residuals.png, correlations.png (and holdout.png with hold-out logs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    sets = [("fit.png", ident.problem, ident.state, "identification log")]
+    if ident.holdout_problem is not None:
+        sets.append(("holdout.png", ident.holdout_problem, ident.holdout_state, "hold-out log"))
+    for name, prob, st, label in sets:
+        traces = _traces(prob, st)
+        rows = 2 if prob.mask[:, 1].any() else 1
+        fig, axes = plt.subplots(
+            rows, len(traces), figsize=(7 * len(traces), 3 * rows), squeeze=False
+        )
+        for j, (src, t, meas, sim, mask) in enumerate(traces):
+            ax = axes[0, j]
+            ax.plot(t, np.degrees(meas[:, 0]), "k", lw=0.8, label="measured")
+            ax.plot(t, np.degrees(sim[:, 0]), "C1", lw=0.8, label="simulated (segments)")
+            ax.set_ylabel("angle [deg]")
+            ax.set_title(f"{label}: {Path(src).name}", fontsize=9)
+            ax.legend(loc="best", fontsize=8)
+            if rows == 2:
+                ax = axes[1, j]
+                if mask[:, 1].any():
+                    for c, col in ((1, "C0"), (2, "C2")):
+                        ax.plot(t, meas[:, c] / 1e6, col, lw=0.6, alpha=0.6, label=f"p{c} meas")
+                        ax.plot(t, sim[:, c] / 1e6, "k--" if c == 1 else "k:", lw=0.7,
+                                label=f"p{c} sim")  # fmt: skip
+                    ax.legend(loc="best", fontsize=7, ncol=2)
+                ax.set_ylabel("pressure [MPa abs]")
+            axes[-1, j].set_xlabel("time [s]")
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        paths.append(out / name)
+
+    traces = _traces(ident.problem, ident.state)
+    chans = [c for c in range(3) if ident.problem.mask[:, c].any()]
+    fig, axes = plt.subplots(len(chans), 1, figsize=(8, 2.4 * len(chans)), squeeze=False)
+    for i, c in enumerate(chans):
+        ax = axes[i, 0]
+        for src, t, meas, sim, _ in traces:
+            scale = math.degrees(1.0) if c == 0 else 1e-3
+            ax.plot(t, (sim[:, c] - meas[:, c]) * scale, lw=0.5, label=Path(src).name)
+        ax.set_ylabel(["angle [deg]", "p1 [kPa]", "p2 [kPa]"][c])
+        ax.axhline(0.0, color="k", lw=0.5)
+    axes[0, 0].set_title("residuals: simulated - measured")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(out / "residuals.png", dpi=110)
+    plt.close(fig)
+    paths.append(out / "residuals.png")
+
+    unc = ident.uncertainty
+    n = len(unc.names)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.6 * n, 0.8 + 0.55 * n))
+    im = ax.imshow(unc.correlations, vmin=-1, vmax=1, cmap="RdBu_r")
+    ax.set_xticks(range(n), unc.names, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(range(n), unc.names, fontsize=8)
+    for i in range(n):
+        for j in range(n):
+            ax.text(j, i, f"{unc.correlations[i, j]:.2f}", ha="center", va="center", fontsize=6)
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    ax.set_title("parameter correlations (ln values)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "correlations.png", dpi=110)
+    plt.close(fig)
+    paths.append(out / "correlations.png")
+    return paths
+
+
+def markdown(ident: Identification, figures: list[str]) -> str:
+    """report.md: the parameters, the fit, what the log could not determine, the figures."""
+    prob = ident.problem
+    lines = [
+        "# Identification report",
+        "",
+        f"Logs: {', '.join(f'`{log.source}`' for log in prob.logs)} "
+        f"({sum(log.duration for log in prob.logs):.1f} s at Ts = {prob.sample_time:g} s, "
+        f"pressures {'measured' if prob.mask[:, 1].any() else 'not measured'}). "
+        f"Multiple shooting over {prob.n_segments} segments of "
+        f"{prob.segment_samples * prob.sample_time:g} s; {ident.iterations} iterations, "
+        f"{ident.evaluations} replays, {ident.seconds:.1f} s.",
+        "",
+        "| parameter | value used | 95 % interval | identifiable | estimate | base | unit |",
+        "|---|---:|---|---|---:|---:|---|",
+    ]
+    for r in ident.params:
+        lines.append(
+            f"| {r.name} | {r.value:.4g} | [{r.ci95[0]:.3g}, {r.ci95[1]:.3g}] | "
+            f"{'yes' if r.identifiable else '**no**'} | {r.estimate:.4g} | {r.base:.4g} | "
+            f"{r.unit} |"
+        )
+    lines += ["", "## Fit", ""]
+    fit = ident.fit
+    lines.append(
+        f"Identification logs: angle RMSE {fit['rmse_deg']:.4f} deg, fit "
+        f"{fit['fit_percent']:.2f} %"
+        + "".join(f", {k} fit {v:.2f} %" for k, v in pressure_scores(prob, ident.state).items())
+        + "."
+    )
+    if ident.holdout:
+        h = ident.holdout
+        lines.append(
+            f"Hold-out logs (identified rig, segment states fitted, parameters held): angle "
+            f"RMSE {h['rmse_deg']:.4f} deg, fit {h['fit_percent']:.2f} %."
+        )
+    lines.append(
+        "The fit percent is 100·(1 − ‖y − ŷ‖/‖y − mean y‖) over all samples; ŷ is the "
+        f"replay of each {prob.segment_samples * prob.sample_time:g}-s segment from its "
+        "fitted initial state, not one free run."
+    )
+    unc = ident.uncertainty
+    lines += [
+        "",
+        "## What the log could not determine",
+        "",
+    ]
+    missing = [r for r in ident.params if not r.identifiable]
+    if not missing:
+        lines.append("Every requested parameter is determined to within ±20 % (95 %).")
+    for r in missing:
+        lines.append(
+            f"- **{r.name}**: {r.reason}. The identified rig keeps the base value "
+            f"{r.base:.4g} {r.unit}; stage 1 ended at {r.estimate:.4g}."
+        )
+    if unc.flat_directions:
+        lines += ["", "Flat directions of the information (combinations of ln values the "
+                  "log hardly constrains):", ""]  # fmt: skip
+        for d in unc.flat_directions[:6]:
+            combo = " ".join(f"{w:+.2f}·ln {n}" for n, w in d["weights"].items())
+            lines.append(f"- {combo} (σ ≈ {d['sigma_ln']:.3g} in ln units)")
+    lines += [
+        "",
+        f"Intervals: Gauss-Newton covariance with the segment states eliminated, residual "
+        f"variance factor {unc.s2:.3g}, multiplied by the residuals' autocorrelation time "
+        f"{unc.tau:.3g} samples.",
+        "",
+        "## Figures",
+        "",
+    ]
+    for f in figures:
+        lines.append(f"![{f}]({f})")
+    return "\n".join(lines) + "\n"

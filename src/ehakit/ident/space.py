@@ -1,0 +1,100 @@
+"""The truth-plant parameters ``ehakit identify`` can estimate, with bounds and scale.
+
+All are searched on a log scale (``ln value``): they are positive, span decades between
+rigs, and a relative error is what matters (an interval ``exp(ln v ± 1.96 σ)`` stays
+positive). Bounds are physical plausibility limits, wider than the calibration's (this is
+a user's rig, not the paper's); a value that ends at a bound is reported as not
+identifiable. A zero in the base rig (ideal motor, no deadband) cannot start a log-scale
+search, so those start from ``start_if_zero``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ehakit.params.rig import PlantParams, Rig
+from ehakit.params.spec import ParameterError
+
+
+@dataclass(frozen=True)
+class IdentParam:
+    """One identifiable plant field: ``plant.<name>`` on a log scale within [lo, hi]."""
+
+    name: str
+    lo: float
+    hi: float
+    unit: str
+    meaning: str
+    start_if_zero: float = 0.0
+
+    def start(self, rig: Rig) -> float:
+        """Starting value: the base rig's, moved inside the bounds (zero: start_if_zero)."""
+        value = getattr(rig.plant, self.name)
+        if value <= 0.0:
+            value = self.start_if_zero
+        return min(max(value, self.lo * 1.0001), self.hi / 1.0001)
+
+    def ln_bounds(self) -> tuple[float, float]:
+        """Bounds of ln(value)."""
+        return math.log(self.lo), math.log(self.hi)
+
+
+CATALOGUE: dict[str, IdentParam] = {
+    p.name: p
+    for p in (
+        IdentParam("Ct", 1e-14, 1e-10, "m³/(s·Pa)", "total internal leakage"),
+        IdentParam("Ba", 0.05, 500.0, "N·m·s/rad", "viscous friction"),
+        IdentParam("Af", 0.05, 500.0, "N·m", "Coulomb/Stribeck friction magnitude"),
+        IdentParam("tau1", 2.0, 1e4, "s/rad", "friction shape, fast tanh"),
+        IdentParam("tau2", 0.05, 200.0, "s/rad", "Stribeck hump width (slow tanh)"),
+        IdentParam("beta", 1e8, 5e9, "Pa", "bulk modulus of the air-free oil"),
+        IdentParam(
+            "air_fraction", 1e-5, 0.1, "-", "entrained air at tank pressure", start_if_zero=1e-3
+        ),
+        IdentParam("Dp", 1e-10, 1e-5, "m³/rad", "pump displacement"),
+        IdentParam(
+            "motor_time_constant", 2e-4, 0.2, "s", "first-order motor lag", start_if_zero=2e-3
+        ),
+        IdentParam("driver_deadband", 1e-2, 500.0, "rad/s", "driver deadband", start_if_zero=1.0),
+        IdentParam("Ja", 1e-3, 100.0, "kg·m²", "actuator inertia (without the load)"),
+    )
+}
+
+# The paper leaves these uncertain: leakage, viscous and Stribeck friction, entrained
+# air, pump displacement, motor lag, deadband, inertia.
+DEFAULT_PARAMS = (
+    "Ct",
+    "Ba",
+    "Af",
+    "tau2",
+    "air_fraction",
+    "Dp",
+    "motor_time_constant",
+    "driver_deadband",
+    "Ja",
+)
+
+
+def parse_params(text: str | None) -> list[IdentParam]:
+    """``"Ct,Ba,plant.Af"`` -> catalogue entries (the ``plant.`` prefix is optional)."""
+    if text is None:
+        return [CATALOGUE[n] for n in DEFAULT_PARAMS]
+    names = [n.strip().removeprefix("plant.") for n in text.split(",") if n.strip()]
+    if not names:
+        raise ParameterError("--params is empty; give NAME,NAME,... (see `ehakit identify -h`)")
+    for n in names:
+        if n not in CATALOGUE:
+            hint = " (a plant field, but not identifiable here)" if n in _fields() else ""
+            raise ParameterError(
+                f"--params: {n!r} cannot be identified{hint}; choose from {', '.join(CATALOGUE)}"
+            )
+    if len(set(names)) != len(names):
+        raise ParameterError("--params names a parameter twice")
+    return [CATALOGUE[n] for n in names]
+
+
+def _fields() -> set[str]:
+    import dataclasses
+
+    return {f.name for f in dataclasses.fields(PlantParams)}
