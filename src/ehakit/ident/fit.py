@@ -259,8 +259,9 @@ class FitResult:
 class Fitter:
     """Levenberg-Marquardt over (ln-parameters, segment states) with a Schur solve."""
 
-    def __init__(self, prob: Problem, fixed: dict[str, float] | None = None):
+    def __init__(self, prob: Problem, fixed: dict[str, float] | None = None, progress=None):
         self.prob = prob
+        self.progress = progress
         self.fixed = fixed or {}
         lo_hi = np.array([p.ln_bounds() for p in prob.params]).reshape(-1, 2)
         self.lo, self.hi = lo_hi[:, 0], lo_hi[:, 1]
@@ -375,7 +376,7 @@ class Fitter:
         dxs = -np.einsum("smk,sk->sm", Dinv, gbs + np.einsum("sim,i->sm", Bs, dln))
         return dln / da, dxs / db
 
-    def run(self, ln0: np.ndarray, x0: np.ndarray, max_iter: int = 25, tol: float = 1e-6):
+    def run(self, ln0: np.ndarray, x0: np.ndarray, max_iter: int = 25, tol: float = 1e-5):
         """Minimise from (ln0, x0); returns a :class:`FitResult` at the best point.
 
         Each iteration: a Gauss-Newton step on the parameters with the states eliminated
@@ -416,6 +417,8 @@ class Fitter:
             step_size = float(np.max(np.abs(trial.ln - st.ln)))
             st = trial
             history.append(st.cost)
+            if self.progress is not None:
+                self.progress(f"  iteration {it}: cost {st.cost:.6g}, step {step_size:.3g}")
             lam = max(lam * 0.3, 1e-7)
             ja, jb = self.jacobian(st)
             if gain < tol or step_size < 1e-5:

@@ -321,7 +321,7 @@ def _check_time(source: str, t: np.ndarray, lines: list[int] | None) -> None:
         )
 
 
-def check_plausible(log: Log, rig, margin: float = 5.0) -> None:
+def check_plausible(log: Log, rig, margin: float = 3.0) -> None:
     """Refuse angles a rig could not produce: the wrong angle unit is the usual cause.
 
     The angle must stay inside the actuator's travel (set by V01, V02 and Da), and may not

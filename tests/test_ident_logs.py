@@ -1,0 +1,238 @@
+"""Identification inputs: log formats, bad logs, units, reference kinds, ``excite``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import ehakit as ek
+from ehakit.cli import app
+from ehakit.ident.fit import build_problem
+from ehakit.ident.logs import Log, LogError, Units, check_plausible, read_log
+from ehakit.ident.space import parse_params
+from ehakit.params.spec import ParameterError
+from ehakit.reference import Chirp, Multisine, Sine, SmoothSteps, reference_at
+from ehakit.scenario import Scenario, load_scenario
+
+runner = CliRunner()
+
+
+def _write(path, header, rows):
+    lines = [header] + [",".join(f"{v:.9g}" for v in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _good_rows(n=400, ts=1e-3):
+    t = np.arange(n) * ts
+    y = 0.6 + 0.05 * np.sin(2 * np.pi * 0.5 * t)
+    u = 100 * np.cos(2 * np.pi * 0.5 * t)
+    return np.column_stack([t, u, y])
+
+
+def test_generic_csv_units_and_sim_csv(tmp_path, default_rig):
+    rows = _good_rows()
+    deg = rows.copy()
+    deg[:, 2] = np.degrees(rows[:, 2])
+    deg[:, 1] = rows[:, 1] * 60 / (2 * math.pi)
+    path = _write(tmp_path / "rig.csv", "t,u,y", deg)
+    log = read_log(path, Units(angle="deg", command="rpm"))
+    assert np.allclose(log.y, rows[:, 2]) and np.allclose(log.u, rows[:, 1])
+    assert log.p1 is None and log.sample_time == pytest.approx(1e-3)
+    # Units in the header win; a conflicting option is an error naming both.
+    path = _write(tmp_path / "hdr.csv", "t [s],u [rpm],y [deg]", deg)
+    assert np.allclose(read_log(path).y, rows[:, 2])
+    with pytest.raises(LogError, match=r"hdr.csv: column y says its unit is \[deg\]"):
+        read_log(path, Units(angle="rad"))
+    # Gauge pressure in bar.
+    p = np.column_stack([deg, np.full(len(deg), 20.0), np.full(len(deg), 2.0)])
+    path = _write(tmp_path / "p.csv", "t,u [rpm],y [deg],p1 [bar g],p2 [bar g]", p)
+    log = read_log(path)
+    assert log.p1[0] == pytest.approx(20e5 + 101325.0)
+    # ehakit's own CSV (simulate --csv).
+    scen = load_scenario("fast-light").with_overrides({"duration": 1.0, "eval_window": 1.0})
+    res = ek.simulate(ek.make_controller("pid"), scen, default_rig)
+    res.to_csv(tmp_path / "sim.csv")
+    log = read_log(tmp_path / "sim.csv")
+    assert np.allclose(log.y, res["y"]) and np.allclose(log.p2, res["p2"], rtol=1e-8)
+    check_plausible(log, default_rig)
+
+
+def test_parquet_file_and_directory(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = _good_rows(600)
+    state = ["faulted"] * 50 + ["running"] * 550
+    table = pa.table({"t": rows[:, 0], "ref": rows[:, 2], "y": rows[:, 2], "u": rows[:, 1],
+                      "state": state})  # fmt: skip
+    pq.write_table(table, tmp_path / "log.parquet")
+    log = read_log(tmp_path / "log.parquet")
+    assert log.n == 550 and log.t[0] == pytest.approx(0.05)
+    chunks = tmp_path / "log_dir"
+    chunks.mkdir()
+    pq.write_table(table.slice(0, 300), chunks / "chunk-000000.parquet")
+    pq.write_table(table.slice(300), chunks / "chunk-000001.parquet")
+    assert read_log(chunks).n == 550
+
+
+@pytest.mark.parametrize(
+    ("header", "edit", "message"),
+    [
+        ("t,y", None, r"bad.csv: missing column u"),
+        ("t,u,y", ("nan", 57), r"bad.csv: row 57 \(line 58\): column y is empty, NaN"),
+        ("t,u,y", ("back", 120), r"bad.csv: row 120 \(line 121\): time does not increase"),
+        ("t,u,y", ("gap", 200), r"bad.csv: row 200 \(line 201\): irregular time step"),
+        ("t,u,y,p1", None, r"bad.csv: column p1 without its partner"),
+        ("t,u,y", ("text", 9), r"bad.csv: row 9 \(line 10\): column u is empty, NaN or not"),
+    ],
+)
+def test_bad_logs_name_file_and_row(tmp_path, header, edit, message):
+    rows = _good_rows()
+    if header == "t,y":
+        rows = rows[:, [0, 2]]
+    if header == "t,u,y,p1":
+        rows = np.column_stack([rows, np.full(len(rows), 2e5)])
+    path = _write(tmp_path / "bad.csv", header, rows)
+    if edit is not None:
+        kind, row = edit
+        lines = path.read_text().splitlines()
+        cells = lines[row].split(",")
+        if kind == "nan":
+            cells[2] = "nan"
+        elif kind == "text":
+            cells[1] = "fast"
+        elif kind == "back":
+            cells[0] = lines[row - 2].split(",")[0]
+        elif kind == "gap":
+            for i in range(row, len(lines)):
+                c = lines[i].split(",")
+                c[0] = f"{float(c[0]) + 0.004:.9g}"
+                lines[i] = ",".join(c)
+            cells = lines[row].split(",")
+        lines[row] = ",".join(cells)
+        path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogError, match=message):
+        read_log(path)
+    # The command prints one error line and exits 2.
+    result = runner.invoke(app, ["identify", str(path), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert "error: " in result.output and "bad.csv" in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_units_that_make_the_angle_jump(tmp_path, default_rig):
+    rows = _good_rows()
+    rows[:, 2] = np.degrees(rows[:, 2]) * 0.2  # degrees read as radians: 7 rad, in travel
+    rows[:, 2] += 10 * np.sin(2 * np.pi * 2 * rows[:, 0])  # fast: 0.06 rad per sample
+    path = _write(tmp_path / "deg.csv", "t,u,y", rows)
+    log = read_log(path)
+    with pytest.raises(LogError, match=r"deg.csv: row \d+: angle .* outside the actuator's travel"):
+        check_plausible(log, default_rig)
+    rows = _good_rows()
+    # A small fast motion logged in degrees, read as radians: 31 "rad/s", 4x the pump's.
+    rows[:, 2] = 2.0 + 1.0 * np.sin(2 * np.pi * 5 * rows[:, 0])
+    path = _write(tmp_path / "jump.csv", "t,u,y", rows)
+    with pytest.raises(LogError, match=r"jump.csv: row \d+: the angle jumps by .* more than"):
+        check_plausible(read_log(path), default_rig)
+
+
+def test_log_too_short_for_the_parameters(default_rig):
+    rows = _good_rows(1500)
+    log = Log("short.csv", rows[:, 0], rows[:, 1], rows[:, 2])
+    with pytest.raises(LogError, match=r"short.csv: 1.5 s of log give 8 segments .* 9 parameters"):
+        build_problem([log], default_rig, parse_params(None), segment_s=0.2)
+    build_problem([log], default_rig, parse_params("Ct,Dp"), segment_s=0.2)
+
+
+def test_params_option_is_checked():
+    with pytest.raises(ParameterError, match="'mass' cannot be identified"):
+        parse_params("Ct,mass")
+    assert [p.name for p in parse_params("plant.Ct,Ba")] == ["Ct", "Ba"]
+
+
+def test_sine_reference_is_unchanged():
+    ref = Sine(amplitude_deg=20.0, frequency_hz=0.5, phase=-1.2, offset_deg=25.0)
+    v = ref.pack()
+    assert len(v) == 4
+    for t in (0.0, 0.37, 12.5):
+        arg = v[1] * t + v[2]
+        r, rd, rdd = reference_at(v, t)
+        assert r == v[0] * math.sin(arg) + v[3]
+        assert rd == v[0] * v[1] * math.cos(arg)
+        assert rdd == -v[0] * v[1] * v[1] * math.sin(arg)
+
+
+@pytest.mark.parametrize(
+    "ref",
+    [
+        Multisine(frequencies_hz=(0.1, 0.4), amplitudes_deg=(8.0, 3.0), phases=(0.3, 1.0)),
+        Chirp(amplitude_deg=10.0, f0_hz=0.1, f1_hz=1.0, sweep_s=20.0),
+        SmoothSteps(times_s=(1.0, 4.0, 9.0), levels_deg=(10.0, -5.0, 3.0), transition_s=0.5),
+    ],
+)
+def test_reference_kinds_rate_and_acceleration(ref, tmp_path):
+    t = np.linspace(0.0, 20.0, 200001)
+    r, rd, rdd = ref(t)
+    dt = t[1] - t[0]
+    inner = slice(5, -5)
+    assert np.allclose(np.gradient(r, dt)[inner], rd[inner], atol=1e-4 * np.abs(rd).max())
+    assert np.allclose(np.gradient(rd, dt)[inner], rdd[inner], atol=1e-3 * np.abs(rdd).max())
+    assert rd[0] == pytest.approx(0.0, abs=1e-9)
+    # Scalar calls (the compiled loop's) agree with array calls.
+    assert reference_at(ref.pack(), 3.3)[0] == pytest.approx(ref(np.array([3.3]))[0][0])
+    from ehakit.ident.excite import scenario_toml
+
+    path = tmp_path / "x.toml"
+    path.write_text(scenario_toml(Scenario(reference=ref, duration=20.0, eval_window=5.0)))
+    again = load_scenario(path)
+    assert np.array_equal(again.reference(t)[0], r)
+
+
+def test_scenario_reference_kind_errors(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('duration = 5.0\neval_window = 1.0\n[reference]\nkind = "square"\n')
+    with pytest.raises(ParameterError, match="kind = 'square' is unknown"):
+        load_scenario(path)
+    path.write_text(
+        'duration = 5.0\neval_window = 1.0\n[reference]\nkind = "multisine"\n'
+        "frequencies_hz = [0.1, 0.2]\namplitudes_deg = [1.0]\nphases = [0.0, 0.0]\n"
+    )
+    with pytest.raises(ParameterError, match="same length"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("kind", ["multisine", "chirp", "prbs"])
+def test_excite_writes_a_scenario_simulate_runs(tmp_path, kind):
+    out = tmp_path / f"{kind}.toml"
+    args = ["excite", "--out", str(out), "--kind", kind, "--duration", "8", "--f-min", "0.2"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    scen = load_scenario(out)
+    assert scen.duration == 8.0
+    r, rd, _ = scen.reference(np.arange(0, 8, 1e-3))
+    assert abs(np.degrees(r).max() - 35.0) <= 15.0 + 1e-6
+    assert abs(np.degrees(r).min() - 35.0) <= 15.0 + 1e-6
+    csv = tmp_path / "log.csv"
+    result = runner.invoke(app, ["simulate", "-c", "pid", "-s", str(out), "--csv", str(csv)])
+    assert result.exit_code == 0, result.output
+    assert read_log(csv).n == 8000
+    # Never overwrites a file, and --force only replaces excite's own.
+    assert runner.invoke(app, args).exit_code == 2
+    assert runner.invoke(app, [*args, "--force"]).exit_code == 0
+    user = tmp_path / "mine.toml"
+    user.write_text("# my notes\n")
+    result = runner.invoke(app, ["excite", "--out", str(user), "--force"])
+    assert result.exit_code == 2 and user.read_text() == "# my notes\n"
+
+
+def test_excite_refuses_what_the_rig_cannot_do(tmp_path):
+    result = runner.invoke(app, ["excite", "--out", str(tmp_path / "a.toml"), "--amplitude", "200"])
+    assert result.exit_code == 2 and "outside the rig's usable travel" in result.output
+    result = runner.invoke(
+        app, ["excite", "--out", str(tmp_path / "b.toml"), "--kind", "chirp", "--f-max", "50"]
+    )
+    assert result.exit_code == 2 and "deg/s" in result.output
