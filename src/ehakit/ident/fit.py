@@ -287,6 +287,20 @@ class Fitter:
         """d residual / d own segment's initial state, (m, N, 3), parameters held."""
         return self._columns(st, [])[1]
 
+    def best_of(self, a: FitState, b: FitState) -> FitState:
+        """Per segment, the states of whichever of two evaluations (same parameters) fits better."""
+        better = a.seg_cost <= b.seg_cost
+        rows = better[self.seg_id][:, None]
+        seg_cost = np.where(better, a.seg_cost, b.seg_cost)
+        return FitState(
+            a.ln,
+            np.where(better[:, None], a.x0, b.x0),
+            np.where(rows, a.out, b.out),
+            np.where(rows, a.res, b.res),
+            float(np.sum(seg_cost)),
+            seg_cost,
+        )
+
     def refine_states(self, st: FitState, iterations: int = 3) -> FitState:
         """Levenberg-Marquardt on the segment states alone, parameters held.
 
@@ -402,9 +416,13 @@ class Fitter:
             blocks = self.blocks(ja, jb, st.res)
             accepted = False
             for _ in range(8):
-                dln, _ = self.step(blocks, lam)
+                dln, dx = self.step(blocks, lam)
                 ln_new = np.clip(st.ln + dln, self.lo, self.hi)
-                trial = self.evaluate_segments(ln_new, st.x0)
+                moved = st.x0.copy()
+                moved[:, : self.prob.n_states] += dx
+                trial = self.best_of(
+                    self.evaluate_segments(ln_new, moved), self.evaluate_segments(ln_new, st.x0)
+                )
                 trial = self.refine_states(trial, iterations=2)
                 if np.isfinite(trial.cost) and trial.cost < st.cost:
                     accepted = True
@@ -413,7 +431,7 @@ class Fitter:
             if not accepted:
                 converged = True
                 break
-            gain = (st.cost - trial.cost) / st.cost
+            drop = st.cost - trial.cost
             step_size = float(np.max(np.abs(trial.ln - st.ln)))
             st = trial
             history.append(st.cost)
@@ -421,7 +439,9 @@ class Fitter:
                 self.progress(f"  iteration {it}: cost {st.cost:.6g}, step {step_size:.3g}")
             lam = max(lam * 0.3, 1e-7)
             ja, jb = self.jacobian(st)
-            if gain < tol or step_size < 1e-5:
+            # Stop when the cost falls by less than tol (relative) or by less than 1 (a
+            # chi-square change of 2: well inside any interval), or the step is tiny.
+            if drop < max(tol * st.cost, 1.0) or step_size < 1e-5:
                 converged = True
                 break
         return FitResult(st, ja, jb, it, self.evaluations, converged, history)

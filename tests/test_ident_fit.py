@@ -1,0 +1,178 @@
+"""Identification: replay, parameter recovery from a hidden rig, intervals, flags, hold-out.
+
+The synthetic logs come from a hidden truth rig (the default rig with six plant values
+changed), a quantised encoder with seeded noise, noisy pressure sensors, and PID tracking
+an experiment written by ``ehakit excite``: the closed-loop case a user records.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import ehakit as ek
+from ehakit.cli import app
+from ehakit.ident.fit import build_problem, fit_percent, states_only
+from ehakit.ident.logs import Log, read_log
+from ehakit.ident.pipeline import identify
+from ehakit.ident.replay import replay_segments
+from ehakit.ident.space import parse_params
+from ehakit.plant import pack_plant
+from ehakit.scenario import load_scenario
+
+runner = CliRunner()
+PRESSURE_NOISE = 2e4  # Pa
+TRUTH = {
+    "plant.Ct": 3.0e-12,
+    "plant.Ba": 6.0,
+    "plant.Af": 14.5,
+    "plant.air_fraction": 0.003,
+    "plant.Dp": 1.25 * 0.1544e-7,
+    "plant.Ja": 0.32,
+    "sensor.noise_std": 3e-4,
+}
+RECOVER = "Ct,Af,Dp,Ja"
+
+
+def truth_rig() -> ek.Rig:
+    return ek.load_rig("default-rig").with_overrides(TRUTH)
+
+
+def excite(tmp_path, name, *args) -> ek.Scenario:
+    out = tmp_path / f"{name}.toml"
+    result = runner.invoke(app, ["excite", "--out", str(out), *args])
+    assert result.exit_code == 0, result.output
+    return load_scenario(out)
+
+
+def record(scen, rig, seed, pressures=True) -> Log:
+    """Run PID on the hidden rig; log what a rig computer logs (noisy angle and pressures)."""
+    res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=seed)
+    rng = np.random.default_rng(1000 + seed)
+    n = len(res["t"])
+    p1 = res["p1"] + rng.normal(0.0, PRESSURE_NOISE, n) if pressures else None
+    p2 = res["p2"] + rng.normal(0.0, PRESSURE_NOISE, n) if pressures else None
+    return Log(f"{scen.name}-seed{seed}", res["t"], res["u"], res["y"], p1, p2, res["ref"])
+
+
+def test_replay_is_the_simulator_bit_for_bit(default_rig):
+    res = ek.simulate(ek.make_controller("pid"), "fast-light", default_rig)
+    p = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0))
+    x0 = np.array([[res[c][0] for c in ("theta", "omega", "p1", "p2", "pump_speed")]])
+    n = len(res["t"])
+    out = np.zeros((n, 3))
+    status = np.zeros(1, dtype=np.int64)
+    replay_segments(p, res["u"].copy(), np.array([0]), np.array([n]), x0, 1e-3, 10, out, status)
+    assert status[0] == 0
+    assert np.array_equal(out[:, 0], res["theta"]) and np.array_equal(out[:, 2], res["p2"])
+
+
+@pytest.fixture(scope="module")
+def recovered(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ident")
+    rig = truth_rig()
+    scen = excite(tmp, "fit", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
+    hold = excite(tmp, "hold", "--kind", "prbs", "--duration", "10", "--f-min", "0.2", "--seed", "3")
+    fit_log, hold_log = record(scen, rig, seed=1), record(hold, rig, seed=2)
+    base = ek.load_rig("default-rig")
+    ident = identify([fit_log], base, parse_params(RECOVER), [hold_log])
+    return ident, rig, hold_log
+
+
+def test_identifiable_parameters_within_10_percent(recovered):
+    ident, rig, _ = recovered
+    found = {r.name: r for r in ident.params}
+    assert all(r.identifiable for r in found.values()), [(r.name, r.reason) for r in found.values()]
+    for name, r in found.items():
+        true = getattr(rig.plant, name)
+        assert abs(r.value / true - 1) < 0.10, (name, r.value, true)
+        assert r.ci95[0] < r.value < r.ci95[1]
+    assert ident.fit["fit_percent"] > 95.0
+
+
+def test_identified_rig_predicts_the_holdout(recovered):
+    ident, rig, hold_log = recovered
+    truth_prob = build_problem([hold_log], rig.with_overrides({"plant.mass": 1.0}), [])
+    truth_prob.sigma = ident.holdout_problem.sigma
+    truth_fit = fit_percent(truth_prob.meas[:, 0], states_only(truth_prob, np.zeros(0), {}).out[:, 0])
+    assert ident.holdout["fit_percent"] > truth_fit - 5.0, (ident.holdout, truth_fit)
+
+
+def test_parameter_without_information_is_flagged(tmp_path):
+    """A one-way move (never reverses, never stops): the Stribeck width is not in the log."""
+    rig = truth_rig()
+    scen = excite(tmp_path, "ramp", "--kind", "chirp", "--duration", "8", "--f-min", "0.0625",
+                  "--f-max", "0.07", "--amplitude", "15")  # fmt: skip
+    log = record(scen, rig, seed=4)
+    # Skip the start (at rest) so the speed never passes zero.
+    keep = slice(1500, None)
+    one_way = Log("one-way", log.t[keep], log.u[keep], log.y[keep], log.p1[keep], log.p2[keep])
+    assert np.all(np.diff(np.convolve(one_way.y, np.ones(50) / 50, "valid")) > 0)
+    ident = identify([one_way], ek.load_rig("default-rig"), parse_params("Dp,tau2"))
+    tau2 = next(r for r in ident.params if r.name == "tau2")
+    assert not tau2.identifiable
+    assert tau2.value == ek.load_rig("default-rig").plant.tau2  # the base value, not a guess
+    lo, hi = tau2.ci95
+    assert hi / lo > (1.2 / 0.8)
+
+
+def test_cli_writes_a_rig_every_command_accepts(tmp_path, recovered):
+    rig = truth_rig()
+    scen = excite(tmp_path, "cli", "--duration", "6", "--f-min", "0.34")
+    res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=7)
+    res.to_csv(tmp_path / "log.csv")
+    out = tmp_path / "ident"
+    args = ["identify", str(tmp_path / "log.csv"), "--out", str(out), "--params", "Dp,Ct"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    doc = json.loads((out / "identification.json").read_text())
+    assert set(doc) == {"parameters", "fit", "holdout", "correlations"}
+    assert set(doc["parameters"]) == {"Dp", "Ct"}
+    for entry in doc["parameters"].values():
+        assert set(entry) == {"value", "ci95", "identifiable", "unit"}
+    assert set(doc["fit"]) == {"rmse_deg", "fit_percent"} and doc["holdout"] is None
+    assert np.array(doc["correlations"]).shape == (2, 2)
+    twin = ek.load_rig(out / "identified.toml")
+    assert twin.plant.Dp == pytest.approx(doc["parameters"]["Dp"]["value"])
+    assert twin.plant.Af == rig.plant.Af * 0 + ek.load_rig("default-rig").plant.Af
+    for f in ("report.md", "fit.png", "residuals.png", "correlations.png"):
+        assert (out / f).is_file()
+    result = runner.invoke(app, ["simulate", "-c", "pid", "-s", "fast-light", "--rig",
+                                 str(out / "identified.toml")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    # Never over a non-empty directory without --force; --force never over a user's file.
+    assert runner.invoke(app, args).exit_code == 2
+    (out / "report.md").unlink()
+    (out / "report.md").write_text("my notes")
+    (out / ".ehakit-identify").write_text("identified.toml\n")
+    result = runner.invoke(app, [*args, "--force"])
+    assert result.exit_code == 2 and "not written by ehakit" in result.output
+    assert (out / "report.md").read_text() == "my notes"
+
+
+@pytest.mark.slow
+def test_intervals_cover_the_truth(tmp_path):
+    """Over 20 seeded repeats (noise and pressure noise), 95 % intervals hold the truth >= 17."""
+    rig = truth_rig()
+    scen = excite(tmp_path, "cover", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
+    base = ek.load_rig("default-rig")
+    hits = {name: 0 for name in RECOVER.split(",")}
+    for seed in range(20):
+        ident = identify([record(scen, rig, seed=100 + seed)], base, parse_params(RECOVER))
+        for r in ident.params:
+            true = getattr(rig.plant, r.name)
+            hits[r.name] += int(r.identifiable and r.ci95[0] <= true <= r.ci95[1])
+    assert all(h >= 17 for h in hits.values()), hits
+
+
+def test_read_back_a_written_log(tmp_path):
+    rig = truth_rig()
+    res = ek.simulate(ek.make_controller("pid"), "fast-light", rig)
+    res.to_csv(tmp_path / "x.csv")
+    log = read_log(tmp_path / "x.csv")
+    assert math.isclose(log.sample_time, 1e-3)
