@@ -23,15 +23,17 @@ from ehakit.ident.pipeline import identify
 from ehakit.ident.replay import replay_segments
 from ehakit.ident.space import parse_params
 from ehakit.plant import pack_plant
+from ehakit.reference import Sine
 from ehakit.scenario import load_scenario
 
 runner = CliRunner()
 PRESSURE_NOISE = 2e4  # Pa
+# The hidden rig differs from the default rig in exactly the parameters identified: a
+# parameter left out but wrong biases the others (the intervals are conditional on the
+# rest of the model; docs/identification.md shows the effect).
 TRUTH = {
     "plant.Ct": 3.0e-12,
-    "plant.Ba": 6.0,
     "plant.Af": 14.5,
-    "plant.air_fraction": 0.003,
     "plant.Dp": 1.25 * 0.1544e-7,
     "plant.Ja": 0.32,
     "sensor.noise_std": 3e-4,
@@ -50,9 +52,9 @@ def excite(tmp_path, name, *args) -> ek.Scenario:
     return load_scenario(out)
 
 
-def record(scen, rig, seed, pressures=True) -> Log:
+def record(scen, rig, seed, pressures=True, res=None) -> Log:
     """Run PID on the hidden rig; log what a rig computer logs (noisy angle and pressures)."""
-    res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=seed)
+    res = res or ek.simulate(ek.make_controller("pid"), scen, rig, seed=seed)
     rng = np.random.default_rng(1000 + seed)
     n = len(res["t"])
     p1 = res["p1"] + rng.normal(0.0, PRESSURE_NOISE, n) if pressures else None
@@ -77,7 +79,8 @@ def recovered(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ident")
     rig = truth_rig()
     scen = excite(tmp, "fit", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
-    hold = excite(tmp, "hold", "--kind", "prbs", "--duration", "10", "--f-min", "0.2", "--seed", "3")
+    hold = excite(tmp, "hold", "--kind", "prbs", "--duration", "10", "--f-min", "0.2",
+                  "--seed", "3")  # fmt: skip
     fit_log, hold_log = record(scen, rig, seed=1), record(hold, rig, seed=2)
     base = ek.load_rig("default-rig")
     ident = identify([fit_log], base, parse_params(RECOVER), [hold_log])
@@ -99,29 +102,37 @@ def test_identified_rig_predicts_the_holdout(recovered):
     ident, rig, hold_log = recovered
     truth_prob = build_problem([hold_log], rig.with_overrides({"plant.mass": 1.0}), [])
     truth_prob.sigma = ident.holdout_problem.sigma
-    truth_fit = fit_percent(truth_prob.meas[:, 0], states_only(truth_prob, np.zeros(0), {}).out[:, 0])
+    predicted = states_only(truth_prob, np.zeros(0), {}).out[:, 0]
+    truth_fit = fit_percent(truth_prob.meas[:, 0], predicted)
     assert ident.holdout["fit_percent"] > truth_fit - 5.0, (ident.holdout, truth_fit)
 
 
-def test_parameter_without_information_is_flagged(tmp_path):
-    """A one-way move (never reverses, never stops): the Stribeck width is not in the log."""
-    rig = truth_rig()
-    scen = excite(tmp_path, "ramp", "--kind", "chirp", "--duration", "8", "--f-min", "0.0625",
-                  "--f-max", "0.07", "--amplitude", "15")  # fmt: skip
-    log = record(scen, rig, seed=4)
-    # Skip the start (at rest) so the speed never passes zero.
-    keep = slice(1500, None)
+def test_parameter_without_information_is_flagged():
+    """A log that never reverses: the fast friction width tau1 (friction builds up within
+    1/tau1 = 10 mrad/s) never acts, so the log cannot determine it. (The hidden rig differs
+    from the base in Dp only: the other values cannot be fitted from this log either.)"""
+    rig = ek.load_rig("default-rig").with_overrides(
+        {"plant.Dp": TRUTH["plant.Dp"], "sensor.noise_std": 3e-4}
+    )
+    ramp = Sine(amplitude_deg=60.0, frequency_hz=1 / 20, offset_deg=60.0)
+    scen = ek.Scenario(name="one-way", reference=ramp, duration=10.0, eval_window=10.0)
+    res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=4)
+    log = record(scen, rig, seed=4, res=res)
+    keep = slice(3000, 7000)  # moving up at > 0.25 rad/s throughout
+    assert res["omega"][keep].min() > 0.25
     one_way = Log("one-way", log.t[keep], log.u[keep], log.y[keep], log.p1[keep], log.p2[keep])
-    assert np.all(np.diff(np.convolve(one_way.y, np.ones(50) / 50, "valid")) > 0)
-    ident = identify([one_way], ek.load_rig("default-rig"), parse_params("Dp,tau2"))
-    tau2 = next(r for r in ident.params if r.name == "tau2")
-    assert not tau2.identifiable
-    assert tau2.value == ek.load_rig("default-rig").plant.tau2  # the base value, not a guess
-    lo, hi = tau2.ci95
-    assert hi / lo > (1.2 / 0.8)
+    base = ek.load_rig("default-rig")
+    ident = identify([one_way], base, parse_params("Dp,tau1"))
+    found = {r.name: r for r in ident.params}
+    assert not found["tau1"].identifiable
+    assert found["tau1"].value == base.plant.tau1  # the base value, never a fitted guess
+    lo, hi = found["tau1"].ci95
+    assert hi / lo > 1.2 / 0.8
+    assert found["Dp"].identifiable
+    assert abs(found["Dp"].value / rig.plant.Dp - 1) < 0.1
 
 
-def test_cli_writes_a_rig_every_command_accepts(tmp_path, recovered):
+def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     rig = truth_rig()
     scen = excite(tmp_path, "cli", "--duration", "6", "--f-min", "0.34")
     res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=7)
@@ -139,7 +150,7 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path, recovered):
     assert np.array(doc["correlations"]).shape == (2, 2)
     twin = ek.load_rig(out / "identified.toml")
     assert twin.plant.Dp == pytest.approx(doc["parameters"]["Dp"]["value"])
-    assert twin.plant.Af == rig.plant.Af * 0 + ek.load_rig("default-rig").plant.Af
+    assert twin.plant.Af == ek.load_rig("default-rig").plant.Af  # not identified: kept
     for f in ("report.md", "fit.png", "residuals.png", "correlations.png"):
         assert (out / f).is_file()
     result = runner.invoke(app, ["simulate", "-c", "pid", "-s", "fast-light", "--rig",

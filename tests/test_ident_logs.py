@@ -213,7 +213,7 @@ def test_excite_writes_a_scenario_simulate_runs(tmp_path, kind):
     assert result.exit_code == 0, result.output
     scen = load_scenario(out)
     assert scen.duration == 8.0
-    r, rd, _ = scen.reference(np.arange(0, 8, 1e-3))
+    r = scen.reference(np.arange(0, 8, 1e-3))[0]
     assert abs(np.degrees(r).max() - 35.0) <= 15.0 + 1e-6
     assert abs(np.degrees(r).min() - 35.0) <= 15.0 + 1e-6
     csv = tmp_path / "log.csv"

@@ -107,10 +107,13 @@ def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
     lam_floor = FLAT_EIG * max(lam.max(), 1e-300)
     lam_safe = np.maximum(lam, lam_floor)
     cov_scaled = (vec / lam_safe) @ vec.T
-    cov = s2 * tau * cov_scaled / np.outer(d, d)
-    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = cov / np.outer(sigma, sigma) if n else np.zeros((0, 0))
-    corr = np.clip(np.nan_to_num(corr), -1.0, 1.0)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        # A parameter without information has d ≈ 0: its variance is infinite.
+        cov = s2 * tau * cov_scaled / np.outer(d, d)
+        sigma = np.sqrt(np.maximum(np.nan_to_num(np.diag(cov), nan=np.inf), 0.0))
+        corr = cov / np.outer(sigma, sigma) if n else np.zeros((0, 0))
+    corr = np.clip(np.nan_to_num(corr, nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
+    np.fill_diagonal(corr, 1.0)
     lo, hi = fitter.lo, fitter.hi
     at_bound = (st.ln - lo < BOUND_TOL) | (hi - st.ln < BOUND_TOL)
     ident = (Z95 * sigma <= math.log1p(REL_TOL)) & ~at_bound
@@ -118,13 +121,15 @@ def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
     for j in np.argsort(lam):
         # Standard deviation along the direction, in ln units of the scaled problem.
         along = math.sqrt(s2 * tau / lam_safe[j])
-        weights = vec[:, j] / d
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            weights = np.nan_to_num(vec[:, j] / d, nan=0.0, posinf=1e300, neginf=-1e300)
+        spread = along * float(np.max(np.abs(weights)))
         weights = weights / np.max(np.abs(weights))
-        if Z95 * along * np.max(np.abs(vec[:, j] / d)) <= math.log1p(REL_TOL):
+        if Z95 * spread <= math.log1p(REL_TOL):
             continue
         flat.append(
             {
-                "sigma_ln": float(along * np.max(np.abs(vec[:, j] / d))),
+                "sigma_ln": spread,
                 "weights": {
                     names[i]: round(float(weights[i]), 3)
                     for i in np.argsort(-np.abs(weights))
