@@ -166,7 +166,10 @@ def identify(
                 reason=reason,
             )
         )
-    identified = rig.with_overrides(overrides) if overrides else rig
+    # The twin runs at the logs' sample time, with the base rig's integration step.
+    overrides["timing.sample_time"] = prob.sample_time
+    overrides["timing.substeps"] = prob.substeps
+    identified = rig.with_overrides(overrides)
     identified = dataclasses.replace(
         identified,
         name="identified",
