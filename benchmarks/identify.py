@@ -2,9 +2,9 @@
 
     python benchmarks/identify.py [--duration 60] [--params Ct,Ba,Af,air_fraction,Dp,Ja]
 
-A hidden truth rig (the default rig with the six values changed by 3-25 %, encoder noise
+A hidden truth rig (the air-friction rig with the six values changed by 3-50 %, encoder noise
 0.3 mrad, pressure sensors with 20 kPa noise) runs PID on a multisine from
-``ehakit excite``; the log is identified from the default rig. Prints the wall time of the
+``ehakit excite``; the log is identified from the air-friction rig. Prints the wall time of the
 identification (target: <= 120 s on the 2-core machine), the number of replays of the
 log it took, and its ratio to two baselines measured in the same run: one replay of the
 whole log (the unit of work) and one closed-loop simulation of it. Also prints the
@@ -27,6 +27,7 @@ from ehakit.ident.logs import Log
 from ehakit.ident.pipeline import identify
 from ehakit.ident.space import parse_params
 
+BASE = "air-friction-rig"  # Table 1 + entrained air + friction ±20 %: the search's start
 TRUTH = {
     "plant.Ct": 3.0e-12,
     "plant.Ba": 6.0,
@@ -44,7 +45,7 @@ def main() -> None:
     ap.add_argument("--params", default="Ct,Ba,Af,air_fraction,Dp,Ja")
     ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args()
-    base = ek.load_rig("default-rig")
+    base = ek.load_rig(BASE)
     truth = base.with_overrides(TRUTH)
     scen = design(Design(duration=args.duration, f_min=max(0.05, 2.0 / args.duration)), base)
     ctrl = ek.make_controller("pid")

@@ -1,6 +1,6 @@
 """Identification: replay, parameter recovery from a hidden rig, intervals, flags, hold-out.
 
-The synthetic logs come from a hidden truth rig (the default rig with six plant values
+The synthetic logs come from a hidden truth rig (the air-friction rig with plant values
 changed), a quantised encoder with seeded noise, noisy pressure sensors, and PID tracking
 an experiment written by ``ehakit excite``: the closed-loop case a user records.
 """
@@ -28,7 +28,7 @@ from ehakit.scenario import load_scenario
 
 runner = CliRunner()
 PRESSURE_NOISE = 2e4  # Pa
-# The hidden rig differs from the default rig in exactly the parameters identified: a
+# The hidden rig differs from its base rig in exactly the parameters identified: a
 # parameter left out but wrong biases the others (the intervals are conditional on the
 # rest of the model; docs/identification.md shows the effect).
 TRUTH = {
@@ -39,10 +39,12 @@ TRUTH = {
     "sensor.noise_std": 3e-4,
 }
 RECOVER = "Ct,Af,Dp,Ja"
+# Base of the hidden rig and of the search: Table 1 + entrained air + friction ±20 %.
+BASE = "air-friction-rig"
 
 
 def truth_rig() -> ek.Rig:
-    return ek.load_rig("default-rig").with_overrides(TRUTH)
+    return ek.load_rig(BASE).with_overrides(TRUTH)
 
 
 def excite(tmp_path, name, *args) -> ek.Scenario:
@@ -82,7 +84,7 @@ def recovered(tmp_path_factory):
     hold = excite(tmp, "hold", "--kind", "prbs", "--duration", "10", "--f-min", "0.2",
                   "--seed", "3")  # fmt: skip
     fit_log, hold_log = record(scen, rig, seed=1), record(hold, rig, seed=2)
-    base = ek.load_rig("default-rig")
+    base = ek.load_rig(BASE)
     ident = identify([fit_log], base, parse_params(RECOVER), [hold_log])
     return ident, rig, hold_log
 
@@ -111,7 +113,7 @@ def test_parameter_without_information_is_flagged():
     """A log that never reverses: the fast friction width tau1 (friction builds up within
     1/tau1 = 10 mrad/s) never acts, so the log cannot determine it. (The hidden rig differs
     from the base in Dp only: the other values cannot be fitted from this log either.)"""
-    rig = ek.load_rig("default-rig").with_overrides(
+    rig = ek.load_rig(BASE).with_overrides(
         {"plant.Dp": TRUTH["plant.Dp"], "sensor.noise_std": 3e-4}
     )
     ramp = Sine(amplitude_deg=60.0, frequency_hz=1 / 20, offset_deg=60.0)
@@ -121,7 +123,7 @@ def test_parameter_without_information_is_flagged():
     keep = slice(3000, 7000)  # moving up at > 0.25 rad/s throughout
     assert res["omega"][keep].min() > 0.25
     one_way = Log("one-way", log.t[keep], log.u[keep], log.y[keep], log.p1[keep], log.p2[keep])
-    base = ek.load_rig("default-rig")
+    base = ek.load_rig(BASE)
     ident = identify([one_way], base, parse_params("Dp,tau1"))
     found = {r.name: r for r in ident.params}
     assert not found["tau1"].identifiable
@@ -138,7 +140,8 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=7)
     res.to_csv(tmp_path / "log.csv")
     out = tmp_path / "ident"
-    args = ["identify", str(tmp_path / "log.csv"), "--out", str(out), "--params", "Dp,Ct"]
+    args = ["identify", str(tmp_path / "log.csv"), "--out", str(out), "--params", "Dp,Ct",
+            "--base", BASE]  # fmt: skip
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "identification.json").read_text())
@@ -150,7 +153,7 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     assert np.array(doc["correlations"]).shape == (2, 2)
     twin = ek.load_rig(out / "identified.toml")
     assert twin.plant.Dp == pytest.approx(doc["parameters"]["Dp"]["value"])
-    assert twin.plant.Af == ek.load_rig("default-rig").plant.Af  # not identified: kept
+    assert twin.plant.Af == ek.load_rig(BASE).plant.Af  # not identified: kept
     for f in ("report.md", "fit.png", "residuals.png", "correlations.png"):
         assert (out / f).is_file()
     result = runner.invoke(app, ["simulate", "-c", "pid", "-s", "fast-light", "--rig",
@@ -171,7 +174,7 @@ def test_intervals_cover_the_truth(tmp_path):
     """Over 20 seeded repeats (noise and pressure noise), 95 % intervals hold the truth >= 17."""
     rig = truth_rig()
     scen = excite(tmp_path, "cover", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
-    base = ek.load_rig("default-rig")
+    base = ek.load_rig(BASE)
     hits = {name: 0 for name in RECOVER.split(",")}
     for seed in range(20):
         ident = identify([record(scen, rig, seed=100 + seed)], base, parse_params(RECOVER))

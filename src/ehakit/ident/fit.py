@@ -390,7 +390,14 @@ class Fitter:
         dxs = -np.einsum("smk,sk->sm", Dinv, gbs + np.einsum("sim,i->sm", Bs, dln))
         return dln / da, dxs / db
 
-    def run(self, ln0: np.ndarray, x0: np.ndarray, max_iter: int = 25, tol: float = 1e-5):
+    def run(
+        self,
+        ln0: np.ndarray,
+        x0: np.ndarray,
+        max_iter: int = 25,
+        tol: float = 1e-5,
+        refine: int = 6,
+    ):
         """Minimise from (ln0, x0); returns a :class:`FitResult` at the best point.
 
         Each iteration: a Gauss-Newton step on the parameters with the states eliminated
@@ -403,7 +410,7 @@ class Fitter:
             raise RuntimeError(
                 "the replay of the log from the base rig broke (see the base rig and the log)"
             )
-        st = self.refine_states(st, iterations=6)
+        st = self.refine_states(st, iterations=refine)
         lam, history, converged = 1e-2, [st.cost], False
         it = 0
         ja, jb = self.jacobian(st)

@@ -43,7 +43,7 @@ class IdentParam:
 CATALOGUE: dict[str, IdentParam] = {
     p.name: p
     for p in (
-        IdentParam("Ct", 1e-14, 1e-10, "m³/(s·Pa)", "total internal leakage"),
+        IdentParam("Ct", 1e-15, 1e-10, "m³/(s·Pa)", "total internal leakage"),
         IdentParam("Ba", 0.05, 500.0, "N·m·s/rad", "viscous friction"),
         IdentParam("Af", 0.05, 500.0, "N·m", "Coulomb/Stribeck friction magnitude"),
         IdentParam("tau1", 2.0, 1e4, "s/rad", "friction shape, fast tanh"),
