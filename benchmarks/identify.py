@@ -67,7 +67,7 @@ def main() -> None:
         prob.replay(pvec, x0)
     t_replay = (time.perf_counter() - t0) / 3
     t0 = time.perf_counter()
-    ident = identify([log], base, params, workers=args.workers)
+    ident = identify([log], base, params, workers=args.workers, progress=print)
     t_id = time.perf_counter() - t0
     load = os.getloadavg()[0]
     print(f"log: {args.duration:g} s, {n} samples, {prob.n_segments} segments; "

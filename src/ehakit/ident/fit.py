@@ -301,6 +301,17 @@ class Fitter:
             seg_cost,
         )
 
+    def restart_segments(self, st: FitState) -> FitState:
+        """Offer every segment a fresh start: the chained guess of :func:`initial_states`
+        at the current parameters, kept where it fits better after a refinement.
+
+        A segment whose states settled where the replay sticks while the rig slid (a
+        local minimum of its own) gets out of it this way; the others keep theirs.
+        """
+        fresh = initial_states(self.prob, self.prob.plant_vector(st.ln, self.fixed))
+        trial = self.refine_states(self.evaluate_segments(st.ln, fresh), iterations=3)
+        return self.best_of(trial, st)
+
     def refine_states(self, st: FitState, iterations: int = 3) -> FitState:
         """Levenberg-Marquardt on the segment states alone, parameters held.
 
@@ -439,16 +450,18 @@ class Fitter:
                 converged = True
                 break
             drop = st.cost - trial.cost
+            lam_used = lam
             step_size = float(np.max(np.abs(trial.ln - st.ln)))
-            st = trial
+            st = self.restart_segments(trial)
             history.append(st.cost)
             if self.progress is not None:
                 self.progress(f"  iteration {it}: cost {st.cost:.6g}, step {step_size:.3g}")
             lam = max(lam * 0.3, 1e-7)
             ja, jb = self.jacobian(st)
-            # Stop when the cost falls by less than tol (relative) or by less than 1 (a
-            # chi-square change of 2: well inside any interval), or the step is tiny.
-            if drop < max(tol * st.cost, 1.0) or step_size < 1e-5:
+            # Stop when a lightly damped step lowers the cost by less than tol (relative)
+            # or by less than 1 (a chi-square change of 2: well inside any interval). A
+            # small gain from a heavily damped step only means the step was cut short.
+            if lam_used <= 0.1 and (drop < max(tol * st.cost, 1.0) or step_size < 1e-5):
                 converged = True
                 break
         return FitResult(st, ja, jb, it, self.evaluations, converged, history)

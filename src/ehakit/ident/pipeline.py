@@ -107,13 +107,13 @@ def identify(
     prob = build_problem(logs, rig, params, segment_s, workers)
     ln0 = np.log([p.start(rig) for p in params])
     say(f"stage 1: {len(params)} parameters, {prob.n_segments} segments")
-    fitter = Fitter(prob)
+    fitter = Fitter(prob, progress=say)
     r1 = fitter.run(ln0, initial_states(prob, prob.plant_vector(ln0)))
     iterations, evaluations = r1.iterations, fitter.evaluations
     say(f"  {r1.iterations} iterations; re-weighting the channels by their residuals")
     prob.sigma = reweight(prob, r1.state)
-    fitter = Fitter(prob)
-    r1 = fitter.run(r1.state.ln, r1.state.x0, max_iter=10, refine=2)
+    fitter = Fitter(prob, progress=say)
+    r1 = fitter.run(r1.state.ln, r1.state.x0, max_iter=15, refine=3)
     iterations += r1.iterations
     evaluations += fitter.evaluations
     unc1 = analyse(fitter, r1)
@@ -130,7 +130,7 @@ def identify(
         ln_keep = np.log([estimates[p.name] for p in keep])
         x0 = r1.state.x0
         if keep:
-            r2 = fitter2.run(ln_keep, x0, max_iter=15, refine=2)
+            r2 = fitter2.run(ln_keep, x0, max_iter=15, refine=3)
             final_state, unc_final = r2.state, analyse(fitter2, r2)
             iterations += r2.iterations
             evaluations += fitter2.evaluations
