@@ -135,7 +135,9 @@ def test_parameter_without_information_is_flagged():
 
 
 def test_cli_writes_a_rig_every_command_accepts(tmp_path):
-    rig = truth_rig()
+    rig = ek.load_rig(BASE).with_overrides(
+        {k: TRUTH[k] for k in ("plant.Dp", "plant.Ct", "sensor.noise_std")}
+    )
     scen = excite(tmp_path, "cli", "--duration", "6", "--f-min", "0.34")
     res = ek.simulate(ek.make_controller("pid"), scen, rig, seed=7)
     res.to_csv(tmp_path / "log.csv")

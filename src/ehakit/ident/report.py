@@ -226,7 +226,7 @@ def markdown(ident: Identification, figures: list[str]) -> str:
     ]
     for r in ident.params:
         lines.append(
-            f"| {r.name} | {r.value:.4g} | [{r.ci95[0]:.3g}, {r.ci95[1]:.3g}] | "
+            f"| {r.name} | {r.value:.5g} | [{r.ci95[0]:.5g}, {r.ci95[1]:.5g}] | "
             f"{'yes' if r.identifiable else '**no**'} | {r.estimate:.4g} | {r.base:.4g} | "
             f"{r.unit} |"
         )
@@ -279,5 +279,6 @@ def markdown(ident: Identification, figures: list[str]) -> str:
         "",
     ]
     for f in figures:
-        lines.append(f"![{f}]({f})")
+        if f.endswith(".png"):
+            lines.append(f"![{f}]({f})")
     return "\n".join(lines) + "\n"
