@@ -192,3 +192,17 @@ def test_read_back_a_written_log(tmp_path):
     res.to_csv(tmp_path / "x.csv")
     log = read_log(tmp_path / "x.csv")
     assert math.isclose(log.sample_time, 1e-3)
+
+
+def test_angle_only_log(tmp_path):
+    """A rig without pressure sensors: the angle alone still gives the pump displacement."""
+    rig = ek.load_rig(BASE).with_overrides(
+        {"plant.Dp": TRUTH["plant.Dp"], "sensor.noise_std": 3e-4}
+    )
+    scen = excite(tmp_path, "angle", "--duration", "6", "--f-min", "0.34")
+    log = record(scen, rig, seed=9, pressures=False)
+    assert not log.has_pressures
+    ident = identify([log], ek.load_rig(BASE), parse_params("Dp"))
+    (dp,) = ident.params
+    assert dp.identifiable and abs(dp.value / rig.plant.Dp - 1) < 0.10
+    assert dp.ci95[0] <= rig.plant.Dp <= dp.ci95[1]

@@ -2,7 +2,7 @@
 
 The measured angle (and the chamber pressures, where logged) are compared with an
 open-loop replay of the logged command (:mod:`ehakit.ident.replay`). The log is cut into
-short segments (1 s by default), each replayed from its own initial state
+short segments (0.2 s by default), each replayed from its own initial state
 ``[theta, omega, P1, P2]`` (plus the pump speed if the motor has a lag); those states are
 estimated with the plant parameters. Why this and not one long simulation:
 
