@@ -31,8 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ehakit.control.base import N_CTRL_STATE
-from ehakit.control.sample import control_sample
+from ehakit.control.sample import TRUTH_ON_RIG, update_sample
 from ehakit.plant import (
     N_STATE,
     P1,
@@ -60,9 +59,8 @@ class _Controller:
         if int(inputs.sensor[DELAY]) != 0:
             raise ValueError("the peer loops assume no computation delay")
         self.i = inputs
-        self.cs = np.zeros(N_CTRL_STATE)
-        y0 = measure(inputs.x0[THETA], inputs.noise[0], inputs.sensor[COUNTS])
-        self.xh = np.array([y0, 0.0, 0.0, 0.0])
+        self.cs = inputs.memory.copy()
+        self.xh = inputs.estimate.copy()
         self.ideal = inputs.plant[TAUM] <= 0.0
 
     def __call__(self, k: int, x: np.ndarray) -> float:
@@ -78,9 +76,10 @@ class _Controller:
         i = self.i
         r, rd, rdd = reference_at(i.reference, k * i.sample_time)
         y = measure(theta, i.noise[k], i.sensor[COUNTS])
-        u, _ = control_sample(
-            i.controller, i.model, i.observer, cs, xh, y, r, rd, rdd, i.sample_time
-        )
+        u, _ = update_sample(
+            *i.parts, i.controller, i.model, i.observer, cs, xh, TRUTH_ON_RIG, y, r, rd, rdd,
+            i.sample_time,
+        )  # fmt: skip
         return driver_output(u, i.plant)
 
 
@@ -205,7 +204,7 @@ def control_dt_loop(inputs: LoopInputs, compiled_hold: bool, flat: bool = False)
     hh, w = 0.5 * h, h / 6.0
     pv = p[PVAP]
     ideal = ctrl.ideal
-    nc = N_CTRL_STATE
+    nc = ctrl.cs.size
 
     def f(x, u):
         dx = np.empty(N_STATE)

@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 import ehakit as ek
 from ehakit import report
 from ehakit.cli import app
+from ehakit.control import PAPER_CONTROLLERS
 from ehakit.params.presets import DEFAULT_RIG
 
 runner = CliRunner()
@@ -29,7 +30,9 @@ SHORT = ["--set", "scenario.duration=1.0", "--set", "scenario.eval_window=0.5"]
 INDEX_KEYS = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv")
 FIGURES = [f"{stem}.png" for stem in report.FIGURES]
 # A rig too coarse to integrate: RK4 with one 20 ms step per sample diverges at once.
-COARSE_RIG = 'name = "coarse"\n[timing]\nsample_time = 0.02\nsubsteps = 1\n'
+# A short stroke (about +-29 deg): most references run into the end stop, so runs diverge
+# physically. (A coarse RK4 step would diverge too, but is refused before running.)
+COARSE_RIG = 'name = "coarse"\nbase = "air-friction-rig"\n[plant]\nV01 = 3e-6\nV02 = 3e-6\n'
 
 
 def invoke(*args: str):
@@ -77,7 +80,7 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
     assert doc["plant"] == ek.load_rig(DEFAULT_RIG).to_dict()
     assert list(doc["scenarios"]) == ek.scenario_names()
     for scenario, runs in doc["scenarios"].items():
-        assert list(runs) == list(ek.CONTROLLERS), scenario
+        assert list(runs) == list(PAPER_CONTROLLERS), scenario
         for controller, entry in runs.items():
             assert entry["diverged"] is False, (scenario, controller)
             for key in INDEX_KEYS:
@@ -124,7 +127,7 @@ def test_reproduce_writes_a_finite_parquet_log_per_run_and_the_figures(reproduce
     assert not list((out / "logs").glob("*.csv"))
     for scenario in ek.scenario_names():
         n_rows = ek.load_scenario(scenario).n_steps(1e-3)
-        for controller in ek.CONTROLLERS:
+        for controller in PAPER_CONTROLLERS:
             frame = pd.read_parquet(out / "logs" / f"{scenario}_{controller}.parquet")
             assert len(frame) == n_rows
             assert "theta [rad]" in frame.columns and "u [rad/s]" in frame.columns
@@ -141,7 +144,7 @@ def test_reproduce_prints_tables_2_to_4_with_the_paper_beside(reproduced):
     doc = strict_json((out / "results.json").read_text())
     for number in (2, 3, 4):
         assert f"Table {number}" in result.stdout
-    for controller in ek.CONTROLLERS:
+    for controller in PAPER_CONTROLLERS:
         assert controller in result.stdout
     assert "0.4426" in result.stdout  # the paper's ESMOBC Me, slow-light (Table 2)
     me = doc["scenarios"]["slow-light"]["esmobc"]["Me_deg"]
@@ -182,7 +185,7 @@ def test_report_html_renders_every_table_and_figure_offline(reproduced, chromium
         assert page.locator("table.results").count() == 3
         for scenario in ek.scenario_names():
             table = page.locator(f"#table-{scenario}")
-            assert table.locator("tbody tr").count() == len(ek.CONTROLLERS)
+            assert table.locator("tbody tr").count() == len(PAPER_CONTROLLERS)
             me = doc["scenarios"][scenario]["esmobc"]["Me_deg"]
             assert f"{me:.4g}" in table.inner_text()
         assert "0.4426" in page.locator("#table-slow-light").inner_text()
@@ -229,12 +232,17 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     assert "diverged" in result.stdout
     doc = strict_json((out / "results.json").read_text())
     assert doc["plant"]["name"] == "coarse"
+    flags = []
     for runs in doc["scenarios"].values():
-        assert len(runs) == len(ek.CONTROLLERS)
+        assert len(runs) == len(PAPER_CONTROLLERS)
         for entry in runs.values():
-            assert entry["diverged"] is True
-            assert entry["Me_deg"] is None and entry["u_tv"] is None
-            assert entry["diverged_at_s"] > 0
+            flags.append(entry["diverged"])
+            if entry["diverged"]:
+                assert entry["Me_deg"] is None and entry["u_tv"] is None
+                assert entry["diverged_at_s"] > 0
+            else:
+                assert entry["Me_deg"] > 0
+    assert any(flags) and not all(flags)  # diverged runs reported, the others went on
     # Figures are still written (with a note), so the output set does not depend on luck.
     assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(FIGURES)
 
@@ -266,7 +274,7 @@ def test_reproduce_out_that_is_a_file_is_refused(tmp_path):
     target = tmp_path / "file.txt"
     target.write_text("keep")
     result = invoke("reproduce", "--out", str(target))
-    assert result.exit_code == 2 and "not a directory" in result.stderr
+    assert result.exit_code == 2 and "not a folder" in result.stderr
     assert target.read_text() == "keep"
 
 
@@ -333,9 +341,14 @@ def test_simulate_csv_refuses_to_overwrite_without_force(tmp_path):
     assert refused.exit_code == 2 and "--force" in refused.stderr
     assert csv.read_text() == "my own data\n"
 
-    forced = invoke(
-        "simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force"
-    )
+    # --force replaces only what ehakit wrote: not the user's file, but an ehakit log.
+    args = ("simulate", "-c", "stw", "-s", "fast-light", *SHORT, "--csv", str(csv), "--force")
+    kept = invoke(*args)
+    assert kept.exit_code == 2 and "not an ehakit log" in kept.stderr
+    assert csv.read_text() == "my own data\n"
+    csv.unlink()
+    assert invoke(*args[:-1]).exit_code == 0
+    forced = invoke(*args)
     assert forced.exit_code == 0
     assert csv.read_text().startswith("t [s],")
 
@@ -399,7 +412,7 @@ def test_simulate_errors_go_to_stderr_prefixed_error():
 def test_list_shows_controllers_with_gains_scenarios_and_presets():
     result = invoke("list")
     assert result.exit_code == 0, result.output
-    for name in [*ek.CONTROLLERS, *ek.scenario_names(), *ek.params.presets.preset_names()]:
+    for name in [*PAPER_CONTROLLERS, *ek.scenario_names(), *ek.params.presets.preset_names()]:
         assert name in result.stdout
     assert "k1=80" in result.stdout and "Kp=2250" in result.stdout
     assert f"{DEFAULT_RIG} (default)" in result.stdout
@@ -444,7 +457,9 @@ def test_every_command_has_help(command):
     assert "Usage" in result.stdout and "--" in result.stdout
 
 
-def test_json_safe_turns_non_finite_numbers_into_null():
-    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": np.int64(3)}
-    assert report.json_safe(data) == {"a": None, "b": [None, 1.5], "c": 3}
-    assert strict_json(report.dump_json(data)) == {"a": None, "b": [None, 1.5], "c": 3}
+def test_json_safe_writes_nan_as_null_and_infinity_as_text():
+    # ehakit.jsonio's one convention: NaN (undefined) -> null, ±inf (a value) -> "inf"/"-inf"
+    data = {"a": float("nan"), "b": [np.float64("inf"), 1.5, -math.inf], "c": np.int64(3)}
+    expected = {"a": None, "b": ["inf", 1.5, "-inf"], "c": 3}
+    assert report.json_safe(data) == expected
+    assert strict_json(report.dump_json(data)) == expected

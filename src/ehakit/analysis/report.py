@@ -7,13 +7,13 @@ JSON, and hands its linearisations to python-control.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ehakit import jsonio
 from ehakit.analysis.boundary_layer import BoundaryLayerReport, boundary_layer_report
 from ehakit.analysis.envelope import DisturbanceBounds, Envelope, disturbance_bounds
 from ehakit.analysis.linearize import Linearization, Margins, margins
@@ -220,7 +220,7 @@ class AnalysisReport:
 
     def write_json(self, path: str | Path) -> None:
         """Write :meth:`to_dict` as JSON."""
-        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+        jsonio.write_json(path, self.to_dict(), indent=1)
 
     def to_markdown(self) -> str:
         """A readable summary with units."""
@@ -306,6 +306,19 @@ class AnalysisReport:
                 f"| {p.scenario} | {p.t:.2f} | {math.degrees(p.angle):.2f} | {p.rate:+.4f} | "
                 f"{p.radius:.6f} | {p.loop_radius:.6f} | " + " | ".join(mm) + " |"
             )
+        crossings = [
+            f"- {p.scenario} t = {p.t:.2f} s: negative real axis at "
+            + (", ".join(f"{w:.4g} rad/s (GM {g:.4g})" for w, g in p.margins.phase_crossings)
+               or "none")
+            + "; |L| = 1 at "
+            + (", ".join(f"{w:.4g} rad/s (PM {q:.3g} deg)" for w, q in p.margins.gain_crossings)
+               or "none")
+            for p in self.points
+            if p.margins is not None
+        ]  # fmt: skip
+        if crossings:
+            lines += ["", "Every crossing of the Nyquist curve (python-control, "
+                      "docs/reliability.md):", "", *crossings]  # fmt: skip
         lines += [
             "",
             "Margins are those of the loop broken at the plant input and mean something only "
@@ -437,8 +450,7 @@ def _clean(obj):
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else str(v)
+        return float(obj)  # non-finite: ehakit.jsonio's convention when written
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, (np.bool_,)):

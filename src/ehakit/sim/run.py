@@ -15,7 +15,8 @@ from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError
 from ehakit.plant import HEALTH_MESSAGES, MIN_VOLUME_SHARE, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
-from ehakit.sim.kernel import FULL_COLUMNS, METRIC_COLUMNS, closed_loop
+from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
+from ehakit.sim.preflight import check_memory, check_run
 
 
 class SimulationError(RuntimeError):
@@ -32,10 +33,14 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class LoopInputs:
-    """Everything the compiled loop reads for one run, as packed arrays."""
+    """Everything the compiled loop reads for one run: the controller's compiled parts
+    ``(step, correct, predict)`` and packed arrays."""
 
+    parts: tuple
     plant: np.ndarray
     controller: np.ndarray
+    memory: np.ndarray
+    estimate: np.ndarray
     model: np.ndarray
     observer: np.ndarray
     sensor: np.ndarray
@@ -47,6 +52,8 @@ class LoopInputs:
     substeps: int
     eval_start: int
     u_limit: float
+    name: str = ""
+    python: Controller | None = None  # a plain-Python controller runs its own loop
 
 
 def resolve(controller: Controller, rig: Rig) -> Controller:
@@ -73,34 +80,69 @@ def prepare(
             f"scenario starts at {math.degrees(theta0):.1f} deg, outside the actuator's range "
             f"({math.degrees(lo):.1f}, {math.degrees(hi):.1f}) deg set by plant.V01/V02/Da"
         )
+    check_memory(n, len(FULL_COLUMNS), rig.sensor.noise_std > 0, ts)  # before allocating
     noise = np.zeros(n)
     if rig.sensor.noise_std > 0:
         noise = np.random.default_rng(seed).normal(0.0, rig.sensor.noise_std, n)
     ctrl = resolve(controller, rig)
+    sensor = np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float)
+    x0 = initial_state(plant, theta0)
+    if is_python(ctrl):
+        parts, memory, estimate = (), np.zeros(0), np.zeros(0)
+    else:
+        from ehakit.control.registry import check_controller
+
+        check_controller(ctrl)
+        state = ctrl.init(float(measure(x0[0], noise[0], sensor[COUNTS])))
+        parts, memory, estimate = ctrl.parts(), state.memory, state.estimate
     return LoopInputs(
+        parts=parts,
         plant=pack_plant(plant),
         controller=ctrl.pack(),
+        memory=memory,
+        estimate=estimate,
         model=pack_model(ctrl.model),
-        observer=ctrl.observer.pack(),
-        sensor=np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float),
-        reference=scenario.reference.pack(),
-        x0=initial_state(plant, theta0),
+        observer=ctrl.active_observer.pack(),
+        sensor=sensor,
+        reference=np.ascontiguousarray(scenario.reference.pack()),
+        x0=x0,
         noise=noise,
         n_steps=n,
         sample_time=ts,
         substeps=int(rig.timing.substeps),
         eval_start=scenario.eval_start(ts),
         u_limit=min(ctrl.u_limit, plant.pump_speed_max),
+        name=ctrl.name,
+        python=ctrl if is_python(ctrl) else None,
     )
 
 
+def is_python(controller: Controller) -> bool:
+    """Is this a plain-Python controller (:class:`ehakit.PythonController`)."""
+    return bool(getattr(controller, "python", False))
+
+
 def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
-    """Run the compiled loop; return the log or raise :class:`SimulationError`."""
+    """Run the compiled loop (for a plain-Python controller, :mod:`ehakit.sim.python_loop`);
+    return the log or raise :class:`SimulationError`."""
     start = 0 if full else inputs.eval_start
     cols = len(FULL_COLUMNS) if full else len(METRIC_COLUMNS)
     log = np.zeros((inputs.n_steps - start, cols))
     fail = np.zeros_like(inputs.x0)
-    status, k = closed_loop(
+    if inputs.python is not None:
+        from ehakit.sim.python_loop import python_loop
+
+        status, k = python_loop(inputs.python, inputs, full, log, fail)
+    else:
+        status, k = _compiled(inputs, start, full, log, fail)
+    if status != 0:
+        raise SimulationError(failure_message(status, inputs), k * inputs.sample_time, fail)
+    return log
+
+
+def _compiled(inputs: LoopInputs, start: int, full: bool, log, fail):
+    return closed_loop(
+        *inputs.parts,
         inputs.plant,
         inputs.controller,
         inputs.model,
@@ -108,6 +150,8 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
         inputs.sensor,
         inputs.reference,
         inputs.x0,
+        inputs.memory,
+        inputs.estimate,
         inputs.n_steps,
         inputs.sample_time,
         inputs.substeps,
@@ -117,9 +161,13 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
         log,
         fail,
     )
-    if status != 0:
-        raise SimulationError(HEALTH_MESSAGES[status], k * inputs.sample_time, fail)
-    return log
+
+
+def failure_message(status: int, inputs: LoopInputs) -> str:
+    """The health message, naming the controller when its output broke (code 4)."""
+    if status == 4:
+        return f"{HEALTH_MESSAGES[4]} (controller {inputs.name!r})"
+    return HEALTH_MESSAGES[status]
 
 
 def simulate(
@@ -145,11 +193,15 @@ def simulate(
     ------
     SimulationError
         If the run diverges; the message gives the time [s] and the state.
+    PreflightError
+        If the answer would be meaningless or the run too large
+        (:mod:`ehakit.sim.preflight`).
     """
     from ehakit.result import RunResult
 
     scen = load_scenario(scenario) if isinstance(scenario, str) else scenario
     the_rig = load_rig() if rig is None else (load_rig(rig) if isinstance(rig, str) else rig)
+    check_run(controller, scen, the_rig)  # refuses a meaningless run (RK4 bound, Nyquist)
     inputs = prepare(controller, scen, the_rig, seed)
     log = execute(inputs, full=True)
     return RunResult(

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.control import Controller
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
@@ -162,6 +162,13 @@ def summarize_holdout(
     }
 
 
+def _observer_summary(observer, slopes, ts: float) -> dict | None:
+    """The ESMO's margins, or None for another observer (their margins are the ESMO's)."""
+    from ehakit.observers.esmo import ESMO
+
+    return observer_summary(observer, slopes, ts) if isinstance(observer, ESMO) else None
+
+
 def stability_info(
     tuned: Controller,
     paper: Controller,
@@ -177,8 +184,8 @@ def stability_info(
     points = sliding_points(scenarios)
     none = [None] * len(points)
     out = {
-        "observer": {"tuned": observer_summary(tuned.observer, slopes, ts),
-                     "paper": observer_summary(paper.observer, slopes, ts)},
+        "observer": {"tuned": _observer_summary(tuned.observer, slopes, ts),
+                     "paper": _observer_summary(paper.observer, slopes, ts)},
         "loop_points": [{"angle_deg": math.degrees(a), "rate": v, "load_mass": m}
                         for a, v, m in points],
         "ts_margin": rules.ts_margin,
@@ -213,7 +220,7 @@ def clean(obj):
     if isinstance(obj, (int, np.integer)):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
+        return None if math.isnan(obj) else float(obj)  # ±inf: written as "inf" (jsonio)
     return obj
 
 
@@ -364,9 +371,12 @@ def markdown_report(doc: dict) -> str:
         "",
     ]
     ob = doc["stability"]["observer"]
-    lines += ["| ESMO | omega [rad/s] | L = eta/eps [1/s] | smallest stable L [1/s] | "
-              "largest stable Ts of its update [ms] |", "|---|---|---|---|---|"]  # fmt: skip
-    for lab in ("paper", "tuned"):
+    if ob["paper"] is None or ob["tuned"] is None:
+        lines.append("The controller's observer is not the ESMO: no ESMO margins apply.")
+    else:
+        lines += ["| ESMO | omega [rad/s] | L = eta/eps [1/s] | smallest stable L [1/s] | "
+                  "largest stable Ts of its update [ms] |", "|---|---|---|---|---|"]  # fmt: skip
+    for lab in ("paper", "tuned") if ob["paper"] is not None and ob["tuned"] is not None else ():
         o = ob[lab]
         lines.append(
             f"| {lab} | {o['omega']:.4g} | {o['L']:.4g} | {_f(o['L_min'])} | "
@@ -399,7 +409,7 @@ def markdown_report(doc: dict) -> str:
 
 def write_report(doc: dict, md_path: Path, json_path: Path) -> None:
     """Write both report files."""
-    json_path.write_text(json.dumps(clean(doc), indent=1, allow_nan=False) + "\n")
+    jsonio.write_json(json_path, clean(doc), indent=1)
     md_path.write_text(markdown_report(doc))
 
 
@@ -488,11 +498,11 @@ def summary_markdown(doc: dict) -> str:
 def write_summary(out: Path) -> Path | None:
     """Rebuild ``summary.md`` / ``summary.json`` from every ``*-report.json`` in ``out``
     (derived files: rewritten whenever a controller's report changes)."""
-    reports = [json.loads(p.read_text()) for p in sorted(out.glob("*-report.json"))]
+    reports = [jsonio.read_json(p) for p in sorted(out.glob("*-report.json"))]
     if not reports:
         return None
     doc = summary_document(reports)
-    (out / "summary.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    jsonio.write_json(out / "summary.json", doc, indent=1)
     path = out / "summary.md"
     path.write_text(summary_markdown(doc))
     return path
