@@ -236,3 +236,45 @@ def test_excite_refuses_what_the_rig_cannot_do(tmp_path):
         app, ["excite", "--out", str(tmp_path / "b.toml"), "--kind", "chirp", "--f-max", "50"]
     )
     assert result.exit_code == 2 and "deg/s" in result.output
+
+
+def _runtime_log(path, k, y, u, state):
+    """A chunk of `ehakit run`'s log (ehakit.runtime.log.COLUMNS, SI units)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ehakit.runtime.log import COLUMNS
+
+    n = len(k)
+    cols = {
+        "k": pa.array(k, pa.int64()), "t": pa.array(np.asarray(k) * 1e-3),
+        "ref": pa.array(np.zeros(n)), "y": pa.array(y), "u": pa.array(u),
+        "u_ctrl": pa.array(u), "state": pa.array(state, pa.int8()),
+        "skipped": pa.array(np.zeros(n, np.int32)), "lateness_ms": pa.array(np.zeros(n)),
+    }  # fmt: skip
+    path.mkdir()
+    pq.write_table(pa.table({c: cols[c] for c in COLUMNS if c in cols}), path / "part-0.parquet")
+
+
+def test_runtime_log_keeps_armed_ticks_and_fills_skipped_ones(tmp_path):
+    from ehakit.runtime.supervisor import ARMED, DISARMED
+
+    k = np.arange(600)
+    y = 0.5 + 1e-3 * k
+    u = np.sin(k / 50.0)
+    state = np.where(k < 100, DISARMED, ARMED)
+    skipped = (k == 300) | (k == 301)  # two missed deadlines: no row, the rig held u[299]
+    unread = k == 400  # a reading that did not arrive: logged as null
+    y_logged = np.where(unread, np.nan, y)
+    keep = ~skipped
+    _runtime_log(tmp_path / "log.parquet", k[keep], y_logged[keep], u[keep], state[keep])
+    log = read_log(tmp_path / "log.parquet")
+    assert log.t[0] == pytest.approx(0.1) and log.t.size == 500  # armed ticks 100..599
+    np.testing.assert_allclose(np.diff(log.t), 1e-3, rtol=1e-9)
+    np.testing.assert_allclose(log.u[[200, 201]], u[299])  # held through the skipped ticks
+    np.testing.assert_allclose(log.y, y[100:], rtol=1e-12)  # linear angle: interpolation exact
+    # Too many holes: refused, naming the file.
+    sparse = np.arange(0, 600, 2)
+    _runtime_log(tmp_path / "bad.parquet", sparse, y[sparse], u[sparse], np.full(300, ARMED))
+    with pytest.raises(LogError, match=r"bad\.parquet.*skipped"):
+        read_log(tmp_path / "bad.parquet")

@@ -5,7 +5,9 @@ Three formats, one :class:`Log`:
 * ehakit's own CSV (``ehakit simulate --csv``, ``reproduce``'s ``logs/``): a header
   ``t [s],ref [rad],...,y [rad],u [rad/s],...,p1 [Pa abs],p2 [Pa abs],...``;
 * the rig runtime's ``log.parquet`` (one file or a directory of chunk files), SI units,
-  columns ``t, y, u`` and optionally ``p1, p2, ref, state``;
+  columns ``t, y, u`` and optionally ``p1, p2, ref, state``; a log of ``ehakit run``
+  (integer ``state`` and tick ``k`` columns) keeps its armed ticks, and the ticks the
+  loop skipped are filled in (:func:`_fill_skipped_ticks`);
 * any other CSV following the convention of docs/identification.md: a header row naming
   at least ``t`` [s], ``u`` (the command sent to the driver) and ``y`` (the measured angle),
   optionally ``p1``, ``p2`` (chamber pressures). A unit may follow a name in brackets
@@ -38,6 +40,10 @@ COMMAND_UNITS = {
 PRESSURE_UNITS = {"pa": 1.0, "kpa": 1e3, "bar": 1e5, "mpa": 1e6}
 # Sample intervals may differ from the median by this share (timestamp jitter).
 DT_TOLERANCE = 0.05
+# The runtime log's ``state`` code for an armed tick (ehakit.runtime.supervisor.ARMED), and
+# the share of skipped ticks a runtime log may have filled in.
+RUNTIME_ARMED = 1
+MAX_SKIPPED_SHARE = 0.02
 
 
 class LogError(ValueError):
@@ -232,6 +238,14 @@ def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, 
             running = pc.equal(pc.utf8_lower(state), "running")
             if pc.any(running).as_py():
                 table = table.filter(running)
+    runtime = "k" in names and "state" in names and pa.types.is_integer(
+        table.column(table.column_names[names.index("state")]).type
+    )
+    if runtime:  # ehakit run's log: keep the ticks the controller was armed
+        state = table.column(table.column_names[names.index("state")])
+        table = table.filter(pc.equal(state, RUNTIME_ARMED))
+        if table.num_rows == 0:
+            raise LogError(f"{path}: no armed ticks (state = 1): nothing was commanded")
     wanted = [n for n in (*REQUIRED, *OPTIONAL) if n in names]
     cols = []
     for n in wanted:
@@ -241,7 +255,50 @@ def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, 
         except (TypeError, ValueError, pa.ArrowInvalid):
             raise LogError(f"{path}: column {n} is not numeric") from None
     data = np.column_stack(cols) if cols else np.zeros((table.num_rows, 0))
+    if runtime and "t" in wanted:
+        k = table.column(table.column_names[names.index("k")]).to_numpy().astype(np.int64)
+        data = _fill_skipped_ticks(path, k, wanted, data)
     return wanted, [None] * len(wanted), data, None
+
+
+def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.ndarray):
+    """Put a runtime log back on its tick grid. A tick the loop skipped (a missed deadline)
+    sent no command, so the rig held the previous one: ``u`` repeats it. The angle and
+    pressures of a skipped tick, or of a tick whose reading did not arrive (logged as
+    null), are interpolated linearly between their neighbours. More than
+    :data:`MAX_SKIPPED_SHARE` of the ticks filled in is refused: the log then says more
+    about the computer and the link than about the rig."""
+    if k.size < 2 or np.any(np.diff(k) <= 0):
+        return data  # _check_time names the offending row
+    grid = np.arange(k[0], k[-1] + 1)
+    measured = [j for j, n in enumerate(names) if n not in ("t", "u", "ref")]
+    unread = np.zeros(k.size, bool)
+    for j in measured:
+        unread |= ~np.isfinite(data[:, j])
+    filled = grid.size - k.size + int(unread.sum())
+    if filled == 0:
+        return data
+    if filled > MAX_SKIPPED_SHARE * grid.size:
+        raise LogError(
+            f"{path}: {filled} of {grid.size} ticks were skipped or have no reading; at "
+            f"most {MAX_SKIPPED_SHARE:.0%} can be filled in. Record the log with fewer misses"
+        )
+    good = ~unread
+    if good.sum() < 2:
+        return data
+    it = names.index("t")
+    ts = float(np.median(np.diff(data[:, it]) / np.diff(k)))
+    out = np.empty((grid.size, data.shape[1]))
+    held = np.searchsorted(k, grid, side="right") - 1  # last tick at or before each grid tick
+    for j, name in enumerate(names):
+        if name == "t":
+            out[:, j] = data[0, it] + (grid - k[0]) * ts
+        elif name == "u":
+            out[:, j] = data[held, j]
+        else:
+            ok = good & np.isfinite(data[:, j])
+            out[:, j] = np.interp(grid, k[ok], data[ok, j])
+    return out
 
 
 def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20) -> Log:
