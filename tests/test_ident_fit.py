@@ -163,12 +163,16 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     assert result.exit_code == 0, result.output
     # Never over a non-empty directory without --force; --force never over a user's file.
     assert runner.invoke(app, args).exit_code == 2
-    (out / "report.md").unlink()
-    (out / "report.md").write_text("my notes")
-    (out / ".ehakit-identify").write_text("identified.toml\n")
-    result = runner.invoke(app, [*args, "--force"])
+    (out / "notes.txt").write_text("mine")
+    assert runner.invoke(app, [*args, "--force"]).exit_code == 0  # replaces ehakit's own files
+    assert (out / "notes.txt").read_text() == "mine"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.md").write_text("my notes")  # a name identify writes, but the user's
+    out_arg = args.index("--out") + 1
+    result = runner.invoke(app, [*args[:out_arg], str(mine), *args[out_arg + 1 :], "--force"])
     assert result.exit_code == 2 and "not written by ehakit" in result.output
-    assert (out / "report.md").read_text() == "my notes"
+    assert (mine / "report.md").read_text() == "my notes"
 
 
 @pytest.mark.slow

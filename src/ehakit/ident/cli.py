@@ -120,6 +120,7 @@ def _identify(
     from ehakit.ident.logs import ANGLE_UNITS, COMMAND_UNITS, Units, check_plausible, read_log
     from ehakit.ident.pipeline import identify
     from ehakit.ident.space import parse_params
+    from ehakit.outdir import check_output, output_folder
     from ehakit.params.presets import load_rig
     from ehakit.params.spec import ParameterError
 
@@ -140,13 +141,14 @@ def _identify(
     hold_logs = [read_log(p, units) for p in holdout]
     for log in fit_logs + hold_logs:
         check_plausible(log, rig)
-    report.prepare_out(out, force)
+    check_output(out, "identify", force=force, planned=report.FILES)
 
     def say(text: str) -> None:
         print(text, file=sys.stderr)
 
     ident = identify(fit_logs, rig, chosen, hold_logs, segment, load_mass, workers, say)
-    report.write_all(ident, out)
+    with output_folder(out, "identify", force=force, planned=report.FILES):
+        report.write_all(ident, out)
     _print_summary(ident, out)
 
 

@@ -1,7 +1,7 @@
 """What ``identify`` writes: identified.toml, identification.json, figures, report.md.
 
-Files go into one output directory. A manifest (``.ehakit-identify``) lists what ehakit
-wrote there, so ``--force`` replaces those files and never one the user wrote.
+Files go into one output directory under the output-folder rule of :mod:`ehakit.outdir`
+(the command records them in its manifest, so ``--force`` never replaces a user's file).
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ehakit.ident.pipeline import Identification, pressure_scores
+from ehakit.jsonio import write_json
 from ehakit.params.rig import SECTIONS
 
-MANIFEST = ".ehakit-identify"
 FILES = (
     "identified.toml",
     "identification.json",
@@ -26,25 +26,6 @@ FILES = (
     "correlations.png",
     "holdout.png",
 )
-
-
-def prepare_out(out: Path, force: bool) -> None:
-    """Create ``out`` or check it may be written: empty, or ``--force`` over our own files."""
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        if not force:
-            raise FileExistsError(f"--out {out} exists and is not empty; use --force")
-        ours = set()
-        if (out / MANIFEST).is_file():
-            ours = set((out / MANIFEST).read_text().split())
-        foreign = [f for f in FILES if (out / f).exists() and f not in ours]
-        if foreign:
-            raise FileExistsError(
-                f"--out {out}: {foreign[0]} was not written by ehakit identify; --force "
-                "replaces only ehakit's files, move it away first"
-            )
-    out.mkdir(parents=True, exist_ok=True)
 
 
 def _toml_number(value) -> str:
@@ -115,12 +96,11 @@ def write_all(ident: Identification, out: Path) -> list[Path]:
     (out / "identified.toml").write_text(rig_toml(ident))
     written.append(out / "identified.toml")
     doc = identification_json(ident)
-    (out / "identification.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_json(out / "identification.json", doc)
     written.append(out / "identification.json")
     written += write_figures(ident, out)
     (out / "report.md").write_text(markdown(ident, [p.name for p in written]))
     written.append(out / "report.md")
-    (out / MANIFEST).write_text("\n".join(p.name for p in written) + "\n")
     return written
 
 
