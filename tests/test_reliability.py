@@ -170,6 +170,11 @@ BATTERY = {
     "tune-workers": ["tune", "-c", "pid", "--out", "new", "--workers", "0"],
     "calibrate-workers": ["calibrate", "--out", "new", "--workers", "0"],
     "tune-rig-binary": ["tune", "-c", "pid", "--out", "new", "--rig", "junk.toml"],
+    # excite (issue 14)
+    "excite-tones-zero": ["excite", "--out", "e.toml", "--tones", "0"],  # was 1 tone, exit 0
+    "excite-tones-huge": ["excite", "--out", "e.toml", "--tones", "100000000"],  # 800 MB
+    "excite-duration-inf": ["excite", "--out", "e.toml", "--duration", "inf"],
+    "excite-onto-users-file": ["excite", "--out", "user/notes.txt", "--force"],
     # calibrate
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],
     "calibrate-out-not-empty": ["calibrate", "--out", "user"],

@@ -56,16 +56,23 @@ def limits(rig: Rig) -> tuple[float, float, float]:
     return math.degrees(lo), math.degrees(hi), math.degrees(speed)
 
 
+MAX_TONES = 1000  # multisine tones (each its own frequency on the record's grid)
+
+
 def design(d: Design, rig: Rig) -> Scenario:
     """The experiment as a scenario (reference, load, duration), checked against the rig."""
     if d.kind not in KINDS:
         raise ParameterError(f"--kind {d.kind!r} is unknown; choose {', '.join(KINDS)}")
-    if not d.duration > 0:
-        raise ParameterError(f"--duration must be > 0 s, got {d.duration:g}")
-    if not 0 < d.f_min < d.f_max:
-        raise ParameterError(f"need 0 < --f-min < --f-max (got {d.f_min:g}, {d.f_max:g} Hz)")
-    if not d.amplitude_deg > 0:
-        raise ParameterError(f"--amplitude must be > 0 deg, got {d.amplitude_deg:g}")
+    if not 0 < d.duration < math.inf:
+        raise ParameterError(f"--duration must be > 0 s and finite, got {d.duration:g}")
+    if not 0 < d.f_min < d.f_max < math.inf:
+        raise ParameterError(
+            f"need 0 < --f-min < --f-max, finite (got {d.f_min:g}, {d.f_max:g} Hz)"
+        )
+    if not 0 < d.amplitude_deg < math.inf:
+        raise ParameterError(f"--amplitude must be > 0 deg and finite, got {d.amplitude_deg:g}")
+    if d.kind == "multisine" and not 1 <= d.tones <= MAX_TONES:
+        raise ParameterError(f"--tones {d.tones}: allowed [1, {MAX_TONES}]")
     if d.duration * d.f_min < 1.0:
         raise ParameterError(
             f"--duration {d.duration:g} s holds less than one period of --f-min "
@@ -101,8 +108,7 @@ def design(d: Design, rig: Rig) -> Scenario:
 
 
 def _multisine(d: Design) -> Multisine:
-    n = max(1, d.tones)
-    freqs = np.geomspace(d.f_min, d.f_max, n)
+    freqs = np.geomspace(d.f_min, d.f_max, d.tones)
     # Whole periods in the record where the record allows it (a periodic excitation).
     freqs = np.maximum(np.round(freqs * d.duration), 1.0) / d.duration
     freqs = np.unique(freqs)
