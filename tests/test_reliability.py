@@ -49,6 +49,7 @@ keep_worst = 1
 "scenario.eval_window" = 0.25
 """
 SIM = ["simulate", "-c", "pid", "-s", "fast-light"]
+RUN = ["run", "-c", "pid", "-s", "fast-light", "--hardware", "udp://127.0.0.1:9"]
 
 
 def tree_hash(root: Path) -> dict[str, str]:
@@ -175,6 +176,10 @@ BATTERY = {
     "excite-tones-huge": ["excite", "--out", "e.toml", "--tones", "100000000"],  # 800 MB
     "excite-duration-inf": ["excite", "--out", "e.toml", "--duration", "inf"],
     "excite-onto-users-file": ["excite", "--out", "user/notes.txt", "--force"],
+    # run (issue 13): checked before OUT is created, nothing listens on the port
+    "run-rt-priority": [*RUN, "--out", "r", "--rt-priority", "1000"],  # created OUT first
+    "run-pressure-limit-nan": [*RUN, "--out", "r", "--pressure-limit", "nan"],  # trip off
+    "run-link-timeout-inf": [*RUN, "--out", "r", "--link-timeout-ms", "inf"],
     # calibrate
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],
     "calibrate-out-not-empty": ["calibrate", "--out", "user"],

@@ -374,6 +374,8 @@ def _run(
         raise CliError("--link-timeout-ms, --max-overruns and --slew must be > 0")
     if not 0 < dashboard_port < 65536 and dashboard_port != 0:
         raise CliError(f"--dashboard-port {dashboard_port}: allowed 0..65535")
+    if not 0 <= rt_priority <= 99:  # before OUT is created (pacing checks it too late)
+        raise CliError(f"--rt-priority {rt_priority}: allowed 0 (off) or 1..99")
     p_max = (
         0.9 * (plant.p_tank + plant.relief_setting) if pressure_limit is None
         else pressure_limit * 1e6
