@@ -337,11 +337,17 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
 
     stiff = load_rig("air-friction-rig").with_overrides({"plant.beta": 1e10})
     scen = load_scenario("fast-light")
-    with pytest.raises(PreflightError, match=r"timing\.substeps >= 2"):
+    # A relief valve part-way open is the stiffest state: at beta = 1e10 it needs more than
+    # the default 10 substeps (at 10, ESMOBC's slow-light Me was 0.51 deg against 0.19-0.25
+    # at 20-80, docs/reliability.md).
+    need = rk4_bound(stiff, scen).min_substeps
+    assert 10 < need <= 100
+    with pytest.raises(PreflightError, match=rf"timing\.substeps >= {need}"):
+        ek.simulate(ek.make_controller("esmobc"), scen, stiff)
+    with pytest.raises(PreflightError, match=rf"timing\.substeps >= {need}"):
         ek.simulate(
             ek.make_controller("esmobc"), scen, stiff.with_overrides({"timing.substeps": 1})
         )
-    assert rk4_bound(stiff, scen).min_substeps == 2
     assert rk4_bound(load_rig("default-rig"), scen).min_substeps <= 10  # the presets pass
 
     # What the refusal prevents: the unchecked engine at 1 substep gives an answer 25x off
@@ -369,7 +375,7 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
 
     fine = me(10)
     assert me(1) > 10 * fine
-    assert me(2) == pytest.approx(fine, rel=0.15)
+    assert me(rk4_bound(rig, short).min_substeps) == pytest.approx(fine, rel=0.15)
 
 
 def test_nyquist_refused_and_observer_warned(capsys):

@@ -8,7 +8,8 @@
   z⁴/24 (|h λ| <= 2.79 on the negative real axis, 2.83 on the imaginary axis). The modes are
   the eigenvalues of the plant's Jacobian at the states a scenario visits (rest and moving
   at the reference's top speed, at its angle extremes, with the load held): the hydraulic
-  resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V),
+  resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V,
+  the stiffest a relief valve part-way open, which a saturated command reaches),
   friction (its slope at zero speed, Af (tau1 - tau2)/J, about 4500 1/s on the default
   rig). A rig below the bound is refused with the smallest stable substeps; RK4 there
   gives a wrong answer with exit 0 (default rig, substeps = 1: ESMOBC slow-light Me 30.7°
@@ -140,6 +141,14 @@ def _visited_states(plant, scenario) -> list[tuple[np.ndarray, float]]:
                 x[1], x[4] = w, n
                 x[2], x[3] = (low + pl, low) if pl >= 0 else (low, low - pl)
                 states.append((x, n))
+        # A relief valve opening (V3/V4 between cracking and full open): its flow gain,
+        # times beta/V, is the stiffest mode any run that reaches the relief pressure (a
+        # saturated command does) has. At beta = 1e10 it needs ~30 substeps, not 10.
+        for chamber in (2, 3):
+            for share in (0.25, 0.5, 0.75):
+                x = x0.copy()
+                x[chamber] = plant.p_tank + plant.relief_setting + share * plant.relief_override
+                states.append((x, 0.0))
     return states
 
 
