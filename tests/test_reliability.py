@@ -134,6 +134,9 @@ BATTERY = {
     "simulate-csv-no-folder": [*SIM, "--csv", "nowhere/x.csv"],
     "simulate-rig-empty": [*SIM, "--rig", "empty.toml"],
     "simulate-missing-option": ["simulate", "-c", "pid"],
+    "empty-rig": [*SIM, "--rig", ""],  # was the default rig, silently
+    "empty-out": ["reproduce", "--out", "", "--force"],  # was the current folder
+    "empty-out-equals": ["analyze", "--out=", "--force"],
     # list
     "list-bad-option": ["list", "--bogus"],
     "unknown-command": ["nosuch"],

@@ -549,7 +549,14 @@ def main(argv: list[str] | None = None) -> None:
     """
     from ehakit.cli_common import EXIT_INTERRUPTED, fail, record_command_line
 
-    record_command_line(sys.argv[1:] if argv is None else argv)
+    args = sys.argv[1:] if argv is None else list(argv)
+    record_command_line(args)
+    for i, a in enumerate(args):  # `--out $UNSET` would mean the current folder
+        opt, eq, value = a.partition("=")
+        if a == "" or (eq and opt.startswith("--") and not value):
+            where = f"after {args[i - 1]}" if a == "" and i else f"in {a!r}" if a else ""
+            fail(f"empty argument {where}".strip() + " (an unset shell variable?)")
+            sys.exit(2)
     try:
         code = app(args=argv, prog_name="ehakit", standalone_mode=False)
     except typer.TyperException as exc:  # click's usage errors (typer vendors click)
