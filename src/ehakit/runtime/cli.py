@@ -370,8 +370,8 @@ def _run(
     else:
         a, b = _parse_pair(angle_limits, "--angle-limits")
         lo_s, hi_s = math.radians(a), math.radians(b)
-    if not link_timeout_ms > 0 or max_overruns < 1 or not slew > 0:
-        raise CliError("--link-timeout-ms, --max-overruns and --slew must be > 0")
+    if not 0 < link_timeout_ms < math.inf or max_overruns < 1 or not slew > 0:
+        raise CliError("--link-timeout-ms (finite), --max-overruns and --slew must be > 0")
     if not 0 < dashboard_port < 65536 and dashboard_port != 0:
         raise CliError(f"--dashboard-port {dashboard_port}: allowed 0..65535")
     if not 0 <= rt_priority <= 99:  # before OUT is created (pacing checks it too late)
