@@ -32,10 +32,7 @@ FIGURES = [f"{stem}.png" for stem in report.FIGURES]
 # A rig too coarse to integrate: RK4 with one 20 ms step per sample diverges at once.
 # A short stroke (about +-29 deg): most references run into the end stop, so runs diverge
 # physically. (A coarse RK4 step would diverge too, but is refused before running.)
-COARSE_RIG = (
-    'name = "coarse"\nbase = "air-friction-rig"\n[plant]\nV01 = 3e-6\nV02 = 3e-6\n'
-    '[timing]\nsubsteps = 60\n'  # small chambers are stiff: the RK4 bound asks 52
-)
+COARSE_RIG = 'name = "coarse"\nbase = "air-friction-rig"\n[plant]\nV01 = 3e-6\nV02 = 3e-6\n'
 
 
 def invoke(*args: str):

@@ -11,6 +11,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shlex
 import tracemalloc
 import warnings
@@ -379,17 +380,24 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
 
     stiff = load_rig("air-friction-rig").with_overrides({"plant.beta": 1e10})
     scen = load_scenario("fast-light")
-    # A relief valve part-way open is the stiffest state: at beta = 1e10 it needs more than
-    # the default 10 substeps (at 10, ESMOBC's slow-light Me was 0.51 deg against 0.19-0.25
-    # at 20-80, docs/reliability.md).
-    need = rk4_bound(stiff, scen).min_substeps
-    assert 10 < need <= 100
-    with pytest.raises(PreflightError, match=rf"timing\.substeps >= {need}"):
-        ek.simulate(ek.make_controller("esmobc"), scen, stiff)
-    with pytest.raises(PreflightError, match=rf"timing\.substeps >= {need}"):
+    with pytest.raises(PreflightError, match=r"timing\.substeps >= 2"):
         ek.simulate(
             ek.make_controller("esmobc"), scen, stiff.with_overrides({"timing.substeps": 1})
         )
+    assert rk4_bound(stiff, scen).min_substeps == 2
+    # A run that opens a relief valve is checked there, on its log: a valve part-way open
+    # is the plant's stiffest mode. At beta = 1e10 ESMOBC's saturated command reaches it
+    # and 10 substeps are unstable there (Me was 0.51 deg against 0.19-0.25 at 20-80).
+    stiff_default = load_rig("default-rig").with_overrides({"plant.beta": 1e10})
+    with pytest.raises(PreflightError, match=r"relief valve.*timing\.substeps >= (\d+)") as info:
+        ek.simulate(ek.make_controller("esmobc"), "slow-light", stiff_default)
+    need = int(re.search(r"substeps >= (\d+)", str(info.value)).group(1))
+    assert 10 < need <= 100
+    ek.simulate(  # enough substeps: runs
+        ek.make_controller("esmobc"),
+        load_scenario("slow-light").with_overrides({"duration": 2.0, "eval_window": 1.0}),
+        stiff_default.with_overrides({"timing.substeps": need}),
+    )
     assert rk4_bound(load_rig("default-rig"), scen).min_substeps <= 10  # the presets pass
 
     # What the refusal prevents: the unchecked engine at 1 substep gives an answer 25x off

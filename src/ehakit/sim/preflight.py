@@ -8,8 +8,7 @@
   z⁴/24 (|h λ| <= 2.79 on the negative real axis, 2.83 on the imaginary axis). The modes are
   the eigenvalues of the plant's Jacobian at the states a scenario visits (rest and moving
   at the reference's top speed, at its angle extremes, with the load held): the hydraulic
-  resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V,
-  the stiffest a relief valve part-way open, which a saturated command reaches),
+  resonance (ωh² = β Da² (1/V1 + 1/V2)/J), the leakage and valve time constants (β C/V),
   friction (its slope at zero speed, Af (tau1 - tau2)/J, about 4500 1/s on the default
   rig). A rig below the bound is refused with the smallest stable substeps; RK4 there
   gives a wrong answer with exit 0 (default rig, substeps = 1: ESMOBC slow-light Me 30.7°
@@ -22,6 +21,10 @@
   its forward-Euler discretisation at h = Ts/observer.substeps is stable only if
   |1 + h λ| < 1 for its poles (:mod:`ehakit.analysis.boundary_layer`). Either failing is
   a warning: it is the controller as configured (on a rig it would behave the same).
+- **Relief valves** (:func:`check_relief`, after a run): a run that took a chamber past its
+  relief valve's cracking pressure is refused if RK4 is unstable for the valve's mode
+  there (a relief valve part-way open is the stiffest thing in the plant; beta = 1e10
+  needs ~40 substeps there, the shipped rigs 4-6).
 - **Saturation** (:func:`check_result`, after a run): a command pinned at the pump limit
   for (nearly, >= 95 %) the whole evaluation window gets a warning: the indexes then
   measure the pump, not the controller.
@@ -141,14 +144,6 @@ def _visited_states(plant, scenario) -> list[tuple[np.ndarray, float]]:
                 x[1], x[4] = w, n
                 x[2], x[3] = (low + pl, low) if pl >= 0 else (low, low - pl)
                 states.append((x, n))
-        # A relief valve opening (V3/V4 between cracking and full open): its flow gain,
-        # times beta/V, is the stiffest mode any run that reaches the relief pressure (a
-        # saturated command does) has. At beta = 1e10 it needs ~30 substeps, not 10.
-        for chamber in (2, 3):
-            for share in (0.25, 0.5, 0.75):
-                x = x0.copy()
-                x[chamber] = plant.p_tank + plant.relief_setting + share * plant.relief_override
-                states.append((x, 0.0))
     return states
 
 
@@ -173,6 +168,18 @@ def rk4_bound(rig, scenario, max_substeps: int = 10000) -> RK4Bound:
 _BOUNDS: dict[tuple, RK4Bound] = {}
 
 
+def _min_substeps(lam: np.ndarray, ts: float, max_substeps: int) -> int:
+    """Smallest substeps m with |R(ts λ / m)| <= 1 for every λ (0: none <= max_substeps)."""
+    lo = 1
+    while lo <= max_substeps:  # blocks of candidates; usually the first block decides
+        ms = np.arange(lo, min(lo * 4, max_substeps + 1))
+        ok = np.all(rk4_gain(ts * lam[None, :] / ms[:, None]) <= 1.0 + 1e-9, axis=1)
+        if ok.any():
+            return int(ms[np.argmax(ok)])
+        lo = int(ms[-1]) + 1
+    return 0
+
+
 def _rk4_bound(plant, ts: float, scenario, max_substeps: int) -> RK4Bound:
     from ehakit.plant import pack_plant
 
@@ -189,14 +196,7 @@ def _rk4_bound(plant, ts: float, scenario, max_substeps: int) -> RK4Bound:
                 scale = np.array([1.0, 1.0, 1e-6, 1e-6, 1e-2])  # compare rad, rad/s, MPa, 100 rad/s
                 where.append((x, int(np.argmax(np.abs(vec[:, k]) * scale))))
     lam = np.array(lams, dtype=complex)
-    min_m, lo = 0, 1
-    while lo <= max_substeps:  # blocks of candidates; usually the first block decides
-        ms = np.arange(lo, min(lo * 4, max_substeps + 1))
-        ok = np.all(rk4_gain(ts * lam[None, :] / ms[:, None]) <= 1.0 + 1e-9, axis=1)
-        if ok.any():
-            min_m = int(ms[np.argmax(ok)])
-            break
-        lo = int(ms[-1]) + 1
+    min_m = _min_substeps(lam, ts, max_substeps)
     k = int(np.argmax(np.abs(lam))) if lam.size else 0
     x, state = where[k] if where else (np.zeros(5), 0)
     x0 = dataclasses.replace(plant)
@@ -288,6 +288,51 @@ def check_run(controller, scenario, rig) -> list[str]:
     return warnings
 
 
+def check_relief(rig, scenario, log: np.ndarray, max_substeps: int = 10000) -> None:
+    """Refuse a finished run that opened a relief valve where RK4 is unstable.
+
+    A relief valve part-way open (between cracking and full open) has a flow gain that,
+    times beta/V, is the plant's stiffest mode; only runs that reach the relief pressure
+    (a saturated command does) have it, so it is checked on the log, at the angles where a
+    chamber was above its cracking pressure (``log``: :data:`ehakit.sim.kernel.FULL_COLUMNS`).
+    Measured: at beta = 1e10 ESMOBC's slow-light Me was 0.508 deg at 10 substeps against
+    0.19-0.25 deg at 20-80; the relief mode there has |h lambda| = 11 at 10 substeps.
+    """
+    from ehakit.plant import initial_state, pack_plant
+    from ehakit.sim.kernel import COL
+
+    plant = dataclasses.replace(rig.plant, mass=scenario.load_mass)
+    crack = plant.p_tank + plant.relief_setting
+    opened = (log[:, COL["p1"]] > crack) | (log[:, COL["p2"]] > crack)
+    if not opened.any():
+        return
+    p = pack_plant(plant)
+    theta = log[opened, COL["theta"]]
+    lams = []
+    for angle in {float(theta.min()), float(theta.max())}:
+        x0 = initial_state(plant, angle)
+        for chamber in (2, 3):
+            for share in (0.25, 0.5, 0.75):
+                x = x0.copy()
+                x[chamber] = crack + share * plant.relief_override
+                jac = _jacobian(x, 0.0, p)
+                if np.isfinite(jac).all():
+                    lams += [v for v in np.linalg.eigvals(jac) if np.isfinite(v) and v.real < 0]
+    ts, sub = rig.timing.sample_time, int(rig.timing.substeps)
+    need = _min_substeps(np.array(lams, dtype=complex), ts, max_substeps) if lams else 1
+    if need and sub >= need:
+        return
+    k = int(np.argmax(opened))
+    worst = max(lams, key=abs)
+    raise PreflightError(
+        f"timing.substeps = {sub} is too few for this run: at t = {log[k, COL['t']]:.3f} s "
+        f"a chamber passed its relief valve's cracking pressure ({crack / 1e6:.3g} MPa), "
+        f"where the valve's mode (eigenvalue {worst.real:.4g} 1/s, |h lambda| = "
+        f"{abs(worst) * ts / sub:.2f}) makes the plant's RK4 unstable; the answer would be "
+        f"wrong: use timing.substeps >= {need or f'{max_substeps}+'}"
+    )
+
+
 def check_result(result) -> list[str]:
     """Warnings about a finished run (a command pinned at the pump limit)."""
     share = result.metrics().get("sat_frac")
@@ -307,6 +352,7 @@ __all__ = [
     "check_memory",
     "check_nyquist",
     "check_observer",
+    "check_relief",
     "check_result",
     "check_rk4",
     "check_run",

@@ -16,7 +16,7 @@ from ehakit.params.spec import ParameterError
 from ehakit.plant import HEALTH_MESSAGES, MIN_VOLUME_SHARE, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
-from ehakit.sim.preflight import check_memory, check_run
+from ehakit.sim.preflight import check_memory, check_relief, check_run
 
 
 class SimulationError(RuntimeError):
@@ -204,6 +204,7 @@ def simulate(
     check_run(controller, scen, the_rig)  # refuses a meaningless run (RK4 bound, Nyquist)
     inputs = prepare(controller, scen, the_rig, seed)
     log = execute(inputs, full=True)
+    check_relief(the_rig, scen, log)  # a relief valve opened where RK4 is unstable
     return RunResult(
         log=log,
         controller=resolve(controller, the_rig),
