@@ -18,9 +18,9 @@ import math
 
 from ehakit._jit import njit
 from ehakit.observers.esmo import propagate
-from ehakit.plant import PUMP, TAUM, THETA, driver_output, health, hold
+from ehakit.plant import THETA, health, hold
 from ehakit.reference import reference_at
-from ehakit.sim.kernel import COUNTS, DELAY, measure
+from ehakit.sim.kernel import COUNTS, apply_command, measure
 
 # Observation layout (float64): tracking error y - r, measured angle y, reference angle,
 # rate and acceleration, the previous action; with ``observe_estimates`` the ESMO's
@@ -66,16 +66,7 @@ def env_sample(
     u = a * u_scale
     if with_est:
         propagate(o, m, xh, s[S_Y], u, ts)
-    delay = int(sensor[DELAY])
-    if delay > 0:
-        slot = k % delay
-        u_applied = pending[slot]
-        pending[slot] = u
-    else:
-        u_applied = u
-    u_drive = driver_output(u_applied, p)
-    if p[TAUM] <= 0.0:
-        x[PUMP] = u_drive
+    u_drive = apply_command(k, p, sensor, pending, x, u)
     x0, x1, x2, x3, x4 = x[0], x[1], x[2], x[3], x[4]
     hold(x, u_drive, p, ts / substeps, substeps)
     out[0] = u

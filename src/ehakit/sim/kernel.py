@@ -120,9 +120,11 @@ def sample_front(
 
 
 @njit(inline="always")
-def sample_back(k, t, p, m, sensor, pending, x, log, row, full, r, rd, y, u, v):
-    """Plant side of sample ``k`` once the command ``u`` [rad/s] is known: delay line,
-    driver, log row ``row`` (if >= 0). Returns the driver output [rad/s]."""
+def apply_command(k, p, sensor, pending, x, u):
+    """The command's way to the pump at sample ``k``: the computation delay line
+    (``pending``, ``sensor[DELAY]`` samples), the driver (deadband, speed limit) and, for
+    an ideal motor, the pump speed in ``x`` set to the driver output. Returns the driver
+    output [rad/s]."""
     delay = int(sensor[DELAY])
     if delay > 0:
         slot = k % delay
@@ -133,6 +135,14 @@ def sample_back(k, t, p, m, sensor, pending, x, log, row, full, r, rd, y, u, v):
     u_drive = driver_output(u_applied, p)
     if p[TAUM] <= 0.0:
         x[PUMP] = u_drive
+    return u_drive
+
+
+@njit(inline="always")
+def sample_back(k, t, p, m, sensor, pending, x, log, row, full, r, rd, y, u, v):
+    """Plant side of sample ``k`` once the command ``u`` [rad/s] is known: delay line,
+    driver, log row ``row`` (if >= 0). Returns the driver output [rad/s]."""
+    u_drive = apply_command(k, p, sensor, pending, x, u)
     if row >= 0:
         th, om, pa, pb, n = x[THETA], x[OMEGA], x[P1], x[P2], x[PUMP]
         if full:
