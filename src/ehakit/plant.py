@@ -289,6 +289,17 @@ def driver_output(u_cmd, p):
 
 
 @njit(inline="always")
+def drive(x, u_cmd, p):
+    """Driver output for the command ``u_cmd`` [rad/s] (:func:`driver_output`); an ideal
+    motor (no lag: ``p[TAUM] <= 0``) reaches it at once, so the pump speed in ``x`` is set
+    to it. Returns the driver output [rad/s], the input of :func:`hold`."""
+    u_drive = driver_output(u_cmd, p)
+    if p[TAUM] <= 0.0:
+        x[PUMP] = u_drive
+    return u_drive
+
+
+@njit(inline="always")
 def floor_pressure(pressure, p_vapour):
     """Clamp a chamber pressure at the end of an integration step to the vapour pressure.
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ehakit._jit import njit
-from ehakit.plant import P1, P2, PUMP, TAUM, THETA, driver_output, health, hold
+from ehakit.plant import P1, P2, THETA, drive, health, hold
 
 # Output columns of a replay: angle [rad], chamber pressures [Pa abs].
 OUT_THETA, OUT_P1, OUT_P2 = 0, 1, 2
@@ -40,7 +40,6 @@ def replay_segments(p, u, starts, lengths, x0, ts, substeps, out, status):
         (its remaining rows then repeat the last good state).
     """
     h = ts / substeps
-    ideal = p[TAUM] <= 0.0
     x = np.empty(5)
     for s in range(len(starts)):
         x[:] = x0[s]
@@ -48,9 +47,7 @@ def replay_segments(p, u, starts, lengths, x0, ts, substeps, out, status):
         broke = False
         for k in range(starts[s], starts[s] + lengths[s]):
             if not broke:
-                u_drive = driver_output(u[k], p)
-                if ideal:
-                    x[PUMP] = u_drive
+                u_drive = drive(x, u[k], p)
             out[k, OUT_THETA] = x[THETA]
             out[k, OUT_P1] = x[P1]
             out[k, OUT_P2] = x[P2]

@@ -24,7 +24,7 @@ from urllib.parse import urlparse
 
 from ehakit._jit import njit
 from ehakit.params.rig import Rig
-from ehakit.plant import PUMP, TAUM, driver_output, hold, initial_state, pack_plant
+from ehakit.plant import drive, hold, initial_state, pack_plant
 from ehakit.runtime.protocol import (
     ENCODER_ERROR,
     HEADER,
@@ -202,10 +202,7 @@ class UdpHardware:
 @njit
 def advance(x, u, p, ts, substeps):
     """Hold ``u`` [rad/s] through the driver and integrate the plant ``ts`` seconds."""
-    u_drive = driver_output(u, p)
-    if p[TAUM] <= 0.0:
-        x[PUMP] = u_drive
-    hold(x, u_drive, p, ts / substeps, substeps)
+    hold(x, drive(x, u, p), p, ts / substeps, substeps)
 
 
 class SimulatedHardware:

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehakit.params.rig import Rig
-from ehakit.plant import PUMP, TAUM, driver_output, health, hold, initial_state, pack_plant
+from ehakit.plant import drive, health, hold, initial_state, pack_plant
 from ehakit.runtime.protocol import (
     COMMAND,
     ENCODER_ERROR,
@@ -110,7 +110,6 @@ class VirtualRig:
         plant = rig.plant if load_mass is None else dataclasses.replace(rig.plant, mass=load_mass)
         self.rig = rig
         self._p = pack_plant(plant)
-        self._ideal_motor = self._p[TAUM] <= 0.0
         self._counts = float(rig.sensor.counts_per_rev)
         self.ts = rig.timing.sample_time
         self._h = self.ts / int(rig.timing.substeps)
@@ -168,10 +167,7 @@ class VirtualRig:
         n = int((until - self._t_plant) / self._h)
         if n <= 0:
             return
-        u_drive = driver_output(self._u, self._p)
-        if self._ideal_motor:
-            self.x[PUMP] = u_drive
-        hold(self.x, u_drive, self._p, self._h, n)
+        hold(self.x, drive(self.x, self._u, self._p), self._p, self._h, n)
         self._t_plant += n * self._h
         x = self.x
         code = health(x[0], x[1], x[2], x[3], x[4], self._p)

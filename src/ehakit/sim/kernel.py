@@ -29,7 +29,7 @@ from ehakit.plant import (
     PVAP,
     TAUM,
     THETA,
-    driver_output,
+    drive,
     floor_pressure,
     health,
     hold,
@@ -132,10 +132,7 @@ def apply_command(k, p, sensor, pending, x, u):
         pending[slot] = u
     else:
         u_applied = u
-    u_drive = driver_output(u_applied, p)
-    if p[TAUM] <= 0.0:
-        x[PUMP] = u_drive
-    return u_drive
+    return drive(x, u_applied, p)
 
 
 @njit(inline="always")
