@@ -250,3 +250,11 @@ def test_choice_frequencies_follow_the_weights():
 def test_impossible_distributions_are_rejected(raw, fragment):
     with pytest.raises(ParameterError, match=re.escape(fragment)):
         parse_distribution(raw, "[parameters] k")
+
+
+def test_a_value_out_of_range_reads_as_key_equals_value(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text('[montecarlo]\nruns = 0\ncontrollers = ["pid"]\nscenarios = ["fast-light"]\n')
+    with pytest.raises(ParameterError) as info:
+        load_study(spec)
+    assert f"{spec}:2: [montecarlo] runs = 0 is out of range; allowed [1, " in str(info.value)

@@ -251,7 +251,10 @@ class _Context:
         return f"{place}: {shown}"
 
     def error(self, table: str, key: str, message: str) -> ParameterError:
-        return ParameterError(f"{self.where(table, key)}: {message}")
+        """``FILE:LINE: [table] key: message``, or ``... key = value ...`` when the message
+        starts with the value (``= 0 is out of range``)."""
+        sep = " " if message.startswith("= ") else ": "
+        return ParameterError(f"{self.where(table, key)}{sep}{message}")
 
 
 # --------------------------------------------------------------------------- loading
