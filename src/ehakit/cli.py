@@ -362,24 +362,12 @@ def _simulate(
 
 def _check_csv(csv: Path, force: bool) -> None:
     """--csv FILE: a new file in an existing folder, or (``force``) an ehakit log to replace."""
-    if csv.is_dir():
-        raise CliError(f"--csv {csv} is a folder; give a file name")
-    if not csv.parent.is_dir():
-        raise CliError(f"--csv {csv}: folder {csv.parent} does not exist")
-    if not os.access(csv.parent, os.W_OK):
-        raise CliError(f"--csv {csv}: folder {csv.parent} is not writable")
-    if csv.exists():
-        if not force:
-            raise CliError(f"--csv {csv} exists; use --force to replace it")
-        from ehakit.sim.kernel import FULL_COLUMNS
+    from ehakit.outdir import check_output_file
+    from ehakit.sim.kernel import FULL_COLUMNS
 
-        with open(csv, "rb") as fh:
-            first = fh.readline(4096).decode("utf-8", "replace")
-        if not first.startswith(f"{FULL_COLUMNS[0]} ["):
-            raise CliError(
-                f"--csv {csv} exists and is not an ehakit log; refusing to replace it, "
-                "even with --force"
-            )
+    check_output_file(
+        csv, "--csv", force=force, first_line=f"{FULL_COLUMNS[0]} [", what="an ehakit log"
+    )
 
 
 @app.command("list")

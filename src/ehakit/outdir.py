@@ -292,6 +292,31 @@ def _under(rel: str, top: str) -> bool:
     return rel == top or rel.startswith(top.rstrip("/") + "/")
 
 
+def check_output_file(path: str | Path, option: str, *, force: bool, first_line: str,
+                      what: str) -> None:
+    """The single-file form of the rule (``simulate --csv``, ``excite --out``): a new file in
+    an existing, writable folder; an existing one only with ``force`` and only if ehakit
+    wrote it, recognised by its first line starting with ``first_line`` (``what`` names it
+    in the refusal)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputFolderError(f"{option} {path} is a folder; give a file name")
+    if not path.parent.is_dir():
+        raise OutputFolderError(f"{option} {path}: folder {path.parent} does not exist")
+    if not os.access(path.parent, os.W_OK):
+        raise OutputFolderError(f"{option} {path}: folder {path.parent} is not writable")
+    if not path.exists():
+        return
+    if not force:
+        raise OutputFolderError(f"{option} {path} exists; use --force to replace it")
+    with open(path, "rb") as fh:
+        first = fh.readline(4096).decode("utf-8", "replace")
+    if not first.startswith(first_line):
+        raise OutputFolderError(
+            f"{option} {path} exists and is not {what}; refusing to replace it, even with --force"
+        )
+
+
 def check_output(
     root: str | Path,
     command: str,
@@ -346,5 +371,6 @@ __all__ = [
     "OutputFolder",
     "OutputFolderError",
     "check_output",
+    "check_output_file",
     "output_folder",
 ]

@@ -224,19 +224,12 @@ def excite_command(
 
 def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
             force) -> None:  # fmt: skip
-    from ehakit.ident.excite import Design, design, limits, scenario_toml
+    from ehakit.ident.excite import EXCITE_MARKER, Design, design, limits, scenario_toml
+    from ehakit.outdir import check_output_file
     from ehakit.params.presets import load_rig
 
-    marker = "# Identification experiment written by ehakit excite"
-    if out.exists():
-        if not force:
-            raise FileExistsError(f"--out {out} exists; use --force to replace it")
-        if out.is_dir() or not out.read_text(errors="replace").startswith(marker):
-            raise FileExistsError(
-                f"--out {out} was not written by ehakit excite; --force replaces only those"
-            )
-    if not out.parent.is_dir():
-        raise FileNotFoundError(f"--out {out}: directory {out.parent} does not exist")
+    check_output_file(out, "--out", force=force, first_line=EXCITE_MARKER,
+                      what="a scenario written by ehakit excite")  # fmt: skip
     the_rig = load_rig(rig or DEFAULT_RIG)
     d = Design(kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass)
     scen = design(d, the_rig)

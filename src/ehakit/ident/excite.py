@@ -177,10 +177,14 @@ def _toml_value(value) -> str:
     return repr(float(value)) if isinstance(value, float) else str(value)
 
 
+#: The first line of every file ``excite`` writes (how ``--force`` knows it is ours).
+EXCITE_MARKER = "# Identification experiment written by ehakit excite"
+
+
 def scenario_toml(scen: Scenario) -> str:
     """The scenario file text: ``simulate -s FILE`` and the runtime read it."""
     lines = [
-        "# Identification experiment written by ehakit excite; run it with",
+        f"{EXCITE_MARKER}; run it with",
         "#   ehakit simulate -c CONTROLLER -s THIS_FILE --csv log.csv",
         "# or on the rig, then: ehakit identify log.csv --out DIR",
         f"name = {_toml_value(scen.name)}",
