@@ -2,37 +2,14 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import EXIT_BAD_INPUT, EXIT_INTERNAL, RigOption, fail
+from ehakit.cli_common import RigOption, error_exit
 from ehakit.params.presets import DEFAULT_RIG
-
-
-def _guard(body) -> None:
-    from ehakit.ident.logs import LogError
-    from ehakit.params.spec import ParameterError
-
-    try:
-        body()
-    except typer.Exit:
-        raise
-    except (LogError, ParameterError, FileExistsError, FileNotFoundError) as exc:
-        raise fail(str(exc), EXIT_BAD_INPUT) from None
-    except Exception as exc:
-        if os.environ.get("EHAKIT_DEBUG"):
-            raise
-        if isinstance(exc, (ValueError, OSError)):
-            raise fail(str(exc), EXIT_BAD_INPUT) from None
-        raise fail(
-            f"internal error ({type(exc).__name__}: {exc}); set EHAKIT_DEBUG=1 to see the "
-            "traceback",
-            EXIT_INTERNAL,
-        ) from None
 
 
 def identify_command(
@@ -94,8 +71,8 @@ def identify_command(
     OUT/report.md and figures. Parameters the logs cannot determine are flagged and keep
     the base rig's values.
     """
-    _guard(
-        lambda: _identify(
+    with error_exit():
+        _identify(
             logs,
             out,
             holdout or [],
@@ -109,7 +86,6 @@ def identify_command(
             workers,
             force,
         )
-    )
 
 
 def _identify(
@@ -204,8 +180,8 @@ def excite_command(
     Run it with `ehakit simulate -c CONTROLLER -s OUT --csv log.csv` (or on the rig), then
     `ehakit identify log.csv --out DIR`.
     """
-    _guard(
-        lambda: _excite(
+    with error_exit():
+        _excite(
             out,
             kind,
             duration,
@@ -219,7 +195,6 @@ def excite_command(
             rig,
             force,
         )
-    )
 
 
 def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
