@@ -120,7 +120,7 @@ def identify(
     lo_b, hi_b = fitter.lo, fitter.hi
     ci1 = unc1.ci95(r1.state.ln, lo_b, hi_b)
     keep = [p for p, ok in zip(params, unc1.identifiable, strict=True) if ok]
-    final_state, final_prob, unc_final = r1.state, prob, unc1
+    final_state, final_prob, unc_final, final_fitter = r1.state, prob, unc1, fitter
     estimates = dict(zip([p.name for p in params], np.exp(r1.state.ln), strict=True))
     if len(keep) < len(params):
         say(f"stage 2: {len(keep)} identifiable parameters, the others held at the base rig")
@@ -131,7 +131,7 @@ def identify(
         x0 = r1.state.x0
         if keep:
             r2 = fitter2.run(ln_keep, x0, max_iter=15, refine=3)
-            final_state, unc_final = r2.state, analyse(fitter2, r2)
+            final_state, unc_final, final_fitter = r2.state, analyse(fitter2, r2), fitter2
             iterations += r2.iterations
             evaluations += fitter2.evaluations
         else:
@@ -141,13 +141,14 @@ def identify(
     results = []
     overrides = {}
     final_names = [p.name for p in final_prob.params]
+    if unc_final is not None:
+        ci_final = unc_final.ci95(final_state.ln, final_fitter.lo, final_fitter.hi)
     for i, p in enumerate(params):
         base_value = float(getattr(rig.plant, p.name))
         if p.name in final_names and unc_final is not None:
             j = final_names.index(p.name)
             ok = bool(unc_final.identifiable[j])
-            lo_j, hi_j = np.log(p.lo), np.log(p.hi)
-            ci = unc_final.ci95(final_state.ln[j : j + 1], np.array([lo_j]), np.array([hi_j]))[0]
+            ci = ci_final[j]
             value = float(math.exp(final_state.ln[j]))
             reason = "determined by the log" if ok else _reason(unc_final, j)
         else:

@@ -46,7 +46,17 @@ class Uncertainty:
     singular_values: np.ndarray  # of the scaled information, descending
 
     def ci95(self, ln_values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """(n, 2) 95 % intervals in physical units, clipped to the search bounds."""
+        """(n, 2) 95 % intervals in physical units, clipped to the search bounds.
+
+        ``ln_values``, ``lo``, ``hi`` are full vectors, one entry per parameter in
+        :attr:`names` order (a slice would silently pair one value with every sigma).
+        """
+        n = len(self.names)
+        if not (len(ln_values) == len(lo) == len(hi) == n):
+            raise ValueError(
+                f"ci95 needs all {n} parameters, got {len(ln_values)} values and "
+                f"{len(lo)}/{len(hi)} bounds"
+            )
         half = Z95 * self.sigma_ln
         low = np.maximum(ln_values - half, lo)
         high = np.minimum(ln_values + half, hi)
