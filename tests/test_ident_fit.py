@@ -71,7 +71,19 @@ def test_replay_is_the_simulator_bit_for_bit(default_rig):
     n = len(res["t"])
     out = np.zeros((n, 3))
     status = np.zeros(1, dtype=np.int64)
-    replay_segments(p, res["u"].copy(), np.array([0]), np.array([n]), x0, 1e-3, 10, out, status)
+    x_end = np.zeros((1, 5))
+    replay_segments(
+        p, res["u"][:-1].copy(), np.array([0]), np.array([n - 1]), x0, 1e-3, 10, out, status,
+        x_end,
+    )  # fmt: skip
+    assert status[0] == 0
+    # The state after the last replayed sample is the simulator's next row (the ideal
+    # motor's pump speed is set from the next command, so it is left out).
+    assert np.array_equal(x_end[0, :4], [res[c][-1] for c in ("theta", "omega", "p1", "p2")])
+    out = np.zeros((n, 3))
+    replay_segments(
+        p, res["u"].copy(), np.array([0]), np.array([n]), x0, 1e-3, 10, out, status, x_end
+    )
     assert status[0] == 0
     assert np.array_equal(out[:, 0], res["theta"]) and np.array_equal(out[:, 2], res["p2"])
 

@@ -84,13 +84,20 @@ class Problem:
         values.update(fixed or {})
         return pack_plant(dataclasses.replace(self.rig.plant, **values))
 
-    def replay(self, pvec: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Replay all segments: (N, 3) outputs and each segment's health (True: healthy)."""
+    def replay(
+        self, pvec: np.ndarray, x0: np.ndarray, x_end: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Replay all segments: (N, 3) outputs and each segment's health (True: healthy).
+
+        ``x_end`` (S, 5), if given, receives each segment's state after its last sample.
+        """
         out = np.empty((len(self.u), N_OUT))
         status = np.zeros(self.n_segments, dtype=np.int64)
+        if x_end is None:
+            x_end = np.empty((self.n_segments, 5))
         replay_segments(
             pvec, self.u, self.starts, self.lengths, x0, self.sample_time, self.substeps,
-            out, status,
+            out, status, x_end,
         )  # fmt: skip
         return out, status == 0
 
@@ -223,7 +230,7 @@ def initial_states(prob: Problem, pvec: np.ndarray) -> np.ndarray:
         status = np.zeros(1, dtype=np.int64)
         replay_segments(
             pvec, prob.u, np.array([start]), np.array([length]), x[None, :],
-            prob.sample_time, prob.substeps, one, status,
+            prob.sample_time, prob.substeps, one, status, np.empty((1, 5)),
         )  # fmt: skip
         last = start + length - 1
         prev_end = x.copy()
@@ -301,15 +308,35 @@ class Fitter:
             seg_cost,
         )
 
+    def carried_states(self, st: FitState) -> np.ndarray:
+        """Each segment's start taken from the end of the segment before it (its replay at
+        the current parameters and states); a log's first segment keeps its own."""
+        prob = self.prob
+        x_end = np.empty((prob.n_segments, 5))
+        prob.replay(prob.plant_vector(st.ln, self.fixed), st.x0, x_end)
+        self.evaluations += 1
+        carried = st.x0.copy()
+        follows = np.flatnonzero(prob.log_of_segment[1:] == prob.log_of_segment[:-1]) + 1
+        carried[follows] = x_end[follows - 1]
+        return carried
+
     def restart_segments(self, st: FitState) -> FitState:
-        """Offer every segment a fresh start: the chained guess of :func:`initial_states`
-        at the current parameters, kept where it fits better after a refinement.
+        """Offer every segment two other starts, kept where they fit better after a
+        refinement: the chained guess of :func:`initial_states` at the current parameters
+        (angle from the log, speed from a local slope) and the end state of the segment
+        before it (continuity, where that segment fits).
 
         A segment whose states settled where the replay sticks while the rig slid (a
-        local minimum of its own) gets out of it this way; the others keep theirs.
+        local minimum of its own) gets out of it this way; the others keep theirs. Near a
+        reversal the log's local slope is a poor speed (noise, a few counts of motion);
+        the previous segment's end state is usually in the right basin.
         """
         fresh = initial_states(self.prob, self.prob.plant_vector(st.ln, self.fixed))
-        trial = self.refine_states(self.evaluate_segments(st.ln, fresh), iterations=3)
+        guess = self.best_of(
+            self.evaluate_segments(st.ln, fresh),
+            self.evaluate_segments(st.ln, self.carried_states(st)),
+        )
+        trial = self.refine_states(guess, iterations=3)
         return self.best_of(trial, st)
 
     def refine_states(self, st: FitState, iterations: int = 3) -> FitState:

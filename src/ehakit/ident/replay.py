@@ -25,7 +25,7 @@ N_OUT = 3
 
 
 @njit(nogil=True)
-def replay_segments(p, u, starts, lengths, x0, ts, substeps, out, status):
+def replay_segments(p, u, starts, lengths, x0, ts, substeps, out, status, x_end):
     """Replay segment s from state ``x0[s]`` over samples ``starts[s] .. +lengths[s]-1``.
 
     Parameters
@@ -38,6 +38,8 @@ def replay_segments(p, u, starts, lengths, x0, ts, substeps, out, status):
     out : (N, 3) written with angle, P1, P2 at each replayed sample.
     status : (S,) int, written with 0 or the health code at which the segment broke
         (its remaining rows then repeat the last good state).
+    x_end : (S, 5) written with each segment's state one sample after its last row (the
+        start of the next segment, if the plant ran on), for a continuity start.
     """
     h = ts / substeps
     x = np.empty(5)
@@ -59,6 +61,7 @@ def replay_segments(p, u, starts, lengths, x0, ts, substeps, out, status):
                 status[s] = code
                 broke = True
                 x[:] = np.array([out[k, 0], 0.0, out[k, 1], out[k, 2], 0.0])
+        x_end[s] = x
 
 
 def delayed(u: np.ndarray, delay_samples: int) -> np.ndarray:
