@@ -22,6 +22,7 @@ from ehakit.ident.logs import Log, read_log
 from ehakit.ident.pipeline import identify
 from ehakit.ident.replay import replay_segments
 from ehakit.ident.space import parse_params
+from ehakit.ident.uncertainty import Z95
 from ehakit.plant import pack_plant
 from ehakit.reference import Sine
 from ehakit.scenario import load_scenario
@@ -109,6 +110,12 @@ def test_identifiable_parameters_within_10_percent(recovered):
         true = getattr(rig.plant, name)
         assert abs(r.value / true - 1) < 0.10, (name, r.value, true)
         assert r.ci95[0] < r.value < r.ci95[1]
+    # Each interval is its own parameter's exp(ln v ± 1.96 σ) (not another's width).
+    unc = ident.uncertainty
+    for i, r in enumerate(ident.params):
+        half = math.log(r.ci95[1] / r.ci95[0]) / 2
+        assert half == pytest.approx(Z95 * unc.sigma_ln[i], rel=1e-9), r.name
+        assert math.log(r.value) == pytest.approx(math.log(r.ci95[0]) + half, rel=1e-9)
     assert ident.fit["fit_percent"] > 95.0
 
 
@@ -188,11 +195,6 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="measured 2026-12-15: Ct 19, Af 20, Dp 19 but Ja only 6 of 20 intervals hold the "
-    "truth; Ja comes out ~0.3 % low, about one interval half-width (see docs/identification.md)",
-    strict=False,
-)
 def test_intervals_cover_the_truth(tmp_path):
     """Over 20 seeded repeats (noise and pressure noise), 95 % intervals hold the truth >= 17."""
     rig = truth_rig()
@@ -205,6 +207,28 @@ def test_intervals_cover_the_truth(tmp_path):
             true = getattr(rig.plant, r.name)
             hits[r.name] += int(r.identifiable and r.ci95[0] <= true <= r.ci95[1])
     assert all(h >= 17 for h in hits.values()), hits
+
+
+def test_interval_widths_match_the_scatter(recovered, tmp_path):
+    """The default run's check of the intervals against the truth: the fixture's log and
+    two more seeds of the same 12-s experiment give 12 errors in units of each
+    parameter's own σ (ln scale). With right intervals their RMS² is about χ²₁₂/12 (RMS
+    < 0.4: probability 5e-4; > 1.8: 1e-4, were they independent) and no error is beyond
+    3.5 σ (5e-3 for 12). Coarse: intervals a few times too narrow or too wide fail it;
+    the 20-seed coverage test (slow) is the fine one."""
+    ident, rig, _ = recovered
+    scen = excite(tmp_path, "scatter", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
+    base = ek.load_rig(BASE)
+    runs = [ident] + [
+        identify([record(scen, rig, seed=seed)], base, parse_params(RECOVER)) for seed in (300, 301)
+    ]
+    z = []
+    for run in runs:
+        for i, r in enumerate(run.params):
+            assert r.identifiable, (r.name, r.reason)
+            z.append(math.log(r.value / getattr(rig.plant, r.name)) / run.uncertainty.sigma_ln[i])
+    rms = math.sqrt(np.mean(np.square(z)))
+    assert 0.4 < rms < 1.8 and max(map(abs, z)) < 3.5, np.round(z, 2)
 
 
 def test_read_back_a_written_log(tmp_path):
