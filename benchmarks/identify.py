@@ -84,7 +84,7 @@ def main() -> None:
         flag = "" if r.identifiable else "NOT identifiable"
         err = 100 * (r.value / true - 1)
         print(f"{r.name:22s} {true:11.4g} {r.value:11.4g} {err:+7.2f}%  "
-              f"[{r.ci95[0]:.4g}, {r.ci95[1]:.4g}] {flag}")  # fmt: skip
+              f"[{r.ci95[0]:.5g}, {r.ci95[1]:.5g}] {flag}")  # fmt: skip
     print(f"fit: {ident.fit['fit_percent']:.2f} %, angle RMSE {ident.fit['rmse_deg']:.4f} deg")
 
 
