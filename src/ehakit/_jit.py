@@ -15,6 +15,10 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 
 def _kernel_source_digest() -> str:
@@ -56,6 +60,41 @@ def njit(func=None, *, inline: str = "never", nogil: bool = False, signature=Non
         return numba.njit(inline=inline, **options)(f)
 
     return compile_ if func is None else compile_(func)
+
+
+@intrinsic
+def row(typingctx, array, i):
+    """``array[i]`` of a C-contiguous array, as a view that holds no reference.
+
+    ``array[i]`` in compiled code builds a view that increments and later decrements the
+    parent's reference count: two atomic operations, about 8 ns each, which add up in a
+    loop that slices a dozen rows per sample (the batch kernel's lanes). This view carries
+    no reference (its meminfo is null, as for ``numba.carray``), so it costs nothing to
+    make; it is only valid while ``array`` is alive and must not be returned or stored.
+    ``i`` is not bounds-checked (the kernels' indices are in range by construction).
+    """
+    if not (isinstance(array, types.Array) and array.layout == "C" and array.ndim >= 2):
+        return None
+    view_type = types.Array(array.dtype, array.ndim - 1, "C", readonly=not array.mutable)
+
+    def codegen(context, builder, sig, args):
+        parent = make_array(sig.args[0])(context, builder, value=args[0])
+        index = context.cast(builder, args[1], sig.args[1], types.intp)
+        shape = cgutils.unpack_tuple(builder, parent.shape, array.ndim)
+        strides = cgutils.unpack_tuple(builder, parent.strides, array.ndim)
+        data = cgutils.pointer_add(builder, parent.data, builder.mul(index, strides[0]))
+        view = make_array(view_type)(context, builder)
+        populate_array(
+            view,
+            data=builder.bitcast(data, parent.data.type),
+            shape=cgutils.pack_array(builder, shape[1:]),
+            strides=cgutils.pack_array(builder, strides[1:]),
+            itemsize=parent.itemsize,
+            meminfo=None,
+        )
+        return view._getvalue()
+
+    return view_type(array, i), codegen
 
 
 def index_of(cls: type) -> dict[str, int]:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import types
 
-from ehakit._jit import njit
+from ehakit._jit import njit, row
 from ehakit.control.interface import CORRECT_TYPE, PREDICT_TYPE, STEP_TYPE, VECTOR
 from ehakit.control.sample import control_sample
 from ehakit.model import DA as M_DA
@@ -307,8 +307,10 @@ def closed_loop_lanes(
     Inputs are stacked one run per row (``p[i]`` is run i's packed plant, ``noise[i]`` its
     noise, ``logs[i]`` its log); the runs share ``n_steps``, ``ts`` and ``substeps``. The
     controller side runs lane by lane; the plant's RK4 runs on all lanes in one loop over
-    an interleaved buffer, which vectorises. Every lane does exactly the arithmetic of
-    :func:`closed_loop`, so each run's log equals its single-run log bit for bit.
+    an interleaved buffer, which vectorises. Per-lane rows are taken with
+    :func:`ehakit._jit.row` (no reference counting in the sample loop). Every lane does
+    exactly the arithmetic of :func:`closed_loop`, so each run's log equals its single-run
+    log bit for bit.
     Writes ``status[i]``, ``k_end[i]`` (and ``fail_state[i]``) as closed_loop returns them.
     """
     L = LANES
@@ -342,9 +344,9 @@ def closed_loop_lanes(
             if alive[j]:
                 i = first + j
                 u[j], buf[U_ROW * L + j] = sample_front(
-                    step, correct, predict, k, ts, p[i], c[i], m[i], o[i], sensor[i], ref[i],
-                    noise[i, k], cs[j], xh[j], truth, pending[j], x[j], logs[i],
-                    k - log_start[i], full,
+                    step, correct, predict, k, ts, row(p, i), row(c, i), row(m, i), row(o, i),
+                    row(sensor, i), row(ref, i), noise[i, k], row(cs, j), row(xh, j), truth,
+                    row(pending, j), row(x, j), row(logs, i), k - log_start[i], full,
                 )  # fmt: skip
         for j in range(L):
             for r in range(N_STATE):
@@ -356,7 +358,7 @@ def closed_loop_lanes(
                 i = first + j
                 for r in range(N_STATE):
                     x[j, r] = buf[r * L + j]
-                code = sample_status(x[j], p[i], u[j], xh[j])
+                code = sample_status(row(x, j), row(p, i), u[j], row(xh, j))
                 if code != 0:
                     status[i] = code
                     k_end[i] = k + 1
