@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from ehakit._jit import njit
+from ehakit._jit import njit, row
 from ehakit.observers.esmo import propagate
 from ehakit.plant import THETA, health, hold
 from ehakit.reference import reference_at
@@ -119,8 +119,10 @@ def vector_step(
     for i in range(x.shape[0]):
         if not active[i]:
             continue
+        # Rows as views without reference counts (ehakit._jit.row): the step is short.
+        xi, si, refi = row(x, i), row(s, i), row(ref, i)
         codes[i] = env_sample(
-            x[i], p[i], sensor[i], ref[i], noise[i], pending[i], o, m, xh[i], s[i], a[i],
-            u_scale[i], ts, substeps, with_est, out[i],
+            xi, row(p, i), row(sensor, i), refi, row(noise, i), row(pending, i), o, m,
+            row(xh, i), si, a[i], u_scale[i], ts, substeps, with_est, row(out, i),
         )  # fmt: skip
-        write_obs(obs[i], s[i], xh[i], ref[i], ts, with_est)
+        write_obs(row(obs, i), si, row(xh, i), refi, ts, with_est)
