@@ -47,7 +47,9 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -57,6 +59,7 @@ sys.path.insert(0, str(HERE))
 import ehakit as ek  # noqa: E402
 import floor as floor_mod  # noqa: E402
 import peers  # noqa: E402
+from ehakit.params.presets import DEFAULT_RIG  # noqa: E402
 from ehakit.sim.batch import RunSpec, simulate_batch  # noqa: E402
 from ehakit.sim.run import prepare  # noqa: E402
 
@@ -89,6 +92,7 @@ MODES = {
         "bdsim": (0.5, 1),
         "batch_runs": 1000,
         "batch_duration": 10.0,
+        "batch_repeats": 3,
         "loop_runs": 40,
     },
     "quick": {
@@ -104,6 +108,7 @@ MODES = {
         "bdsim": (0.05, 1),
         "batch_runs": 64,
         "batch_duration": 2.0,
+        "batch_repeats": 1,
         "loop_runs": 8,
     },
 }
@@ -308,13 +313,27 @@ def peer_rows(mode: dict, rig, ref_theta: np.ndarray, only: set[str] | None) -> 
     return rows
 
 
-def mc_runs(n: int, duration: float, seed: int = 0) -> list[RunSpec]:
-    """Monte Carlo: beta, Ct, Ba, Af, Ja each uniform within ±20 % of the default rig."""
-    rig = ek.load_rig(BENCH_RIG)
+def hold_step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    """A command that is always zero: no arithmetic, so a batch of it costs the plant."""
+    return 0.0
+
+
+@dataclass(frozen=True)
+class Hold(ek.Controller):
+    """The batch's floor: no law and no observer, the same runs and plant."""
+
+    name: ClassVar[str] = "bench-hold"
+    step = staticmethod(hold_step)
+    observer: ek.Observer | None = None
+
+
+def mc_runs(n: int, duration: float, seed: int = 0, ctrl=None, rig_name=BENCH_RIG) -> list[RunSpec]:
+    """Monte Carlo: beta, Ct, Ba, Af, Ja each uniform within ±20 % of the rig."""
+    rig = ek.load_rig(rig_name)
     scen = ek.load_scenario("fast-light")
     if duration < scen.duration:
         scen = scen.with_overrides({"duration": duration, "eval_window": min(2.0, duration)})
-    ctrl = bench_controller()
+    ctrl = ctrl or bench_controller()
     rng = np.random.default_rng(seed)
     names = ("beta", "Ct", "Ba", "Af", "Ja")
     runs = []
@@ -325,18 +344,47 @@ def mc_runs(n: int, duration: float, seed: int = 0) -> list[RunSpec]:
     return runs
 
 
+#: The batch line's variants, all on the same drawn plants: the benchmark's pinned loop,
+#: ESMOBC with its defaults on the default rig, and the floor (the plant alone: a
+#: controller that computes nothing, no observer) on both rigs.
+BATCH_VARIANTS = {
+    "pinned": (lambda: bench_controller(), BENCH_RIG),
+    "default": (lambda: ek.make_controller("esmobc"), DEFAULT_RIG),
+    "plant-only": (lambda: Hold(), BENCH_RIG),
+}
+
+
+def _timed_batch(runs: list[RunSpec], repeats: int) -> tuple[float, float, object]:
+    """Best wall time [s] of ``repeats`` batches, its CPU time [s] and its table."""
+    best = (math.inf, math.inf, None)
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        table = simulate_batch(runs).table
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        if wall < best[0]:
+            best = (wall, cpu, table)
+    return best
+
+
 def batch_line(mode: dict) -> dict:
-    """Throughput of simulate_batch vs a loop of single simulate calls, same runs."""
+    """Throughput of simulate_batch vs a loop of single simulate calls, same runs; and the
+    same drawn plants with ESMOBC's defaults and with no controller at all (the floor)."""
+    variants = {}
+    for name, (make, rig_name) in BATCH_VARIANTS.items():
+        runs = mc_runs(mode["batch_runs"], mode["batch_duration"], ctrl=make(), rig_name=rig_name)
+        simulate_batch(runs[:16])  # warm
+        wall, cpu, table = _timed_batch(runs, mode["batch_repeats"])
+        variants[name] = {"wall_s": wall, "cpu_s": cpu, "diverged": int(table["diverged"].sum())}
     runs = mc_runs(mode["batch_runs"], mode["batch_duration"])
-    simulate_batch(runs[:16])  # warm
-    t, c = time.perf_counter(), time.process_time()
-    table = simulate_batch(runs).table
-    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    wall, cpu = variants["pinned"]["wall_s"], variants["pinned"]["cpu_s"]
     m = min(mode["loop_runs"], len(runs))
     t, c = time.perf_counter(), time.process_time()
     for r in runs[:m]:
         ek.simulate(r.controller, r.scenario, r.rig, r.seed)
     loop_wall, loop_cpu = time.perf_counter() - t, time.process_time() - c
+    floor = variants["plant-only"]["wall_s"]
+    for v in variants.values():
+        v["over_plant_only"] = v["wall_s"] / floor
     return {
         "runs": len(runs),
         "simulated_s_per_run": runs[0].scenario.duration,
@@ -348,8 +396,12 @@ def batch_line(mode: dict) -> dict:
         # share of the cores a busy machine leaves the batch.
         "cpu_s_per_run": cpu / len(runs),
         "loop_cpu_s_per_run": loop_cpu / m,
-        "diverged": int(table["diverged"].sum()),
-        "note": f"simulate_batch on all cores vs ek.simulate in a loop ({m} runs timed)",
+        "diverged": variants["pinned"]["diverged"],
+        "variants": variants,
+        "note": (
+            f"simulate_batch on all cores (best of {mode['batch_repeats']}) vs ek.simulate "
+            f"in a loop ({m} runs timed); variants: {', '.join(variants)}"
+        ),
     }
 
 
@@ -409,6 +461,11 @@ def print_table(result: dict) -> None:
         f"({b['speedup']:.1f}x), {b['diverged']} diverged; CPU per run "
         f"{b['cpu_s_per_run'] * 1e3:.1f} ms vs {b['loop_cpu_s_per_run'] * 1e3:.1f} ms"
     )
+    for name, v in b["variants"].items():
+        print(
+            f"  {name:10s} {v['wall_s']:6.2f} s wall ({v['over_plant_only']:.2f}x the plant "
+            f"alone), CPU {v['cpu_s']:.2f} s, {v['diverged']} diverged"
+        )
     f = result["floor"]
     print(
         f"floor: single run {f['per_run_s']:.4f} s (ehakit {f['ehakit_over_floor']:.2f}x), "

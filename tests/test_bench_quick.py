@@ -65,6 +65,10 @@ def test_results_have_the_stated_form(results):
     for key in ("wall_s", "runs_per_s", "loop_runs_per_s"):
         assert _positive(batch[key]), key
     assert batch["diverged"] == 0
+    assert set(batch["variants"]) == {"pinned", "default", "plant-only"}
+    for name, variant in batch["variants"].items():
+        assert _positive(variant["wall_s"]) and variant["diverged"] == 0, name
+    assert batch["variants"]["plant-only"]["over_plant_only"] == 1.0
     floor = results["floor"]
     assert _positive(floor["per_run_s"])
     assert isinstance(floor["note"], str) and floor["note"]
