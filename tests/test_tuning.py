@@ -353,3 +353,59 @@ def test_cli_refuses_to_overwrite_and_shows_help(tmp_path):
     assert res.exit_code == 2
     res = runner.invoke(app, ["tune", "-c", "nope", "--out", str(tmp_path)])
     assert res.exit_code == 2
+
+
+# ----- a user's controller from a plain file ----------------------------------------------
+USER_CONTROLLER = '''
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+from ehakit.tuning.space import Gain
+
+
+def pff_step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    u = settings[1] * (r - y) + settings[2] * rd
+    return min(max(u, -settings[0]), settings[0])
+
+
+@dataclass(frozen=True)
+class PFF(ek.Controller):
+    name: ClassVar[str] = "pff"
+    step = staticmethod(pff_step)
+    observer: ek.Observer | None = None
+
+    Kp: float = ek.spec(60.0, 0, 1e7, "1/s", "angle error gain")
+    Kv: float = ek.spec(0.0, 0, 1e5, "-", "rate feed-forward gain")
+
+    @classmethod
+    def search_space(cls):
+        return (Gain("Kp", 10.0, 1e4, "1/s", "angle gain"), Gain("Kv", 0.1, 100.0, "-", "ff"))
+'''
+
+
+def test_tune_takes_a_controller_from_a_file_and_its_gains_run(tmp_path):
+    path = tmp_path / "user_pff.py"
+    path.write_text(USER_CONTROLLER)
+    spec = f"{path}:PFF"
+    settings = TuneSettings(spec, budget=7, **SHORT)
+    outcome = tune(settings, tmp_path / "out", loop_info=False)
+    gains = outcome.files["gains"]
+    tuned = load_gains(gains)["pff"]
+    assert tuned == outcome.controller and tuned.Kp != 60.0
+    # Files are named by the registry name; the report keeps the spec the user gave. The
+    # declared default Kv = 0 lies outside the space: the report's ratio cell says n/a.
+    assert gains.name == "pff-tuned.toml"
+    doc = json.loads(outcome.files["report_json"].read_text())
+    assert doc["controller"] == spec
+    assert doc["search"]["best_J"] <= doc["search"]["start_J"]
+    assert "| Kv | - | 0.1 .. 100 | 0 |" in outcome.files["report_md"].read_text()
+    # The gain file is what simulate --gains reads back for the same file's controller.
+    from typer.testing import CliRunner
+
+    from ehakit.cli import app
+
+    scen = ["-s", "fast-light", "--set", "scenario.duration=1", "--set", "scenario.eval_window=1"]
+    run = CliRunner().invoke(app, ["simulate", "-c", spec, *scen, "--gains", str(gains), "--json"])
+    assert run.exit_code == 0, run.output
+    assert json.loads(run.output)["metadata"]["controller"]["Kp"] == tuned.Kp

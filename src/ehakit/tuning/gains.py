@@ -70,6 +70,8 @@ def controller_tables(controller: Controller) -> dict[str, dict[str, Any]]:
     for f in dataclasses.fields(controller):
         value = getattr(controller, f.name)
         if f.name in NESTED:
+            if value is None:  # e.g. a controller without an observer: nothing to write
+                continue
             nested[f.name] = {g.name: getattr(value, g.name) for g in dataclasses.fields(value)}
         else:
             own[f.name] = value

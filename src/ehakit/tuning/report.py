@@ -328,7 +328,7 @@ def markdown_report(doc: dict) -> str:
     for g in doc["space"]:
         lines.append(
             f"| {g['key']} | {g['unit']} | {g['lo']:.4g} .. {g['hi']:.4g} | {g['paper']:.5g} | "
-            f"{g['tuned']:.5g} | {g['tuned'] / g['paper']:.3g} |"
+            f"{g['tuned']:.5g} | {_f(_ratio(g['tuned'], g['paper']), '.3g')} |"
         )
     nv = len(doc["holdout_variations"]) - 1
     lines += [
