@@ -26,9 +26,13 @@ def mixed_runs() -> list[RunSpec]:
     fast = _short("fast-light", 0.6, 0.3)
     slow = _short("slow-light", 0.6, 0.2)  # same length, other window and reference
     long = _short("slow-heavy", 0.8, 0.4)  # another sample count: its own group
+    # Same length and window as ``fast``, another reference: lanes of one group that do
+    # not share their reference.
+    smaller = _short("fast-light", 0.6, 0.3, **{"reference.amplitude_deg": 12.0})
     noisy = rig.with_overrides({"sensor.noise_std": 2e-4})
     return [
         RunSpec(ek.make_controller("esmobc"), fast, rig, 0),
+        RunSpec(ek.make_controller("esmobc"), smaller, rig, 0),
         RunSpec(ek.make_controller("pid"), fast, rig, 0),
         RunSpec(ek.make_controller("stw"), slow, rig, 0),
         RunSpec(ek.make_controller("pidvff"), slow, noisy, 3),

@@ -94,17 +94,17 @@ def measure(theta, noise, counts):
 
 @njit(inline="always")
 def sample_front(
-    step, correct, predict, k, ts, p, c, m, o, sensor, ref, noise_k, cs, xh, truth, pending, x,
-    log, row, full,
+    step, correct, predict, k, ts, p, c, m, o, sensor, r, rd, rdd, noise_k, cs, xh, truth,
+    pending, x, log, row, full,
 ):  # fmt: skip
     """Controller side of sample ``k``: encoder, controller + observer, delay line, driver, log.
 
-    ``x`` holds the plant state at t_k (copied into the scratch ``truth`` the controller
-    sees); for an ideal motor its pump speed is set to the driver output. Writes log row
-    ``row`` (if >= 0) and returns ``(u, u_drive)`` [rad/s].
+    ``r, rd, rdd`` is the reference at t_k (:func:`ehakit.reference.reference_at`). ``x``
+    holds the plant state at t_k (copied into the scratch ``truth`` the controller sees);
+    for an ideal motor its pump speed is set to the driver output. Writes log row ``row``
+    (if >= 0) and returns ``(u, u_drive)`` [rad/s].
     """
     t = k * ts
-    r, rd, rdd = reference_at(ref, t)
     y = measure(x[THETA], noise_k, sensor[COUNTS])
     if full and row >= 0:
         # The estimate at t_k, the one u_k and v_k are computed from; control_sample
@@ -221,9 +221,10 @@ def closed_loop(
     pending = np.zeros(max(int(sensor[DELAY]), 1))
     h = ts / substeps
     for k in range(n_steps):
+        r_k, rd_k, rdd_k = reference_at(ref, k * ts)
         u, u_drive = sample_front(
-            step, correct, predict, k, ts, p, c, m, o, sensor, ref, noise[k], cs, xh, truth,
-            pending, x, log, k - log_start, full,
+            step, correct, predict, k, ts, p, c, m, o, sensor, r_k, rd_k, rdd_k, noise[k], cs,
+            xh, truth, pending, x, log, k - log_start, full,
         )  # fmt: skip
         hold(x, u_drive, p, h, substeps)
         status = sample_status(x, p, u, xh)
@@ -339,14 +340,24 @@ def closed_loop_lanes(
         lag = lag or p[first + j, TAUM] > 0.0
     n_alive = count
     u = np.zeros(L)
+    # Runs of a Monte Carlo batch usually share their reference: then it is computed once
+    # a sample for all lanes (the same call on the same numbers, so the same bits).
+    shared = True
+    for j in range(1, count):
+        for q in range(ref.shape[1]):
+            shared = shared and ref[first + j, q] == ref[first, q]
     for k in range(n_steps):
+        t = k * ts
+        r_k, rd_k, rdd_k = reference_at(row(ref, first), t)  # lane 0's, every lane's if shared
         for j in range(count):
             if alive[j]:
                 i = first + j
+                if j > 0 and not shared:
+                    r_k, rd_k, rdd_k = reference_at(row(ref, i), t)
                 u[j], buf[U_ROW * L + j] = sample_front(
                     step, correct, predict, k, ts, row(p, i), row(c, i), row(m, i), row(o, i),
-                    row(sensor, i), row(ref, i), noise[i, k], row(cs, j), row(xh, j), truth,
-                    row(pending, j), row(x, j), row(logs, i), k - log_start[i], full,
+                    row(sensor, i), r_k, rd_k, rdd_k, noise[i, k], row(cs, j), row(xh, j),
+                    truth, row(pending, j), row(x, j), row(logs, i), k - log_start[i], full,
                 )  # fmt: skip
         for j in range(L):
             for r in range(N_STATE):
