@@ -58,18 +58,19 @@ class BatchResult:
     logs: list[np.ndarray] | None
 
 
-def _run_many(
-    parts, plant, ctrl, model, obs, sensor, ref, x0, mem, est, noise, n_steps, ts, substeps,
-    log_start, full, logs, fail, status, k_end, workers,
+def _submit_lanes(
+    pool, parts, plant, ctrl, model, obs, sensor, ref, x0, mem, est, noise, n_steps, ts,
+    substeps, log_start, full, logs, fail, status, k_end,
 ):  # fmt: skip
-    """Run the stacked runs (equal n_steps, ts, substeps) in lane groups on ``workers`` threads.
+    """Queue the stacked runs (equal n_steps, ts, substeps) on ``pool``, one task per lane
+    group; return the futures.
 
-    :func:`closed_loop_lanes` releases the GIL, so the threads run on separate cores; each
-    takes the next lane group when it finishes one, which balances the load even when
-    runs diverge early or the machine is shared. Each group writes only its own rows.
+    :func:`closed_loop_lanes` releases the GIL, so the pool's threads run on separate
+    cores; each takes the next lane group when it finishes one, which balances the load
+    even when runs diverge early or the machine is shared. Each group writes only its own
+    rows.
     """
     n = plant.shape[0]
-    starts = list(range(0, n, LANES))
 
     def group(first: int) -> None:
         closed_loop_lanes(
@@ -77,13 +78,7 @@ def _run_many(
             mem, est, n_steps, ts, substeps, noise, log_start, full, logs, fail, status, k_end,
         )  # fmt: skip
 
-    if workers <= 1 or len(starts) == 1:
-        for first in starts:
-            group(first)
-        return
-    with ThreadPoolExecutor(max_workers=min(workers, len(starts))) as pool:
-        for _ in pool.map(group, starts):
-            pass
+    return [pool.submit(group, first) for first in range(0, n, LANES)]
 
 
 def _execute_python(inputs: list[LoopInputs], full: bool):
@@ -102,20 +97,22 @@ def _execute_python(inputs: list[LoopInputs], full: bool):
     return logs, status, k_end
 
 
-def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
-    """Run packed inputs of equal timing and log length; return (logs, status, k_end)."""
+def _start_chunk(pool, inputs: list[LoopInputs], full: bool):
+    """Start packed inputs of equal timing and log length on ``pool``; return
+    ``(logs, status, k_end, futures)`` (the arrays fill in as the futures finish).
+    Plain-Python controllers run here and now, with no futures."""
     if inputs[0].python is not None:
-        return _execute_python(inputs, full)
+        return (*_execute_python(inputs, full), [])
     n = len(inputs)
     n_steps = inputs[0].n_steps
     start = np.array([0 if full else p.eval_start for p in inputs], dtype=np.int64)
     rows = n_steps - int(start[0])
     cols = len(FULL_COLUMNS) if full else len(METRIC_COLUMNS)
-    noise = np.stack([p.noise for p in inputs])
     logs = np.zeros((n, rows, cols))
     status = np.zeros(n, dtype=np.int64)
     k_end = np.zeros(n, dtype=np.int64)
-    _run_many(
+    futures = _submit_lanes(
+        pool,
         inputs[0].parts,
         np.stack([p.plant for p in inputs]),
         np.stack([p.controller for p in inputs]),
@@ -126,7 +123,7 @@ def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
         np.stack([p.x0 for p in inputs]),
         _stack([p.memory for p in inputs]),
         _stack([p.estimate for p in inputs]),
-        noise,
+        np.stack([p.noise for p in inputs]),
         n_steps,
         inputs[0].sample_time,
         inputs[0].substeps,
@@ -136,9 +133,8 @@ def _execute_group(inputs: list[LoopInputs], full: bool, workers: int):
         np.zeros((n, inputs[0].x0.shape[0])),
         status,
         k_end,
-        workers,
     )
-    return logs, status, k_end
+    return logs, status, k_end, futures
 
 
 def _stack(rows: list[np.ndarray]) -> np.ndarray:
@@ -200,7 +196,7 @@ def simulate_batch(
         groups.setdefault(key, []).append(i)
 
     use = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
-    done = 0
+    chunks = []
     for (n_steps, _, _, n_eval, _, _), members in groups.items():
         rows = n_steps if keep_logs else n_eval
         cols = len(FULL_COLUMNS) if keep_logs else len(METRIC_COLUMNS)
@@ -208,36 +204,60 @@ def simulate_batch(
         # most CHUNK_BYTES of log.
         per = min(CHUNK_GROUPS * use * LANES, CHUNK_BYTES // max(1, rows * cols * 8))
         per = max(use * LANES, per - per % (use * LANES))
-        for c0 in range(0, len(members), per):
-            idx = members[c0 : c0 + per]
-            chunk = [inputs[i] for i in idx]
-            out, status, k_end = _execute_group(chunk, keep_logs, use)
-            ok = status == 0
-            if keep_logs:
-                w = slice(n_steps - n_eval, None)
-                e1 = out[:, w, COL["theta"]] - out[:, w, COL["ref"]]
-                u = out[:, w, COL["u"]]
-                ud = out[:, w, COL["u_drive"]]
+        chunks += [(members[c0 : c0 + per], n_steps, n_eval) for c0 in range(0, len(members), per)]
+
+    done = 0
+
+    def finish(idx, n_steps, n_eval, started) -> None:
+        """Wait for a started chunk; fill its rows of the table (and its logs)."""
+        nonlocal done
+        out, status, k_end, futures = started
+        for f in futures:
+            f.result()
+        chunk = [inputs[i] for i in idx]
+        ok = status == 0
+        if keep_logs:
+            w = slice(n_steps - n_eval, None)
+            e1 = out[:, w, COL["theta"]] - out[:, w, COL["ref"]]
+            u = out[:, w, COL["u"]]
+            ud = out[:, w, COL["u_drive"]]
+        else:
+            e1, u, ud = out[:, :, 0], out[:, :, 1], out[:, :, 2]
+        got = _indexes(e1, u, ud, [p.u_limit for p in chunk])
+        for j, i in enumerate(idx):
+            if ok[j]:
+                for name in INDEXES:
+                    values[name][i] = got[name][j]
             else:
-                e1, u, ud = out[:, :, 0], out[:, :, 1], out[:, :, 2]
-            u_lim = [p.u_limit for p in chunk]
-            got = _indexes(e1, u, ud, u_lim)
-            for j, i in enumerate(idx):
-                if ok[j]:
-                    for name in INDEXES:
-                        values[name][i] = got[name][j]
-                else:
-                    diverged[i] = True
-                    t_div[i] = k_end[j] * chunk[j].sample_time
-                    reason[i] = failure_message(int(status[j]), chunk[j])
-                if keep_logs:
-                    # A failed run logged rows 0..k_end-1 (row k_end-1 is the sample
-                    # whose integration broke the state).
-                    keep = chunk[j].n_steps if ok[j] else int(k_end[j])
-                    logs[i] = out[j, :keep].copy()
-            done += len(idx)
-            if progress is not None:
-                progress(done)
+                diverged[i] = True
+                t_div[i] = k_end[j] * chunk[j].sample_time
+                reason[i] = failure_message(int(status[j]), chunk[j])
+            if keep_logs:
+                # A failed run logged rows 0..k_end-1 (row k_end-1 is the sample whose
+                # integration broke the state).
+                keep = chunk[j].n_steps if ok[j] else int(k_end[j])
+                logs[i] = out[j, :keep].copy()
+        done += len(idx)
+        if progress is not None:
+            progress(done)
+
+    # A pipeline: while the threads run one chunk, this thread packs the next and reduces
+    # the one before, so the cores never wait for Python. Chunks finish in order.
+    with ThreadPoolExecutor(max_workers=use) as pool:
+        in_flight: list = []
+        try:
+            for idx, n_steps, n_eval in chunks:
+                started = _start_chunk(pool, [inputs[i] for i in idx], keep_logs)
+                in_flight.append((idx, n_steps, n_eval, started))
+                if len(in_flight) > 1:
+                    finish(*in_flight.pop(0))
+            while in_flight:
+                finish(*in_flight.pop(0))
+        except BaseException:
+            for *_, started in in_flight:  # Ctrl-C: drop the queued lane groups
+                for f in started[3]:
+                    f.cancel()
+            raise
 
     table = pd.DataFrame(
         {
