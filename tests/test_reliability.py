@@ -120,6 +120,8 @@ BATTERY = {
         "timing.substeps=1",
     ],
     "simulate-nyquist": [*SIM, "--set", "scenario.reference.frequency_hz=600"],
+    # starts at 25 - 200 = -175 deg, outside the stroke (the RK4 check took a sqrt of it)
+    "simulate-start-outside-stroke": [*SIM, "--set", "scenario.reference.amplitude_deg=200"],
     "simulate-set-no-value": [*SIM, "--set", "plant.Af"],
     "simulate-set-text": [*SIM, "--set", "plant.Af=abc"],
     "simulate-set-nan": [*SIM, "--set", "plant.Af=nan"],

@@ -279,9 +279,26 @@ def check_observer(controller, rig) -> list[str]:
     return out
 
 
+def check_start(plant, scenario) -> None:
+    """Refuse a scenario that starts outside the actuator's stroke (where a chamber volume
+    would be below :data:`ehakit.plant.MIN_VOLUME_SHARE` of its dead volume). A reference
+    that leaves the stroke later is run: it stops at the end stop as a diverged run."""
+    from ehakit.plant import MIN_VOLUME_SHARE
+
+    theta0 = scenario.start_angle
+    lo = -(1 - MIN_VOLUME_SHARE) * plant.V01 / plant.Da
+    hi = (1 - MIN_VOLUME_SHARE) * plant.V02 / plant.Da
+    if not lo < theta0 < hi:
+        raise ParameterError(
+            f"scenario starts at {math.degrees(theta0):.1f} deg, outside the actuator's range "
+            f"({math.degrees(lo):.1f}, {math.degrees(hi):.1f}) deg set by plant.V01/V02/Da"
+        )
+
+
 def check_run(controller, scenario, rig) -> list[str]:
     """Every check that needs no simulation: raises :class:`PreflightError` for a
     refusal, returns the warnings."""
+    check_start(rig.plant, scenario)
     warnings = check_nyquist(rig, scenario)
     check_rk4(rig, scenario)
     warnings += check_observer(controller, rig)
@@ -356,6 +373,7 @@ __all__ = [
     "check_result",
     "check_rk4",
     "check_run",
+    "check_start",
     "rk4_bound",
     "run_bytes",
 ]

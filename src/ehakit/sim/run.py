@@ -12,11 +12,10 @@ from ehakit.control.base import Controller
 from ehakit.model import pack_model
 from ehakit.params.presets import load_rig
 from ehakit.params.rig import Rig
-from ehakit.params.spec import ParameterError
-from ehakit.plant import HEALTH_MESSAGES, MIN_VOLUME_SHARE, initial_state, pack_plant
+from ehakit.plant import HEALTH_MESSAGES, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
-from ehakit.sim.preflight import check_memory, check_relief, check_run
+from ehakit.sim.preflight import check_memory, check_relief, check_run, check_start
 
 
 class SimulationError(RuntimeError):
@@ -73,13 +72,7 @@ def prepare(
     if n < 2:
         raise ValueError(f"scenario.duration gives {n} samples at Ts = {ts:g} s; need >= 2")
     theta0 = scenario.start_angle
-    lo = -(1 - MIN_VOLUME_SHARE) * plant.V01 / plant.Da
-    hi = (1 - MIN_VOLUME_SHARE) * plant.V02 / plant.Da
-    if not lo < theta0 < hi:
-        raise ParameterError(
-            f"scenario starts at {math.degrees(theta0):.1f} deg, outside the actuator's range "
-            f"({math.degrees(lo):.1f}, {math.degrees(hi):.1f}) deg set by plant.V01/V02/Da"
-        )
+    check_start(plant, scenario)
     check_memory(n, len(FULL_COLUMNS), rig.sensor.noise_std > 0, ts)  # before allocating
     noise = np.zeros(n)
     if rig.sensor.noise_std > 0:
