@@ -456,3 +456,18 @@ def test_gain_files_name_a_plugin_by_its_registry_name(tutorial, tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert '"Kp": 3000.0' in out.stdout
+
+
+def test_analysis_sweep_counts_a_period_that_breaks_the_plant_as_unstable(pdff):
+    """The tutorial's PD loop at 20 ms breaks the plant within one Newton step of the
+    sliding-point search: the Ts sweep counts that as unstable (`ehakit analyze` stopped
+    with 'simulation diverged' before)."""
+    import math
+
+    from ehakit.analysis.operating import radii_at, sample_time_sweep
+
+    rig, angle, rate = ek.load_rig(), math.radians(25.0), 1.0966
+    assert radii_at(pdff, rig, angle, rate, 1.0, 0.02) == (math.inf, math.inf)
+    grid = np.array([2e-4, 1e-3, 2e-2])
+    sweep = sample_time_sweep(pdff, rig, angle, rate, 1.0, ts_grid=grid)
+    assert 1e-3 < sweep.ts_max < 2e-2  # 2.4 ms measured

@@ -105,12 +105,16 @@ def disturbance_bounds(
     ``window="eval"`` uses each scenario's evaluation window (steady state, as the
     paper's tables); ``"run"`` the whole run after the first 0.5 s.
     """
-    from ehakit.sim.run import simulate
+    from ehakit.sim.run import SimulationError, simulate
 
     scens = scenarios or [load_scenario(n) for n in scenario_names()]
     rows = []
     for s in scens:
-        r = simulate(controller, s, rig)
+        try:
+            r = simulate(controller, s, rig)
+        except SimulationError as exc:  # say which run of the analysis it was
+            reason = f"{exc.reason}; in {controller.name} on {s.name}, run to bound d1 and d2'"
+            raise SimulationError(reason, exc.time, exc.state) from None
         start = r.eval_start if window == "eval" else round(0.5 / rig.timing.sample_time)
         d1 = r["d1"][start:]
         h2 = np.abs(np.diff(r["d2"][start:])) / rig.timing.sample_time

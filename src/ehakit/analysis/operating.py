@@ -296,8 +296,16 @@ class SampleTimeSweep:
 def radii_at(
     controller: Controller, rig: Rig, angle: float, rate: float, mass: float, ts: float
 ) -> tuple[float, float]:
-    """(spectral radius, loop radius) at the sliding point for sampling time ``ts`` [s]."""
-    lin = sliding_point(controller, rig, angle, rate, mass, sample_time=ts).linearize(split=False)
+    """(spectral radius, loop radius) at the sliding point for sampling time ``ts`` [s];
+    ``(inf, inf)`` if one sample of the loop at ``ts`` breaks the plant while the point is
+    sought (no sliding point there: the sampled loop is unusable at that period)."""
+    from ehakit.sim.run import SimulationError
+
+    try:
+        point = sliding_point(controller, rig, angle, rate, mass, sample_time=ts)
+    except SimulationError:
+        return math.inf, math.inf
+    lin = point.linearize(split=False)
     return lin.spectral_radius, lin.loop_radius
 
 
