@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import types
 
-from ehakit._jit import njit
+from ehakit._jit import njit, row
 from ehakit.control.interface import CORRECT_TYPE, PREDICT_TYPE, STEP_TYPE, VECTOR
 from ehakit.control.sample import control_sample
 from ehakit.model import DA as M_DA
@@ -94,17 +94,17 @@ def measure(theta, noise, counts):
 
 @njit(inline="always")
 def sample_front(
-    step, correct, predict, k, ts, p, c, m, o, sensor, ref, noise_k, cs, xh, truth, pending, x,
-    log, row, full,
+    step, correct, predict, k, ts, p, c, m, o, sensor, r, rd, rdd, noise_k, cs, xh, truth,
+    pending, x, log, row, full,
 ):  # fmt: skip
     """Controller side of sample ``k``: encoder, controller + observer, delay line, driver, log.
 
-    ``x`` holds the plant state at t_k (copied into the scratch ``truth`` the controller
-    sees); for an ideal motor its pump speed is set to the driver output. Writes log row
-    ``row`` (if >= 0) and returns ``(u, u_drive)`` [rad/s].
+    ``r, rd, rdd`` is the reference at t_k (:func:`ehakit.reference.reference_at`). ``x``
+    holds the plant state at t_k (copied into the scratch ``truth`` the controller sees);
+    for an ideal motor its pump speed is set to the driver output. Writes log row ``row``
+    (if >= 0) and returns ``(u, u_drive)`` [rad/s].
     """
     t = k * ts
-    r, rd, rdd = reference_at(ref, t)
     y = measure(x[THETA], noise_k, sensor[COUNTS])
     if full and row >= 0:
         # The estimate at t_k, the one u_k and v_k are computed from; control_sample
@@ -221,9 +221,10 @@ def closed_loop(
     pending = np.zeros(max(int(sensor[DELAY]), 1))
     h = ts / substeps
     for k in range(n_steps):
+        r_k, rd_k, rdd_k = reference_at(ref, k * ts)
         u, u_drive = sample_front(
-            step, correct, predict, k, ts, p, c, m, o, sensor, ref, noise[k], cs, xh, truth,
-            pending, x, log, k - log_start, full,
+            step, correct, predict, k, ts, p, c, m, o, sensor, r_k, rd_k, rdd_k, noise[k], cs,
+            xh, truth, pending, x, log, k - log_start, full,
         )  # fmt: skip
         hold(x, u_drive, p, h, substeps)
         status = sample_status(x, p, u, xh)
@@ -307,8 +308,10 @@ def closed_loop_lanes(
     Inputs are stacked one run per row (``p[i]`` is run i's packed plant, ``noise[i]`` its
     noise, ``logs[i]`` its log); the runs share ``n_steps``, ``ts`` and ``substeps``. The
     controller side runs lane by lane; the plant's RK4 runs on all lanes in one loop over
-    an interleaved buffer, which vectorises. Every lane does exactly the arithmetic of
-    :func:`closed_loop`, so each run's log equals its single-run log bit for bit.
+    an interleaved buffer, which vectorises. Per-lane rows are taken with
+    :func:`ehakit._jit.row` (no reference counting in the sample loop). Every lane does
+    exactly the arithmetic of :func:`closed_loop`, so each run's log equals its single-run
+    log bit for bit.
     Writes ``status[i]``, ``k_end[i]`` (and ``fail_state[i]``) as closed_loop returns them.
     """
     L = LANES
@@ -337,14 +340,24 @@ def closed_loop_lanes(
         lag = lag or p[first + j, TAUM] > 0.0
     n_alive = count
     u = np.zeros(L)
+    # Runs of a Monte Carlo batch usually share their reference: then it is computed once
+    # a sample for all lanes (the same call on the same numbers, so the same bits).
+    shared = True
+    for j in range(1, count):
+        for q in range(ref.shape[1]):
+            shared = shared and ref[first + j, q] == ref[first, q]
     for k in range(n_steps):
+        t = k * ts
+        r_k, rd_k, rdd_k = reference_at(row(ref, first), t)  # lane 0's, every lane's if shared
         for j in range(count):
             if alive[j]:
                 i = first + j
+                if j > 0 and not shared:
+                    r_k, rd_k, rdd_k = reference_at(row(ref, i), t)
                 u[j], buf[U_ROW * L + j] = sample_front(
-                    step, correct, predict, k, ts, p[i], c[i], m[i], o[i], sensor[i], ref[i],
-                    noise[i, k], cs[j], xh[j], truth, pending[j], x[j], logs[i],
-                    k - log_start[i], full,
+                    step, correct, predict, k, ts, row(p, i), row(c, i), row(m, i), row(o, i),
+                    row(sensor, i), r_k, rd_k, rdd_k, noise[i, k], row(cs, j), row(xh, j),
+                    truth, row(pending, j), row(x, j), row(logs, i), k - log_start[i], full,
                 )  # fmt: skip
         for j in range(L):
             for r in range(N_STATE):
@@ -356,7 +369,7 @@ def closed_loop_lanes(
                 i = first + j
                 for r in range(N_STATE):
                     x[j, r] = buf[r * L + j]
-                code = sample_status(x[j], p[i], u[j], xh[j])
+                code = sample_status(row(x, j), row(p, i), u[j], row(xh, j))
                 if code != 0:
                     status[i] = code
                     k_end[i] = k + 1
