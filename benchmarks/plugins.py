@@ -11,9 +11,10 @@ figures are ratios measured in the same run (the machine may be shared):
 * **plain Python**: the same P + feed-forward law as a compiled step and as an
   ``ek.PythonController``.
 * **built-ins vs before the door** (``--main PYTHON``: an interpreter whose ``ehakit`` is
-  the code before the step interface, e.g. the main worktree's venv): the same single runs
-  and the 1000-run fast-light batch of ``benchmarks/run.py``, alternating between the
-  two interpreters so that both see the same load.
+  the code before the step interface): the same single runs and the 1000-run fast-light
+  batch of ``benchmarks/run.py``'s pinned loop (ESMOBC with ten ESMO steps on the
+  pre-issue-15 default rig, identical in both codes), alternating between the two
+  interpreters so that both see the same load.
 """
 
 from __future__ import annotations
@@ -122,10 +123,21 @@ import numpy as np
 import ehakit as ek
 from ehakit.sim.batch import RunSpec, simulate_batch
 
+def the_rig():
+    # benchmarks/run.py's pinned loop, the same in both codes: the pre-issue-15 default rig
+    # (named air-friction-rig since; identical values) and ESMOBC with ten ESMO steps.
+    try:
+        return ek.load_rig("air-friction-rig")
+    except Exception:  # the code before issue 15, where it was the default rig
+        return ek.load_rig()
+
+def the_controller():
+    return ek.make_controller("esmobc", **{{"observer.substeps": 10}})
+
 def mc_runs(n, duration, seed=0):  # benchmarks/run.py's batch: +-20 % in 5 parameters
-    rig = ek.load_rig()
+    rig = the_rig()
     scen = ek.load_scenario("fast-light")
-    ctrl = ek.make_controller("esmobc")
+    ctrl = the_controller()
     rng = np.random.default_rng(seed)
     names = ("beta", "Ct", "Ba", "Af", "Ja")
     runs = []
@@ -141,9 +153,9 @@ def med(fn, n):
         t0 = time.perf_counter(); fn(); w.append(time.perf_counter() - t0)
     return statistics.median(w)
 
-rig = ek.load_rig()
+rig = the_rig()
 scen = ek.load_scenario("fast-light")
-ctrl = ek.make_controller("esmobc")
+ctrl = the_controller()
 ek.simulate(ctrl, scen, rig)
 out = {{"single_s": med(lambda: ek.simulate(ctrl, scen, rig), {repeats})}}
 runs = mc_runs({batch}, scen.duration)
