@@ -121,6 +121,7 @@ BATTERY = {
     ],
     "simulate-nyquist": [*SIM, "--set", "scenario.reference.frequency_hz=600"],
     # starts at 25 - 200 = -175 deg, outside the stroke (the RK4 check took a sqrt of it)
+    "simulate-seed-beyond-int64": [*SIM, "--seed", str(2**63)],
     "simulate-start-outside-stroke": [*SIM, "--set", "scenario.reference.amplitude_deg=200"],
     "simulate-set-no-value": [*SIM, "--set", "plant.Af"],
     "simulate-set-text": [*SIM, "--set", "plant.Af=abc"],

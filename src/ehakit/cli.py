@@ -17,7 +17,14 @@ from typing import Annotated, Any
 
 import typer
 
-from ehakit.cli_common import CliError, RigOption, guarded, print_warnings, set_interrupt_hint
+from ehakit.cli_common import (
+    MAX_SEED,
+    CliError,
+    RigOption,
+    guarded,
+    print_warnings,
+    set_interrupt_hint,
+)
 from ehakit.overrides import SET_HELP, Settings, apply_settings, check_setting, parse_settings
 from ehakit.params.presets import DEFAULT_RIG
 
@@ -33,8 +40,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-
-
 
 
 def _version(value: bool) -> None:
@@ -92,7 +97,9 @@ def reproduce(
         Path, typer.Option("--out", "-o", help="Output directory for results.json, logs, figures.")
     ] = Path("results"),
     rig: RigOption = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of the sensor-noise stream.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, max=MAX_SEED, help="Seed of the sensor-noise stream.")
+    ] = 0,
     gains: GainsOption = None,
     force: Annotated[
         bool,
@@ -139,10 +146,12 @@ def _reproduce(
 
     check_output(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS)
     set_interrupt_hint(
-        lambda: f"{out} holds a partial run; the next `ehakit reproduce --out {out}` replaces "
-        "it without --force"
-        if (out / MANIFEST).is_file() and not read_json(out / MANIFEST).get("complete")
-        else f"nothing in {out} was changed"
+        lambda: (
+            f"{out} holds a partial run; the next `ehakit reproduce --out {out}` replaces "
+            "it without --force"
+            if (out / MANIFEST).is_file() and not read_json(out / MANIFEST).get("complete")
+            else f"nothing in {out} was changed"
+        )
     )
 
     import platform
@@ -210,9 +219,7 @@ def _reproduce(
                 outcomes, out / "figures", lambda _: progress.advance(drawing)
             )
             provenance = {
-                "command": " ".join(["ehakit", *sys.argv[1:]])
-                if sys.argv
-                else "ehakit reproduce",
+                "command": " ".join(["ehakit", *sys.argv[1:]]) if sys.argv else "ehakit reproduce",
                 "rig": the_rig.name,
                 "gains": [str(g) for g in gains or []],
                 "logs": suffix,
@@ -270,7 +277,9 @@ def simulate(
     settings: Annotated[
         list[str] | None, typer.Option("--set", metavar="KEY=VALUE", help=SET_HELP)
     ] = None,
-    seed: Annotated[int, typer.Option(min=0, help="Seed of the sensor-noise stream.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, max=MAX_SEED, help="Seed of the sensor-noise stream.")
+    ] = 0,
     gains: GainsOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the indexes as JSON.")] = False,
     csv: Annotated[

@@ -33,6 +33,8 @@ import typer
 
 from ehakit.params.presets import DEFAULT_RIG
 
+#: Largest seed the commands take: runs keep their seed as a 64-bit integer (result tables).
+MAX_SEED = 2**63 - 1
 EXIT_OK = 0
 EXIT_DIVERGED = 1
 EXIT_BAD_INPUT = 2

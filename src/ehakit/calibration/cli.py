@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import CliError, guarded, resume_command, set_interrupt_hint
+from ehakit.cli_common import MAX_SEED, CliError, guarded, resume_command, set_interrupt_hint
 
 BUDGET_HELP = "Search effort: smoke (plumbing check), quick (minutes) or full (the shipped fit)."
 
@@ -27,7 +27,8 @@ def calibrate_command(
         ),
     ] = Path("calibration"),
     seed: Annotated[
-        int, typer.Option(min=0, help="Seed of the CMA-ES streams (same seed, same fit).")
+        int,
+        typer.Option(min=0, max=MAX_SEED, help="Seed of the CMA-ES streams (same seed, same fit)."),
     ] = 1,
     budget: Annotated[str, typer.Option(help=BUDGET_HELP)] = "full",
     resume: Annotated[
@@ -69,13 +70,15 @@ def calibrate_command(
     check_output(out, "calibrate", force=force, resume=resume, planned=CALIBRATE_OUTPUTS,
                  can_resume=True)  # fmt: skip
     set_interrupt_hint(
-        lambda: "finished generations are kept; continue with: "
-        + resume_command(
-            f"ehakit calibrate --out {shlex.quote(str(out))} --seed {seed} --budget {budget} "
-            "--resume"
+        lambda: (
+            "finished generations are kept; continue with: "
+            + resume_command(
+                f"ehakit calibrate --out {shlex.quote(str(out))} --seed {seed} --budget {budget} "
+                "--resume"
+            )
+            if (out / "checkpoint.pkl").is_file()
+            else None
         )
-        if (out / "checkpoint.pkl").is_file()
-        else None
     )
     keys = tuple(k.strip() for k in params.split(",")) if params else None
     command = "ehakit calibrate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import RigOption, guarded, resume_command, set_interrupt_hint
+from ehakit.cli_common import MAX_SEED, RigOption, guarded, resume_command, set_interrupt_hint
 
 ALL = ("esmobc", "pid", "pidvff", "stw")
 
@@ -36,7 +36,8 @@ def tune_command(
         ),
     ] = 150,
     seed: Annotated[
-        int, typer.Option(min=0, help="Seeds the search, the variations and the noise.")
+        int,
+        typer.Option(min=0, max=MAX_SEED, help="Seeds the search, the variations and the noise."),
     ] = 0,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output directory.")] = Path("tuning"),
     resume: Annotated[
@@ -89,14 +90,16 @@ def tune_command(
         )  # fmt: skip
         preflight(settings, out, resume, force)
         set_interrupt_hint(
-            lambda name=name: "finished generations are kept; continue with: "
-            + resume_command(
-                f"ehakit tune -c {shlex.quote(name)} --out {shlex.quote(str(out))} "
-                f"--budget {budget} --seed {seed} --resume",
-                replace={"-c": name, "--controller": name},
+            lambda name=name: (
+                "finished generations are kept; continue with: "
+                + resume_command(
+                    f"ehakit tune -c {shlex.quote(name)} --out {shlex.quote(str(out))} "
+                    f"--budget {budget} --seed {seed} --resume",
+                    replace={"-c": name, "--controller": name},
+                )
+                if (out / f"{name}-checkpoint.pkl").is_file()
+                else None
             )
-            if (out / f"{name}-checkpoint.pkl").is_file()
-            else None
         )
         with Progress(
             TextColumn("[progress.description]{task.description}"),
