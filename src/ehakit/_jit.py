@@ -63,7 +63,7 @@ def njit(func=None, *, inline: str = "never", nogil: bool = False, signature=Non
 
 
 @intrinsic
-def row(typingctx, array, i):
+def row_view(typingctx, array, i):
     """``array[i]`` of a C-contiguous array, as a view that holds no reference.
 
     ``array[i]`` in compiled code builds a view that increments and later decrements the

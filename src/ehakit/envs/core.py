@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from ehakit._jit import njit, row
+from ehakit._jit import njit, row_view
 from ehakit.observers.esmo import propagate
 from ehakit.plant import THETA, health, hold
 from ehakit.reference import reference_at
@@ -119,10 +119,11 @@ def vector_step(
     for i in range(x.shape[0]):
         if not active[i]:
             continue
-        # Rows as views without reference counts (ehakit._jit.row): the step is short.
-        xi, si, refi = row(x, i), row(s, i), row(ref, i)
+        # Rows as views without reference counts (ehakit._jit.row_view): the step is short.
+        si, xhi, refi = row_view(s, i), row_view(xh, i), row_view(ref, i)
         codes[i] = env_sample(
-            xi, row(p, i), row(sensor, i), refi, row(noise, i), row(pending, i), o, m,
-            row(xh, i), si, a[i], u_scale[i], ts, substeps, with_est, row(out, i),
+            row_view(x, i), row_view(p, i), row_view(sensor, i), refi, row_view(noise, i),
+            row_view(pending, i), o, m, xhi, si, a[i], u_scale[i], ts, substeps, with_est,
+            row_view(out, i),
         )  # fmt: skip
-        write_obs(row(obs, i), si, row(xh, i), refi, ts, with_est)
+        write_obs(row_view(obs, i), si, xhi, refi, ts, with_est)

@@ -254,8 +254,8 @@ def simulate_batch(
             while in_flight:
                 finish(*in_flight.pop(0))
         except BaseException:
-            for *_, started in in_flight:  # Ctrl-C: drop the queued lane groups
-                for f in started[3]:
+            for *_, (_, _, _, futures) in in_flight:  # Ctrl-C: drop queued lane groups
+                for f in futures:
                     f.cancel()
             raise
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import types
 
-from ehakit._jit import njit, row
+from ehakit._jit import njit, row_view
 from ehakit.control.interface import CORRECT_TYPE, PREDICT_TYPE, STEP_TYPE, VECTOR
 from ehakit.control.sample import control_sample
 from ehakit.model import DA as M_DA
@@ -309,9 +309,9 @@ def closed_loop_lanes(
     noise, ``logs[i]`` its log); the runs share ``n_steps``, ``ts`` and ``substeps``. The
     controller side runs lane by lane; the plant's RK4 runs on all lanes in one loop over
     an interleaved buffer, which vectorises. Per-lane rows are taken with
-    :func:`ehakit._jit.row` (no reference counting in the sample loop). Every lane does
-    exactly the arithmetic of :func:`closed_loop`, so each run's log equals its single-run
-    log bit for bit.
+    :func:`ehakit._jit.row_view` (no reference counting in the sample loop). Every lane
+    does exactly the arithmetic of :func:`closed_loop`, so each run's log equals its
+    single-run log bit for bit.
     Writes ``status[i]``, ``k_end[i]`` (and ``fail_state[i]``) as closed_loop returns them.
     """
     L = LANES
@@ -348,16 +348,18 @@ def closed_loop_lanes(
             shared = shared and ref[first + j, q] == ref[first, q]
     for k in range(n_steps):
         t = k * ts
-        r_k, rd_k, rdd_k = reference_at(row(ref, first), t)  # lane 0's, every lane's if shared
+        # Lane 0's reference (every lane's if shared).
+        r_k, rd_k, rdd_k = reference_at(row_view(ref, first), t)
         for j in range(count):
             if alive[j]:
                 i = first + j
                 if j > 0 and not shared:
-                    r_k, rd_k, rdd_k = reference_at(row(ref, i), t)
+                    r_k, rd_k, rdd_k = reference_at(row_view(ref, i), t)
                 u[j], buf[U_ROW * L + j] = sample_front(
-                    step, correct, predict, k, ts, row(p, i), row(c, i), row(m, i), row(o, i),
-                    row(sensor, i), r_k, rd_k, rdd_k, noise[i, k], row(cs, j), row(xh, j),
-                    truth, row(pending, j), row(x, j), row(logs, i), k - log_start[i], full,
+                    step, correct, predict, k, ts, row_view(p, i), row_view(c, i),
+                    row_view(m, i), row_view(o, i), row_view(sensor, i), r_k, rd_k, rdd_k,
+                    noise[i, k], row_view(cs, j), row_view(xh, j), truth, row_view(pending, j),
+                    row_view(x, j), row_view(logs, i), k - log_start[i], full,
                 )  # fmt: skip
         for j in range(L):
             for r in range(N_STATE):
@@ -369,7 +371,7 @@ def closed_loop_lanes(
                 i = first + j
                 for r in range(N_STATE):
                     x[j, r] = buf[r * L + j]
-                code = sample_status(row(x, j), row(p, i), u[j], row(xh, j))
+                code = sample_status(row_view(x, j), row_view(p, i), u[j], row_view(xh, j))
                 if code != 0:
                     status[i] = code
                     k_end[i] = k + 1
