@@ -153,8 +153,14 @@ def test_a_stalled_rig_trips_the_overrun_fault(rigs, tmp_path):
     assert doc["faults"][0]["t"] <= 0.45
     log = read_log(tmp_path / "r")
     assert (log["state"] == 1).sum() > 20  # armed and running before the stall
+    # Each of the 5 overrun ticks either waited for a reply that came after its deadline
+    # or came after missed deadlines; which of the two depends on the phase at which the
+    # stall meets the tick grid (measured on the idle machine: 3-4 late replies in 9 of 10
+    # runs, 0 late and 5 skipping ticks in 1), so the test accounts for all five.
     late = int(doc["faults"][0]["detail"].split(" in ")[1].split()[0])
-    assert late >= 3  # most of the 5 overruns: the rig's replies came after their tick
+    fault = int(np.argmax(log["state"].to_numpy() == 2))
+    skipping = int((log["skipped"].to_numpy()[fault - 4 : fault + 1] > 0).sum())
+    assert 0 <= late <= 5 and late + skipping >= 5, (late, skipping, doc["faults"][0])
 
 
 @pytest.mark.parametrize(
