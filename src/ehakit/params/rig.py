@@ -201,7 +201,8 @@ class Rig:
         Table 1). Unknown sections or keys raise :class:`ParameterError` naming them.
         """
         where = f"{source}: " if source else ""
-        meta_keys = {"name", "description", "provenance", "base"}
+        # "readings": the gain reading that goes with a calibrated rig (ehakit.evidence)
+        meta_keys = {"name", "description", "provenance", "base", "readings"}
         unknown = sorted(set(data) - set(SECTIONS) - meta_keys)
         if unknown:
             raise ParameterError(
