@@ -195,7 +195,8 @@ def verdict_line(scenario: str, verdict: Mapping[str, Any]) -> str:
         parts.append(f"{short} {v['sim']} ({v['sim_value']:.3g}°; {paper})")
     m = verdict["matched"]
     return (
-        f"{scenario}: lowest " + ", ".join(parts)
+        f"{scenario}: lowest "
+        + ", ".join(parts)
         + f"; {m['within']} of {m['of']} cells within ±{100 * m['band']:.0f} % of the paper"
     )
 
@@ -565,20 +566,11 @@ def fig_pressure_term(oc: Outcome | None):
 
 
 def xhe_target(result: RunResult) -> np.ndarray:
-    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + f2(x3) - f2(x3 + d1) [rad/s³].
+    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + Kb·Ct·d1 [rad/s³]
+    (:func:`ehakit.estimation.estimate_targets`)."""
+    from ehakit.estimation import estimate_targets
 
-    From x^3' = f2(x1, x^2, x^3) + g2 u + x^e and (x3 + d1)' = f2(x1, x2, x3) + g2 u + d2 + ḋ1
-    with x^2 = x2; ḋ1 by central differences of the logged d1.
-    """
-    from ehakit.model import f2, pack_model
-
-    m = pack_model(result.controller.model)
-    x1, x2, x3, d1 = result["theta"], result["omega"], result["x3"], result["d1"]
-    d1_rate = np.gradient(d1, result.time) if len(d1) > 1 else np.zeros_like(d1)
-    offset_cost = np.array(
-        [f2(m, a, b, c) - f2(m, a, b, c + d) for a, b, c, d in zip(x1, x2, x3, d1, strict=True)]
-    )
-    return result["d2"] + d1_rate + offset_cost
+    return estimate_targets(result, result.controller.model, result.rig.timing.sample_time)["xhe"]
 
 
 #: Moving-average window of Fig. 10's error panel [s]: about one observer time constant
