@@ -142,7 +142,7 @@ def _reproduce(
     controllers: str = "esmobc,pid,pidvff,stw",
 ) -> None:
     from ehakit.jsonio import read_json
-    from ehakit.outdir import MANIFEST, check_output, output_folder
+    from ehakit.outdir import MANIFEST, check_output, output_folder, write_text
 
     check_output(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS)
     set_interrupt_hint(
@@ -233,7 +233,7 @@ def _reproduce(
             document = report.results_document(outcomes, the_rig, seed, provenance)
             document["warnings"] = warnings
             report.dump_json(document, out / "results.json")
-            (out / "results.md").write_text(report.results_markdown(document))
+            write_text(out / "results.md", report.results_markdown(document))
             captions = [(p, report.FIGURE_CAPTIONS.get(p.stem, p.stem)) for p in figures]
             numbers = {s.name: s.paper_table for s in scenarios}
             report_html.write_report(document, captions, out / "report.html", numbers)

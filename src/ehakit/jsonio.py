@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from ehakit.outdir import write_text
 
 INF_TEXT = {math.inf: "inf", -math.inf: "-inf"}
 
@@ -42,12 +43,9 @@ def dumps(obj: Any, indent: int | None = 2, sort_keys: bool = False) -> str:
 
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> Path:
-    """Write ``obj`` to ``path`` atomically (temporary file, then rename); returns the path."""
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    tmp.write_text(dumps(obj, indent))
-    os.replace(tmp, p)
-    return p
+    """Write ``obj`` to ``path`` atomically (temporary file, then rename; recorded by the
+    open output folder it lies in, :func:`ehakit.outdir.atomic_path`); returns the path."""
+    return write_text(path, dumps(obj, indent))
 
 
 def _restore(obj: Any) -> Any:

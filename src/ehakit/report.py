@@ -708,13 +708,15 @@ def write_figures(
     outcomes = list(outcomes)
     grid: Grid = {(oc.scenario.name, oc.controller): oc for oc in outcomes}
     controllers = list(dict.fromkeys(oc.controller for oc in outcomes))
+    from ehakit.outdir import atomic_path
+
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for stem, draw in FIGURES.items():
         fig = draw(grid, controllers)
         path = out_dir / f"{stem}.png"
-        fig.savefig(path, dpi=120)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=120)
         paths.append(path)
         if on_figure is not None:
             on_figure(stem)

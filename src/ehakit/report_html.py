@@ -18,6 +18,7 @@ from html import escape
 from pathlib import Path
 from typing import Any
 
+from ehakit.outdir import write_text
 from ehakit.report import MATCH_BAND, PAPER_KEYS, json_safe, verdict_line
 
 INDEXES = tuple(PAPER_KEYS.values())  # Me_deg, mu_deg, sigma_deg
@@ -210,5 +211,5 @@ def write_report(
 ) -> Path:
     """Write :func:`render` to ``path`` (UTF-8) and return it."""
     path = Path(path)
-    path.write_text(render(document, figures, tables), encoding="utf-8")
+    write_text(path, render(document, figures, tables))
     return path

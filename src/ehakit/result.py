@@ -12,6 +12,7 @@ import numpy as np
 from ehakit import __version__
 from ehakit.control.base import Controller
 from ehakit.metrics import all_indexes
+from ehakit.outdir import atomic_path, write_text
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
 from ehakit.sim.kernel import COL, FULL_COLUMNS
@@ -106,7 +107,7 @@ class RunResult:
         header = ",".join(f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS)
         buffer = io.StringIO()
         np.savetxt(buffer, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
-        Path(path).write_text(re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
+        write_text(path, re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
 
     def to_parquet(self, path: str | Path) -> None:
         """Write the log as Parquet (pyarrow): the CSV's column names ("theta [rad]"), full
@@ -125,8 +126,9 @@ class RunResult:
             {n: pa.array(self.log[:, i], from_pandas=True) for i, n in enumerate(names)}
         )
         table = table.replace_schema_metadata({"ehakit": dump_json(self.metadata())})
-        pq.write_table(table, path, compression="zstd", compression_level=9,
-                       use_dictionary=False, use_byte_stream_split=True)  # fmt: skip
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp, compression="zstd", compression_level=9,
+                           use_dictionary=False, use_byte_stream_split=True)  # fmt: skip
 
     def plot(self, ax=None):
         """Plot reference and angle (deg) over time; returns the matplotlib Axes."""

@@ -146,8 +146,10 @@ def _planned(figures: bool) -> tuple[str, ...]:
 def _write(report, out: Path, figures: bool) -> None:
     import numpy as np
 
+    from ehakit.outdir import atomic_path, write_text
+
     text = report.to_markdown()
-    (out / "report.md").write_text(text)
+    write_text(out / "report.md", text)
     report.write_json(out / "report.json")
     arrays: dict[str, np.ndarray] = {}
     for i, p in enumerate(report.points):
@@ -158,7 +160,8 @@ def _write(report, out: Path, figures: bool) -> None:
     if arrays:
         arrays["names"] = np.array(report.points[0].linearization.names)
         arrays["ts"] = np.array(report.sample_time)
-        np.savez(out / "statespace.npz", **arrays)
+        with atomic_path(out / "statespace.npz") as tmp:
+            np.savez(tmp, **arrays)
         written.append("statespace.npz")
     if figures:
         from ehakit.analysis.figures import write_figures

@@ -224,9 +224,10 @@ FIGURES = {
 
 def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
     """Write every figure of :data:`FIGURES` into ``out``; return the paths."""
+    from ehakit.outdir import atomic_path
+
     plt = _plt()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, make in FIGURES.items():
         if name in ("bode", "nyquist", "eigenvalues") and not _points_with_margins(report):
@@ -235,7 +236,8 @@ def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
             continue
         fig = make(report)
         path = out / f"{name}.{fmt}"
-        fig.savefig(path, dpi=120)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=120, format=fmt)
         plt.close(fig)
         paths.append(path)
     return paths

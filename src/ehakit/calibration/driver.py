@@ -12,7 +12,6 @@ without simulating it again. The same seed gives the same candidates and the sam
 from __future__ import annotations
 
 import math
-import os
 import pickle
 import time
 from collections.abc import Callable, Sequence
@@ -191,10 +190,10 @@ def _rng_state() -> dict:
 
 
 def _save(out: Path, state: SearchState) -> None:
-    tmp = out / (CHECKPOINT + ".tmp")
-    with tmp.open("wb") as fh:
+    from ehakit.outdir import atomic_path
+
+    with atomic_path(out / CHECKPOINT) as tmp, tmp.open("wb") as fh:
         pickle.dump(state, fh)
-    os.replace(tmp, out / CHECKPOINT)
 
 
 def _load_log(out: Path) -> dict[tuple, dict]:
@@ -267,7 +266,9 @@ def _run_generation(
         if evals[i] is None:
             evals[i] = Evaluation.from_dict(cache[k])
     if fresh:
-        with (out / EVALUATIONS).open("a") as fh:
+        from ehakit.outdir import appending
+
+        with appending(out / EVALUATIONS), (out / EVALUATIONS).open("a") as fh:
             for i, ev in zip(todo, fresh, strict=True):
                 rec = {"gain_units": stage.gain_units, "generation": stage.generation}
                 rec.update(ev.to_dict())

@@ -647,7 +647,10 @@ def write_figure(doc: dict, path: Path) -> None:
     ax.legend(handles=handles, loc="upper right", fontsize=8)
     ax.set_title(f"paper-rig twin: J = {doc['objective']:.3f} ({doc['gain_units']})")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    from ehakit.outdir import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
 
 
 def preset_toml(doc: dict, rig: Rig) -> str:
@@ -749,9 +752,11 @@ def write_outputs(
     """Write calibration.json, report.md, cells.png and paper-rig.toml into ``out``."""
     doc = calibration_document(setup, state, outcome, command)
     jsonio.write_json(out / "calibration.json", _clean(doc))
-    (out / "report.md").write_text(markdown_report(doc))
+    from ehakit.outdir import write_text
+
+    write_text(out / "report.md", markdown_report(doc))
     write_figure(doc, out / "cells.png")
-    (out / "paper-rig.toml").write_text(preset_toml(doc, outcome.rig))
+    write_text(out / "paper-rig.toml", preset_toml(doc, outcome.rig))
     return doc
 
 

@@ -111,13 +111,13 @@ def _identify(
     if workers is not None and workers < 1:
         raise ParameterError("--workers must be >= 1")
     chosen = parse_params(params)
+    check_output(out, "identify", force=force, planned=report.FILES)  # before any work
     rig = load_rig(base or DEFAULT_RIG)
     units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit)
     fit_logs = [read_log(p, units) for p in logs]
     hold_logs = [read_log(p, units) for p in holdout]
     for log in fit_logs + hold_logs:
         check_plausible(log, rig)
-    check_output(out, "identify", force=force, planned=report.FILES)
 
     def say(text: str) -> None:
         print(text, file=sys.stderr)
@@ -200,7 +200,7 @@ def excite_command(
 def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
             force) -> None:  # fmt: skip
     from ehakit.ident.excite import EXCITE_MARKER, Design, design, limits, scenario_toml
-    from ehakit.outdir import check_output_file
+    from ehakit.outdir import check_output_file, write_text
     from ehakit.params.presets import load_rig
 
     check_output_file(out, "--out", force=force, first_line=EXCITE_MARKER,
@@ -208,7 +208,7 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
     the_rig = load_rig(rig or DEFAULT_RIG)
     d = Design(kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass)
     scen = design(d, the_rig)
-    out.write_text(scenario_toml(scen))
+    write_text(out, scenario_toml(scen))
     lo, hi, speed = limits(the_rig)
     print(
         f"wrote {out}: {kind}, {duration:g} s, {center - amplitude:g}..{center + amplitude:g} "

@@ -15,6 +15,7 @@ import numpy as np
 
 from ehakit.ident.pipeline import Identification, pressure_scores
 from ehakit.jsonio import write_json
+from ehakit.outdir import atomic_path, write_text
 from ehakit.params.rig import SECTIONS
 
 FILES = (
@@ -93,13 +94,13 @@ def identification_json(ident: Identification) -> dict:
 def write_all(ident: Identification, out: Path) -> list[Path]:
     """Write every file; returns their paths."""
     written = []
-    (out / "identified.toml").write_text(rig_toml(ident))
+    write_text(out / "identified.toml", rig_toml(ident))
     written.append(out / "identified.toml")
     doc = identification_json(ident)
     write_json(out / "identification.json", doc)
     written.append(out / "identification.json")
     written += write_figures(ident, out)
-    (out / "report.md").write_text(markdown(ident, [p.name for p in written]))
+    write_text(out / "report.md", markdown(ident, [p.name for p in written]))
     written.append(out / "report.md")
     return written
 
@@ -149,7 +150,8 @@ def write_figures(ident: Identification, out: Path) -> list[Path]:
                 ax.set_ylabel("pressure [MPa abs]")
             axes[-1, j].set_xlabel("time [s]")
         fig.tight_layout()
-        fig.savefig(out / name, dpi=110)
+        with atomic_path(out / name) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
         paths.append(out / name)
 
@@ -166,7 +168,8 @@ def write_figures(ident: Identification, out: Path) -> list[Path]:
     axes[0, 0].set_title("residuals: simulated - measured")
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(out / "residuals.png", dpi=110)
+    with atomic_path(out / "residuals.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     paths.append(out / "residuals.png")
 
@@ -182,7 +185,8 @@ def write_figures(ident: Identification, out: Path) -> list[Path]:
     fig.colorbar(im, ax=ax, shrink=0.8)
     ax.set_title("parameter correlations (ln values)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "correlations.png", dpi=110)
+    with atomic_path(out / "correlations.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     paths.append(out / "correlations.png")
     return paths

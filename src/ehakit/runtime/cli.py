@@ -206,36 +206,21 @@ def _serve(
 # ehakit run
 # ---------------------------------------------------------------------------------------
 
-RUN_FILES = ("run.json",)
+#: What ``ehakit run`` writes in OUT (the output-folder rule's ``planned``, ehakit.outdir). A
+#: run's log is data in itself: an interrupted or faulted run is never replaced without
+#: --force.
+RUN_OUTPUTS = ("run.json", "log.parquet")
 
 
-def prepare_out(out: Path, force: bool) -> None:
-    """Refuse a non-empty ``out`` without ``force``; with it, remove only what ``ehakit run``
-    writes (run.json and log.parquet's chunk files). Local until a shared helper lands."""
-    from ehakit.runtime.log import LOG_NAME
+def out_folder(out: Path, force: bool, check_only: bool = False):
+    """The output-folder rule (:mod:`ehakit.outdir`) for ``ehakit run``: ``check_only``
+    checks now (before anything runs); otherwise the context manager to write inside."""
+    from ehakit.outdir import check_output, output_folder
 
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        if not force:
-            raise ValueError(
-                f"--out {out} is not empty; use --force to replace the files ehakit run "
-                "wrote there (others are kept)"
-            )
-        log_dir = out / LOG_NAME
-        if log_dir.exists() and not log_dir.is_dir():
-            raise ValueError(f"{log_dir} is not a log directory written by ehakit; not touching it")
-        for name in RUN_FILES:
-            if (out / name).is_file():
-                (out / name).unlink()
-        if log_dir.is_dir():
-            for part in log_dir.iterdir():
-                if part.is_file() and (
-                    (part.name.startswith("part-") and part.suffix == ".parquet")
-                    or (part.name.startswith(".part-") and part.name.endswith(".tmp"))
-                ):
-                    part.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    opts = dict(force=force, planned=RUN_OUTPUTS, replace_interrupted=False)
+    if check_only:
+        return check_output(out, "run", **opts)
+    return output_folder(out, "run", **opts)
 
 
 def write_run_json(path: Path, document: dict) -> None:
@@ -250,9 +235,9 @@ def write_run_json(path: Path, document: dict) -> None:
             return [clean(x) for x in v]
         return v
 
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(clean(document), indent=2) + "\n")
-    os.replace(tmp, path)
+    from ehakit.outdir import write_text
+
+    write_text(path, json.dumps(clean(document), indent=2) + "\n")
 
 
 def run_command(
@@ -396,15 +381,11 @@ def _run(
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    hw = UdpHardware(hardware_url, ts)
-    try:
-        prepare_out(out, force)
-    except ValueError:
-        hw.close()
-        raise
-    # Before any thread starts, so the log writer and the dashboard inherit the priority: a
-    # thread at normal priority would be preempted while holding the GIL the loop needs.
-    with _realtime(rt_priority):
+    out_folder(out, force, check_only=True)  # before anything opens
+    # The priority before any thread starts, so the log writer and the dashboard inherit it:
+    # a thread at normal priority would be preempted while holding the GIL the loop needs.
+    with out_folder(out, force), _realtime(rt_priority):
+        hw = UdpHardware(hardware_url, ts)  # a socket only; _run_session closes it
         _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port)
 
 
@@ -495,4 +476,3 @@ def _report(outcome, out: Path) -> None:
     link = {k: v for k, v in outcome.link.items() if v}
     print(f"link: {json.dumps(link)}")
     print(f"wrote {out / 'run.json'} and {out / 'log.parquet'}/")
-

@@ -76,8 +76,9 @@ class ParquetChunks:
         # Warm pyarrow here: a first-time import or set-up in the writer thread holds the
         # GIL for milliseconds and would stall the loop.
         pq.write_table(self._table({"x": np.zeros(2)}), pa.BufferOutputStream())
-        self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
+        from ehakit.outdir import ensure_dir
+
+        self.directory = ensure_dir(directory)
         self._queue: queue.Queue = queue.Queue()
         self._index = 0
         self.error: BaseException | None = None
@@ -100,14 +101,15 @@ class ParquetChunks:
     def _write(self, chunk: dict[str, np.ndarray]) -> None:
         import pyarrow.parquet as pq
 
+        from ehakit.outdir import atomic_path
+
         table = self._table(chunk)
         name = f"part-{self._index:05d}.parquet"
-        tmp = self.directory / f".{name}.tmp"
-        with open(tmp, "wb") as fh:
+        # A hidden temporary, recorded by the output folder, then renamed into place.
+        with atomic_path(self.directory / name) as tmp, open(tmp, "wb") as fh:
             pq.write_table(table, fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, self.directory / name)
         self._index += 1
 
     @staticmethod

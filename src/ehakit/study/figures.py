@@ -32,10 +32,11 @@ MAX_SCATTER = 4000
 
 def save_png(fig: Figure, path: Path) -> Path:
     """Lay out and write ``fig`` to ``path`` as PNG via an atomic rename."""
+    from ehakit.outdir import atomic_path
+
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=110, format="png")
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     return path
 
 

@@ -84,8 +84,7 @@ def finish_montecarlo(study: Study, report: ExecutionReport, figures: bool = Tru
     if figures:
         from ehakit.study.figures import distribution_figures, sensitivity_figures, worst_figures
 
-        fig_dir = folder.root / "figures"
-        fig_dir.mkdir(exist_ok=True)
+        fig_dir = folder.root / "figures"  # created (and recorded) by the first figure
         files += distribution_figures(folder, study, summary, fig_dir)
         files += sensitivity_figures(folder, study, summary, fig_dir)
         files += worst_figures(worst, fig_dir)
@@ -100,8 +99,7 @@ def finish_sweep(study: Study, report: ExecutionReport, figures: bool = True) ->
     frame = sweep_frame(folder, study)
     files = [save_sweep_csv(frame, folder.root)]
     if figures:
-        fig_dir = folder.root / "figures"
-        fig_dir.mkdir(exist_ok=True)
+        fig_dir = folder.root / "figures"  # created (and recorded) by the first figure
         files += map_figures(frame, study, fig_dir)
     return StudyOutcome(study=study, report=report, files=files)
 

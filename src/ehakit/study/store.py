@@ -31,7 +31,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ehakit import __version__, jsonio
-from ehakit.outdir import LOCK_FILE, OutputFolderError, check_output, output_folder
+from ehakit.outdir import (
+    LOCK_FILE,
+    OutputFolderError,
+    adopt,
+    atomic_path,
+    check_output,
+    ensure_dir,
+    output_folder,
+    read_record,
+)
 from ehakit.study.spec import Study
 
 FORMAT = 1
@@ -55,13 +64,12 @@ def _fsync_dir(path: Path) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a synced temporary file and an atomic rename."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
+    """Write ``data`` to ``path`` via a synced temporary file and an atomic rename (recorded
+    by the output folder, :func:`ehakit.outdir.atomic_path`)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, path)
     _fsync_dir(path.parent)
 
 
@@ -103,7 +111,7 @@ class StudyFolder:
                     f"{self.root} holds a different study (its spec, rig, scenarios or "
                     "the ehakit version changed); use --force to start it again"
                 )
-            self.chunks.mkdir(exist_ok=True)
+            ensure_dir(self.chunks)
             self._clean_temporaries()
             return
         if self.manifest_path.exists():  # the output-folder rule removed an earlier one
@@ -111,7 +119,7 @@ class StudyFolder:
                 f"{self.root} already holds a study; use --resume to continue it or "
                 "--force to replace it"
             )
-        self.chunks.mkdir(parents=True, exist_ok=True)
+        ensure_dir(self.chunks)
         if spec_text is not None:
             atomic_write_bytes(self.root / "spec.toml", spec_text.encode())
         manifest = {
@@ -180,7 +188,9 @@ class StudyFolder:
             try:
                 pq.read_metadata(path)
             except (OSError, pa.ArrowException):
-                path.rename(path.with_name(path.name + ".damaged"))
+                damaged = path.with_name(path.name + ".damaged")
+                path.rename(damaged)
+                adopt(damaged)  # still ehakit's file, under its new name
                 continue
             done.add(int(match.group(1)))
         return done
@@ -188,12 +198,10 @@ class StudyFolder:
     def write_chunk(self, chunk: int, table: pa.Table) -> Path:
         """Write ``table`` as ``chunk`` atomically; returns the final path."""
         final = self.chunk_path(chunk)
-        tmp = self.chunks / f".{final.name}.{os.getpid()}.tmp"
-        with open(tmp, "wb") as fh:
+        with atomic_path(final) as tmp, open(tmp, "wb") as fh:
             pq.write_table(table, fh, compression="zstd")
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, final)
         _fsync_dir(self.chunks)
         return final
 
@@ -227,6 +235,8 @@ def open_study_folder(
         raise StudyFolderError("--resume and --force exclude each other")
     if resume and not (Path(root) / "manifest.json").is_file():
         raise StudyFolderError(f"nothing to resume: {root} holds no study (no manifest.json)")
+    if not (resume or force):
+        _refuse_interrupted(Path(root), kind)
     try:
         check_output(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
                      can_resume=True)  # fmt: skip
@@ -237,10 +247,31 @@ def open_study_folder(
     folder = StudyFolder(root)
     with (
         folder.lock(),
-        output_folder(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
-                      can_resume=True),  # fmt: skip
+        output_folder(
+            root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS, can_resume=True
+        ),  # fmt: skip
     ):
         yield folder
+
+
+def _refuse_interrupted(root: Path, kind: str) -> None:
+    """An interrupted study is continued (``--resume``) or replaced (``--force``), never
+    replaced by another spec silently: say how to do either, with the finished count."""
+    import shlex
+
+    record = read_record(root) if root.is_dir() else None
+    folder = StudyFolder(root)
+    if record is None or record.complete or not folder.manifest_path.is_file():
+        return
+    n = folder.manifest().get("n_chunks", "?")
+    done = len(list(folder.chunks.glob("chunk-*.parquet"))) if folder.chunks.is_dir() else 0
+    spec = shlex.quote(str(root / "spec.toml"))
+    raise StudyFolderError(
+        f"{root} holds an interrupted `ehakit {record.command}` study ({done} of {n} chunks "
+        f"finished); continue it with `ehakit {record.command} {spec} --out "
+        f"{shlex.quote(str(root))} --resume`, or start over with --force (which deletes "
+        "the files ehakit wrote there, finished chunks included, and keeps yours)"
+    )
 
 
 def read_results(root: str | Path, columns: list[str] | None = None) -> pd.DataFrame:

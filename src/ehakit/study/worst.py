@@ -99,13 +99,10 @@ def save_worst(worst: list[WorstRun], root: Path) -> list[Path]:
     File names: ``worst/<controller>-<scenario>-<rank>.csv``.
     """
     folder = root / "worst"
-    folder.mkdir(exist_ok=True)
     entries, paths = [], []
     for w in worst:
         name = f"{w.row['controller']}-{w.row['scenario']}-{w.rank}.csv"
-        tmp = folder / f".{name}.tmp"
-        w.result.to_csv(tmp)
-        tmp.replace(folder / name)
+        w.result.to_csv(folder / name)  # atomic, recorded by the output folder
         paths.append(folder / name)
         entries.append(
             {

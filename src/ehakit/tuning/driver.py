@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import pickle
 import time
 from collections.abc import Callable
@@ -230,10 +229,10 @@ def _new_es(problem: Problem, x0: np.ndarray):
 
 
 def _save(path: Path, state: SearchState) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "wb") as fh:
+    from ehakit.outdir import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         pickle.dump(asdict_shallow(state), fh)
-    os.replace(tmp, path)
 
 
 def asdict_shallow(state: SearchState) -> dict:
@@ -262,7 +261,9 @@ def _check_resumable(saved: dict, now: dict, path: Path) -> None:
 
 
 def _append_log(path: Path, evals: list[Evaluation]) -> None:
-    with open(path, "a") as fh:
+    from ehakit.outdir import appending
+
+    with appending(path), open(path, "a") as fh:  # recorded by the output folder
         for e in evals:
             fh.write(jsonio.dumps(_clean(e.to_dict()), indent=None) + "\n")
 
@@ -273,7 +274,9 @@ def _truncate_log(path: Path, keep: int) -> None:
         return
     lines = path.read_text().splitlines(keepends=True)
     if len(lines) > keep:
-        path.write_text("".join(lines[:keep]))
+        from ehakit.outdir import write_text
+
+        write_text(path, "".join(lines[:keep]))
 
 
 def _clean(obj):

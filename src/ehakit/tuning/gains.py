@@ -109,8 +109,9 @@ def write_gains(
         raise FileExistsError(f"{p} exists; use --force to overwrite it")
     if isinstance(controllers, Controller):
         controllers = [controllers]
-    p.write_text(gains_toml(controllers, meta))
-    return p
+    from ehakit.outdir import write_text
+
+    return write_text(p, gains_toml(controllers, meta))
 
 
 def controllers_from_dict(data: Mapping[str, Any], source: str = "") -> dict[str, Controller]:

@@ -409,8 +409,10 @@ def markdown_report(doc: dict) -> str:
 
 def write_report(doc: dict, md_path: Path, json_path: Path) -> None:
     """Write both report files."""
+    from ehakit.outdir import write_text
+
     jsonio.write_json(json_path, clean(doc), indent=1)
-    md_path.write_text(markdown_report(doc))
+    write_text(md_path, markdown_report(doc))
 
 
 # ----- across controllers -----------------------------------------------------------------
@@ -503,9 +505,9 @@ def write_summary(out: Path) -> Path | None:
         return None
     doc = summary_document(reports)
     jsonio.write_json(out / "summary.json", doc, indent=1)
-    path = out / "summary.md"
-    path.write_text(summary_markdown(doc))
-    return path
+    from ehakit.outdir import write_text
+
+    return write_text(out / "summary.md", summary_markdown(doc))
 
 
 __all__ = [
