@@ -251,8 +251,8 @@ def _untyped(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
     [
         ("bad-args", _too_few, r"controller 'bad-args': step takes 3 arguments"),
         ("bad-nan", _nan, r"controller 'bad-nan': its step returned nan"),
-        ("bad-write", _writes_past, r"controller 'bad-write' writes past its memory"),
-        ("bad-read", _reads_past, r"controller 'bad-read' reads past its memory"),
+        ("bad-write", _writes_past, r"controller 'bad-write': its step wrote memory\[2\]"),
+        ("bad-read", _reads_past, r"controller 'bad-read': its step read memory\[1\]"),
         ("bad-types", _untyped, r"controller 'bad-types': step does not compile"),
     ],
 )

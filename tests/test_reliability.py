@@ -15,14 +15,16 @@ import re
 import shlex
 import tracemalloc
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
 
 import ehakit as ek
 from ehakit.cli import main
-from ehakit.outdir import MANIFEST, OutputFolderError, check_output, output_folder
+from ehakit.outdir import MANIFEST, OutputFolderError, check_output, output_folder, write_text
 from ehakit.params.presets import load_rig
 from ehakit.scenario import load_scenario
 from ehakit.sim.preflight import (
@@ -74,8 +76,104 @@ def run_cli(capsys, *args: str) -> tuple[int, str, str]:
     return (0 if code is None else int(code)), captured.out, captured.err
 
 
+ROGUE = '''\
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+
+
+def rogue_step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    memory[0] += 1.0
+    u = settings[1] * (r - y) + settings[2] * rd
+    if settings[4] > 0.0 and memory[0] > settings[5]:
+        slot = 2 + int(settings[4])  # settings[4] slots past the last one
+        if settings[3] > 0.5:
+            u += memory[slot]  # reads past
+        else:
+            memory[slot] = y  # writes past
+    memory[1] = u
+    return min(max(u, -settings[0]), settings[0])
+
+
+@dataclass(frozen=True)
+class Rogue(ek.Controller):
+    """P + feed-forward that can index past its memory (a test plug-in)."""
+
+    name: ClassVar[str] = "rogue"
+    memory_size: ClassVar[int] = 3
+    step = staticmethod(rogue_step)
+    observer: ek.Observer | None = None
+    Kp: float = ek.spec(2.25e3, 0, 1e7, "1/s", "angle gain")
+    Kv: float = ek.spec(115.0, 0, 1e5, "-", "rate feed-forward gain")
+    read: float = ek.spec(0.0, 0, 1, "-", "1: read past instead of writing")
+    past: float = ek.spec(0.0, 0, 1e4, "-", "slots past the last memory slot (0: none)")
+    after: float = ek.spec(100.0, 0, 1e9, "-", "samples before it does")
+'''
+# Steps that raise, return None or break the plain-Python contract (exit 2, never 3).
+BAD_STEPS = {
+    "raises.py": ("raise RuntimeError('lost')", "its step raised RuntimeError: lost"),
+    "returns_none.py": ("return None", "returns None on some path"),
+}
+PLUGIN = '''\
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+
+
+def step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    if y > 0.2:
+        BODY
+    return 2000.0 * (r - y)
+
+
+@dataclass(frozen=True)
+class Bad(ek.Controller):
+    """A test plug-in."""
+
+    name: ClassVar[str] = "NAME"
+    step = staticmethod(step)
+    observer: ek.Observer | None = None
+'''
+PYTHON_PLUGIN = '''\
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+
+
+@dataclass(frozen=True)
+class Proto(ek.PythonController):
+    """A plain-Python test controller."""
+
+    name: ClassVar[str] = "proto"
+
+    def init(self, y0):
+        return 0.0
+
+    def update(self, state, y, ref, ts):  # no truth: the engine passes five arguments
+        return 2000.0 * (ref[0] - y), state
+'''
+
+
+@pytest.fixture(scope="session")
+def plugin_files(tmp_path_factory) -> Path:
+    """The test plug-ins, written once: a plug-in's identity is its resolved file, so every
+    workspace links to these (two files declaring one name would be a name clash)."""
+    root = tmp_path_factory.mktemp("plugins")
+    (root / "rogue.py").write_text(ROGUE)
+    for name, (body, _) in BAD_STEPS.items():
+        (root / name).write_text(
+            PLUGIN.replace("BODY", body).replace("NAME", name[:-3].replace("_", "-"))
+        )
+    (root / "proto.py").write_text(PYTHON_PLUGIN)
+    (root / "clash.py").write_text(PLUGIN.replace("BODY", "pass").replace("NAME", "adrc"))
+    return root
+
+
 @pytest.fixture
-def workspace(tmp_path, monkeypatch):
+def workspace(tmp_path, monkeypatch, plugin_files):
     """A working folder with a user's results folder, a plain file and hostile inputs."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
@@ -91,6 +189,8 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
+    for plugin in plugin_files.iterdir():
+        (tmp_path / plugin.name).symlink_to(plugin)
     return tmp_path
 
 
@@ -204,6 +304,40 @@ BATTERY = {
 }
 
 
+# Every command that writes refuses `/`, a system folder and an unwritable place before any
+# work (reproduce used to run its 12 simulations, then fail without naming --out).
+WRITERS = {
+    "reproduce": lambda out: ["reproduce", "--out", out],
+    "reproduce-force": lambda out: ["reproduce", "--out", out, "--force"],
+    "simulate-csv": lambda out: [*SIM, "--csv", f"{out}/log.csv"],
+    "analyze": lambda out: ["analyze", "--out", out],
+    "montecarlo": lambda out: ["montecarlo", "spec.toml", "--out", out],
+    "sweep": lambda out: ["sweep", "spec.toml", "--out", out],
+    "tune": lambda out: ["tune", "-c", "pid", "--out", out],
+    "calibrate": lambda out: ["calibrate", "--out", out],
+    "identify": lambda out: ["identify", "file.txt", "--out", out],
+    "excite": lambda out: ["excite", "--out", f"{out}/e.toml"],
+    "run": lambda out: [*RUN, "--out", out],
+}
+for _cmd, _args in WRITERS.items():
+    for _where in ("/", "/proc/x", "/usr/ehakit-out"):
+        BATTERY[f"{_cmd}-out-{_where.strip('/').split('/')[0] or 'root'}"] = _args(_where)
+BATTERY["calibrate-resume-empty"] = ["calibrate", "--out", "user/sub", "--resume"]
+# Plug-ins: a step that indexes outside its memory (1, 5, 8 and 1000 slots past; a read),
+# raises, returns None; a plain-Python update of the wrong shape; a name clash with an
+# installed plug-in (the file's class says name = "adrc").
+SHORT = ["--set", "scenario.duration=1", "--set", "scenario.eval_window=0.5"]
+ROGUE_SIM = ["simulate", "-c", "rogue.py:Rogue", "-s", "fast-light", *SHORT]
+for _past in (1, 5, 8, 1000):
+    BATTERY[f"plugin-writes-{_past}-past"] = [*ROGUE_SIM, "--set", f"controller.past={_past}"]
+BATTERY["plugin-reads-past"] = [*ROGUE_SIM, "--set", "controller.past=5",
+                                "--set", "controller.read=1"]  # fmt: skip
+for _name in BAD_STEPS:
+    BATTERY[f"plugin-{_name[:-3]}"] = ["simulate", "-c", f"{_name}:Bad", "-s", "fast-light", *SHORT]
+BATTERY["plugin-python-signature"] = ["simulate", "-c", "proto.py:Proto", "-s", "fast-light"]
+BATTERY["plugin-name-clash"] = ["simulate", "-c", "clash.py:Bad", "-s", "fast-light"]
+
+
 @pytest.mark.parametrize("case", sorted(BATTERY))
 def test_bad_input_gives_one_error_line_exit_2_and_changes_nothing(case, workspace, capsys):
     before = tree_hash(workspace)
@@ -213,6 +347,87 @@ def test_bad_input_gives_one_error_line_exit_2_and_changes_nothing(case, workspa
     assert len(lines) == 1, err
     assert "Traceback" not in out + err
     assert tree_hash(workspace) == before  # nothing created, lost or changed
+
+
+@pytest.mark.parametrize("past", [1, 5, 8, 1000])
+def test_a_plugin_cannot_index_past_its_memory_and_the_error_names_the_slot(
+    past, workspace, capsys
+):
+    """It ran silently 5-6 slots past, segfaulted (exit 139) or exited 0 at 8: the NaN
+    canaries covered 4 slots. Now numba's bounds check stops it at the first index out of
+    range; the message names the plug-in, the array, the slot and the time."""
+    for read in (0, 1):
+        code, _, err = run_cli(
+            capsys, *ROGUE_SIM, "--set", f"controller.past={past}",
+            "--set", f"controller.read={read}",
+        )  # fmt: skip
+        verb = "read" if read else "wrote"
+        assert code == 2, err
+        assert f"controller 'rogue': its step {verb} memory[{2 + past}] at t = 0.1000 s" in err
+        assert "memory_size = 3" in err and "Traceback" not in err
+
+
+def test_a_plugin_fault_in_a_batch_leaves_the_other_lanes_bit_identical(workspace):
+    """Two lane groups of the same plug-in; run 3 writes 8 slots past (its neighbours in
+    the group are runs 2 and 4), run 12 reads 1000 past. The other runs' logs equal their
+    single runs bit for bit; the faulting runs are named (or the batch raises)."""
+    from ehakit.sim.batch import PLUGIN_FAULT, RunSpec, simulate_batch
+
+    scen = load_scenario("fast-light").with_overrides({"duration": 1.0, "eval_window": 0.5})
+    rig = load_rig("default-rig")
+    runs = []
+    for i in range(16):
+        s = {"Kp": 2000.0 + 10 * i, "after": 100.0 + i}
+        s.update({3: {"past": 8}, 12: {"past": 1000, "read": 1}}.get(i, {}))
+        runs.append(RunSpec(ek.make_controller("rogue.py:Rogue", **s), scen, rig))
+    res = simulate_batch(runs, keep_logs=True, on_plugin_fault="flag")
+    assert sorted(res.faults) == [3, 12] and PLUGIN_FAULT < 0
+    assert "wrote memory[10] at t = 0.1030 s" in res.faults[3]
+    assert "read memory[1002] at t = 0.1120 s" in res.faults[12]
+    assert res.table["diverged"].tolist() == [i in (3, 12) for i in range(16)]
+    for i in (0, 2, 4, 7, 8, 11, 13, 15):
+        alone = ek.simulate(runs[i].controller, scen, rig).log
+        np.testing.assert_array_equal(res.logs[i], alone)  # bit for bit (NaN = NaN)
+    with pytest.raises(ek.PluginError, match=r"run 3 \(rogue, fast-light\).*memory\[10\]"):
+        simulate_batch(runs)
+
+
+@pytest.mark.parametrize("name", sorted(BAD_STEPS))
+def test_a_step_that_raises_or_returns_none_is_the_plugins_error(name, workspace, capsys):
+    code, _, err = run_cli(capsys, "simulate", "-c", f"{name}:Bad", "-s", "fast-light", *SHORT)
+    assert code == 2 and BAD_STEPS[name][1] in err, err
+    assert "internal error" not in err and "please report" not in err
+
+
+def test_plain_python_controllers_are_checked_on_load(workspace, capsys):
+    code, _, err = run_cli(capsys, "simulate", "-c", "proto.py:Proto", "-s", "fast-light")
+    assert code == 2 and "update(self, state, y, ref, ts)" in err and "truth" in err, err
+    with pytest.raises(ek.PluginError, match=r"\(u, state\)"):
+
+        @dataclass(frozen=True)
+        class Shape(ek.PythonController):
+            """Returns the command alone."""
+
+            name: ClassVar[str] = "shape-test"
+
+            def init(self, y0):
+                return None
+
+            def update(self, state, y, ref, ts, truth=None):
+                return 1.0
+
+        ek.register_controller(Shape)
+        tiny = load_scenario("fast-light").with_overrides({"duration": 0.01, "eval_window": 0.005})
+        ek.simulate(Shape(), tiny)
+
+
+def test_a_file_plugin_and_an_installed_one_of_the_same_name_is_an_error(workspace, capsys):
+    """The file's class (name "adrc") used to win silently over the installed adrc, while
+    registering it after the entry points raised. One rule now: installed first, then an
+    error naming both."""
+    code, _, err = run_cli(capsys, "simulate", "-c", "clash.py:Bad", "-s", "fast-light")
+    assert code == 2 and "name clash: 'adrc'" in err, err
+    assert "installed plug-in 'adrc'" in err and "clash.py" in err
 
 
 def test_dask_address_from_the_environment_is_checked(workspace, capsys, monkeypatch):
@@ -246,16 +461,16 @@ def test_file_errors_name_the_file(workspace, capsys):
 
 def test_force_replaces_only_what_ehakit_wrote(tmp_path):
     out = tmp_path / "o"
-    with output_folder(out, "demo", planned=("a.txt", "figs")) as f:
-        (out / "a.txt").write_text("1")
-        f.path("figs/x.png").write_bytes(b"png")
+    with output_folder(out, "demo", planned=("a.txt", "figs")):
+        write_text(out / "a.txt", "1")
+        write_text(out / "figs" / "x.png", "png")
     (out / "notes.txt").write_text("mine")
     (out / "mine").mkdir()
     (out / "mine" / "k.txt").write_text("k")
     with pytest.raises(OutputFolderError, match="not empty"):
         check_output(out, "demo", planned=("a.txt", "figs"))
     with output_folder(out, "demo", force=True, planned=("a.txt", "figs")):
-        (out / "a.txt").write_text("2")
+        write_text(out / "a.txt", "2")
     assert (out / "a.txt").read_text() == "2" and not (out / "figs" / "x.png").exists()
     assert (out / "notes.txt").read_text() == "mine" and (out / "mine" / "k.txt").exists()
     # A user's file inside a folder ehakit writes is named and kept, even with --force.
@@ -265,7 +480,7 @@ def test_force_replaces_only_what_ehakit_wrote(tmp_path):
         check_output(out, "demo", force=True, planned=("a.txt", "figs"))
     assert (out / "figs" / "my-sketch.png").read_bytes() == b"sketch"
     manifest = json.loads((out / MANIFEST).read_text())
-    assert manifest["files"] == ["a.txt"] and manifest["complete"] is True
+    assert list(manifest["files"]) == ["a.txt"] and manifest["complete"] is True
 
 
 def test_a_file_ehakit_did_not_write_is_never_replaced(tmp_path):
@@ -280,11 +495,11 @@ def test_a_file_ehakit_did_not_write_is_never_replaced(tmp_path):
 def test_an_interrupted_run_is_replaced_without_force(tmp_path):
     out = tmp_path / "o"
     with pytest.raises(KeyboardInterrupt), output_folder(out, "demo", planned=("r.json",)):
-        (out / "r.json").write_text("half")
+        write_text(out / "r.json", "half")
         raise KeyboardInterrupt
     assert json.loads((out / MANIFEST).read_text())["complete"] is False
     with output_folder(out, "demo", planned=("r.json",)):  # no --force needed
-        (out / "r.json").write_text("whole")
+        write_text(out / "r.json", "whole")
     assert (out / "r.json").read_text() == "whole"
     with pytest.raises(OutputFolderError, match="not empty"):  # a finished run needs --force
         check_output(out, "demo", planned=("r.json",))
@@ -314,6 +529,96 @@ def test_montecarlo_force_keeps_the_users_notes_and_subfolder(workspace, capsys)
     assert (mc / "notes.txt").read_text() == "keep me"
     assert (mc / "mine" / "plot.py").read_text() == "print(1)"
     assert (mc / "summary.json").is_file()
+
+
+def test_an_interrupted_reproduce_never_deletes_or_overwrites_the_users_files(
+    workspace, capsys, monkeypatch
+):
+    """The issue's case: `reproduce --out rp7` stopped after writing its logs; the user
+    then writes report.html, logs/my.txt and figures/a.png; the next reproduce (without
+    and with --force) overwrote report.html and deleted the other two (exit 0)."""
+    from ehakit import report
+
+    real = report.write_figures
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_figures", interrupted)
+    args = ["reproduce", "--out", "rp7", "--controllers", "pid"]
+    code, _, err = run_cli(capsys, *args)
+    assert code == 130, err
+    rp7 = workspace / "rp7"
+    assert sorted(p.name for p in (rp7 / "logs").iterdir())  # the run wrote its logs
+    monkeypatch.setattr(report, "write_figures", real)
+    (rp7 / "report.html").write_text("x")
+    (rp7 / "logs" / "my.txt").write_text("x")
+    (rp7 / "figures").mkdir()
+    (rp7 / "figures" / "a.png").write_text("x")
+    before = tree_hash(workspace)
+    for extra in ([], ["--force"]):
+        code, out, err = run_cli(capsys, *args, *extra)
+        assert code == 2 and "was not written by ehakit" in err, err
+        assert len([ln for ln in err.splitlines() if ln.startswith("error:")]) == 1
+        assert "Traceback" not in out + err and err.startswith("error:")  # no progress line
+        assert tree_hash(workspace) == before
+    # Moved away, the next run replaces only its own files (its logs) without --force.
+    for rel in ("report.html", "logs/my.txt", "figures/a.png"):
+        (rp7 / rel).rename(workspace / rel.replace("/", "_"))
+    (rp7 / "notes.txt").write_text("mine")
+    code, _, err = run_cli(capsys, *args)
+    assert code == 0, err
+    assert (rp7 / "notes.txt").read_text() == "mine"
+    assert json.loads((rp7 / MANIFEST).read_text())["complete"] is True
+
+
+def test_an_interrupted_montecarlo_keeps_its_chunks_and_the_users_files(
+    workspace, capsys, monkeypatch
+):
+    """The issue's case: interrupt a study, add figures/mine.png, chunks/mine.txt and a
+    summary.csv of one's own, then run another spec into the folder (no --resume, no
+    --force): all three and the finished chunks were deleted, exit 0."""
+    from ehakit.study import store
+
+    real = store.StudyFolder.write_chunk
+    calls = {"n": 0}
+
+    def interrupted(self, chunk, table):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(self, chunk, table)
+
+    monkeypatch.setattr(store.StudyFolder, "write_chunk", interrupted)
+    code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "mci", "--no-figures")
+    assert code == 130, err
+    monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+    mci = workspace / "mci"
+    assert [p.name for p in (mci / "chunks").glob("chunk-*.parquet")] == ["chunk-000000.parquet"]
+    (workspace / "other.toml").write_text(SPEC.replace("seed = 1", "seed = 2"))
+    (mci / "figures").mkdir()
+    (mci / "figures" / "mine.png").write_text("x")
+    (mci / "chunks" / "mine.txt").write_text("x")
+    (mci / "summary.csv").write_text("my,own\n")
+    before = tree_hash(workspace)
+    code, _, err = run_cli(capsys, "montecarlo", "other.toml", "--out", "mci")
+    assert code == 2 and "interrupted" in err and "--resume" in err and "--force" in err, err
+    assert tree_hash(workspace) == before
+    for extra in (["--force"], ["--resume"]):  # --resume: a different study, or user files
+        code, _, err = run_cli(capsys, "montecarlo", "other.toml", "--out", "mci", *extra)
+        assert code == 2, err
+        assert tree_hash(workspace) == before
+    code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "mci", "--resume")
+    assert code == 2 and "not written by ehakit" in err, err  # its summary.csv is the user's
+    assert tree_hash(workspace) == before
+    # Moved away (a file inside a folder ehakit writes is in its way too), the study
+    # resumes with its finished chunk.
+    for rel in ("summary.csv", "figures/mine.png", "chunks/mine.txt"):
+        (mci / rel).rename(workspace / rel.replace("/", "_"))
+    code, out, err = run_cli(
+        capsys, "montecarlo", "spec.toml", "--out", "mci", "--resume", "--no-figures"
+    )
+    assert code == 0 and "already done 1" in out, err
 
 
 def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypatch):

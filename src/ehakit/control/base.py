@@ -170,9 +170,7 @@ class Controller:
                 f"controller {self.name!r}: initial_memory gives {memory.shape[0]} slots, "
                 f"memory_size declares {self.memory_size}"
             )
-        estimate = np.ascontiguousarray(
-            self.active_observer.initial_estimate(y0), dtype=np.float64
-        )
+        estimate = np.ascontiguousarray(self.active_observer.initial_estimate(y0), dtype=np.float64)
         return ControllerState(memory, estimate)
 
     @functools.cached_property
@@ -248,11 +246,12 @@ class Controller:
 
 @functools.cache
 def _compiled_step(cls):
-    from ehakit.control.interface import STEP_ARGS, STEP_SIGNATURE, compile_part
+    from ehakit.control.interface import STEP_ARGS, STEP_SIGNATURE, compile_part, is_builtin
 
     step = getattr(cls, "step", None)
     if step is None:
         from ehakit.control.interface import PluginError
 
         raise PluginError(f"controller {cls.name!r} declares no step")
-    return compile_part(step, STEP_SIGNATURE, STEP_ARGS, f"controller {cls.name!r}: step")
+    label = f"controller {cls.name!r}: step"
+    return compile_part(step, STEP_SIGNATURE, STEP_ARGS, label, builtin=is_builtin(cls))

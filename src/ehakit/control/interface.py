@@ -44,16 +44,18 @@ Observer parts (``estimate`` is the observer's, read/write)::
 Each sample runs ``v = correct(...)``, ``u = step(...)``, ``predict(..., u, ts)``
 (:func:`ehakit.control.sample.control_sample`).
 
-Rules a step must keep (checked where they can be): touch no slot beyond its declared
-``memory_size`` (``estimate_size`` for an observer): a probe run before its first use
-(:func:`ehakit.control.registry.check_controller`) puts NaN canaries after the arrays and
-refuses a step that writes or reads them; return a finite
-command (a NaN stops the run with an error naming the controller); no Python objects,
-no allocation per sample if you want speed; no global state (batches run controllers on
-several threads).
+Rules a step must keep (checked where they can be): index no slot beyond its arrays
+(``memory_size`` for ``memory``, ``estimate_size`` for an observer's ``estimate``): a step
+that is not one of ehakit's own is compiled with numba's bounds check, so it *cannot*
+write or read outside its arrays (in a batch: another run's memory); the first index out
+of range stops the run with one line naming the plug-in, the array, the slot and the time
+(:mod:`ehakit.control.guard`); return a finite command (a NaN stops the run with an error
+naming the controller); no Python objects, no allocation per sample if you want speed; no
+global state (batches run controllers on several threads).
 
 Steps are plain Python functions compiled here with ``numba.njit(signature,
-cache=True, nogil=True)``; a function that numba already compiled (``@numba.njit``) is
+cache=True, nogil=True)`` (plus ``boundscheck=True`` for plug-ins: measured cost in
+docs/controllers.md); a function that numba already compiled (``@numba.njit``) is
 recompiled from its Python source with the fixed signature. ``cache=True`` needs the
 function's source file: a function typed at a ``python -c`` prompt or in a notebook cell
 is compiled uncached (with a warning) and recompiles in every process.
@@ -112,9 +114,17 @@ def _cacheable(func: Callable) -> bool:
     return path is not None and not path.startswith("<")
 
 
-def compile_part(func: Any, signature, arg_names: tuple[str, ...], label: str) -> Any:
+def is_builtin(cls: type) -> bool:
+    """Is ``cls`` one of ehakit's own classes (its parts compiled without the bounds check)."""
+    return cls.__module__.split(".")[0] == "ehakit"
+
+
+def compile_part(
+    func: Any, signature, arg_names: tuple[str, ...], label: str, builtin: bool = False
+) -> Any:
     """Compile ``func`` with the fixed ``signature``; raise :class:`PluginError` naming
-    ``label`` (e.g. ``"controller 'mine': step"``) if it does not fit."""
+    ``label`` (e.g. ``"controller 'mine': step"``) if it does not fit. A part that is not
+    ``builtin`` is compiled with numba's bounds check on every array index."""
     if isinstance(func, numba.core.registry.CPUDispatcher):
         if signature.args in func.signatures and getattr(func, "_ehakit_part", False):
             return func
@@ -140,11 +150,18 @@ def compile_part(func: Any, signature, arg_names: tuple[str, ...], label: str) -
         )
     try:
         compiled = numba.njit(
-            signature, cache=cache, nogil=True, fastmath=False, error_model="numpy"
-        )(func)
+            signature, cache=cache, nogil=True, fastmath=False, error_model="numpy",
+            boundscheck=not builtin,
+        )(func)  # fmt: skip
     except Exception as exc:  # numba's typing and lowering errors have many classes
+        first = _first_line(exc)
+        if "No conversion from none to float64" in first:
+            raise PluginError(
+                f"{label} returns None on some path (no return statement, or a bare "
+                "`return`): it must return a float on every path"
+            ) from None
         raise PluginError(f"{label} does not compile with the contract's types: "
-                          f"{_first_line(exc)}") from None  # fmt: skip
+                          f"{first}") from None  # fmt: skip
     compiled._ehakit_part = True
     return compiled
 
@@ -155,4 +172,5 @@ __all__ = [
     "STEP_SIGNATURE",
     "PluginError",
     "compile_part",
+    "is_builtin",
 ]

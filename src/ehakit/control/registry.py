@@ -7,11 +7,17 @@ Three doors, one check:
   names a :class:`Controller` or :class:`Observer` subclass), read on first lookup;
 * ``path/to/file.py:ClassName`` wherever a controller name is accepted.
 
+Names are unique, decided by one rule whatever the order of loading: the built-ins first,
+then the installed plug-ins (entry points, read before any other plug-in is registered),
+then files and :func:`register_controller` calls. A later class that takes a name already
+registered by another class is refused with an error naming both (a file's ``MyPD`` named
+``mypd`` beside an installed ``mypd`` is an error, never a silent choice).
+
 Every plug-in is checked when it is first used (:func:`check_controller`): its declaration,
-the compile of its step against the fixed signature, and a short probe run with NaN
-canaries after its memory and estimate (a step that reads or writes past its declared
-sizes, or returns NaN, is refused). Every failure is a :class:`PluginError` naming the
-plug-in: never a numba traceback.
+the compile of its step against the fixed signature (with numba's bounds check: a plug-in
+cannot index outside its arrays), and a short probe run (a step that indexes outside its
+arrays, raises, or returns NaN is refused, naming the array and the slot). Every failure
+is a :class:`PluginError` naming the plug-in: never a numba traceback.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ehakit.control.base import Controller
-from ehakit.control.interface import PluginError
+from ehakit.control.interface import PluginError, is_builtin
 from ehakit.observers.base import NoObserver, Observer
 from ehakit.params.spec import ParameterError
 
@@ -40,6 +46,8 @@ NAME = re.compile(r"^[a-z][a-z0-9_-]*$")
 
 CONTROLLERS: dict[str, type[Controller]] = {}
 OBSERVERS: dict[str, type[Observer]] = {}
+#: Where each registered plug-in came from (for a name clash): name -> description.
+ORIGINS: dict[str, str] = {}
 #: Entry points that failed to load: name -> message (reported when asked for).
 BROKEN: dict[str, str] = {}
 _loaded_entry_points = False
@@ -55,10 +63,20 @@ def _check_name(kind: str, cls: type, table: dict) -> str:
     old = table.get(name)
     if old is not None and old is not cls and _identity(old) != _identity(cls):
         raise PluginError(
-            f"{kind} name clash: {name!r} is already {old.__module__}.{old.__qualname__}; "
-            f"cannot register {cls.__module__}.{cls.__qualname__} under the same name"
+            f"{kind} name clash: {name!r} is already {_origin(old)}; {_origin(cls)} "
+            "declares the same name: give one of them another class attribute name = '...'"
         )
     return name
+
+
+def _origin(cls: type) -> str:
+    """Where a class comes from, for a message: its entry point or its file."""
+    known = ORIGINS.get(getattr(cls, "name", ""))
+    if known and CONTROLLERS.get(cls.name, OBSERVERS.get(cls.name)) is cls:
+        return known
+    where = _identity(cls)[0]
+    path = f" in {where}" if where else ""
+    return f"{cls.__module__}.{cls.__qualname__}{path}"
 
 
 def _identity(cls: type) -> tuple:
@@ -78,6 +96,8 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     """
     if not (isinstance(cls, type) and issubclass(cls, Controller)) or cls is Controller:
         raise PluginError(f"{cls!r} is not a subclass of ehakit.Controller")
+    if not is_builtin(cls):
+        load_entry_points()  # installed plug-ins hold their names first (module docstring)
     name = _check_name("controller", cls, CONTROLLERS)
     label = f"controller {name!r}"
     if not dataclasses.is_dataclass(cls) or "__dataclass_fields__" not in cls.__dict__:
@@ -90,6 +110,8 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     if not getattr(cls, "python", False) and not callable(getattr(cls, "step", None)):
         raise PluginError(f"{label} declares no step (a staticmethod with the contract's "
                           "signature, see ehakit.control.interface)")  # fmt: skip
+    if getattr(cls, "python", False):
+        _check_python_signature(cls, label)
     if not isinstance(cls.simulator_only, bool):
         raise PluginError(f"{label}: simulator_only must be True or False")
     for slot, _, scale in cls.linear_states:
@@ -106,10 +128,42 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     return cls
 
 
+#: What the engine passes to a plain-Python controller (docs/controllers.md).
+PYTHON_CALLS = {
+    "init": ("y0",),
+    "update": ("state", "y", "ref", "ts", "truth"),
+}
+
+
+def _check_python_signature(cls: type, label: str) -> None:
+    """A plain-Python controller's ``init(y0)`` and ``update(state, y, ref, ts, truth)``
+    must take the arguments the engine passes (positionally)."""
+    import inspect
+
+    for method, args in PYTHON_CALLS.items():
+        func = getattr(cls, method, None)
+        try:
+            inspect.signature(func).bind(None, *args)
+        except TypeError:
+            try:
+                shown = f"{method}{inspect.signature(func)}"
+            except (TypeError, ValueError):
+                shown = method
+            raise PluginError(
+                f"{label}: {shown} does not take the engine's call "
+                f"{method}(self, {', '.join(args)}); e.g. def update(self, state, y, ref, ts, "
+                "truth=None) -> (u, state) (docs/controllers.md)"
+            ) from None
+        except ValueError:
+            continue  # no signature to read (a C function): the run reports a failure
+
+
 def register_observer(cls: type[Observer]) -> type[Observer]:
     """Add an :class:`Observer` subclass to the registry (usable as a class decorator)."""
     if not (isinstance(cls, type) and issubclass(cls, Observer)) or cls is Observer:
         raise PluginError(f"{cls!r} is not a subclass of ehakit.Observer")
+    if not is_builtin(cls):
+        load_entry_points()
     name = _check_name("observer", cls, OBSERVERS)
     size = cls.estimate_size
     if isinstance(size, bool) or not isinstance(size, int) or size < 0:
@@ -142,6 +196,7 @@ def load_entry_points() -> None:
             continue
         try:
             _register_any(obj, where)
+            ORIGINS.setdefault(getattr(obj, "name", ep.name), f"the installed {where}")
         except PluginError as exc:
             BROKEN[ep.name] = str(exc)
 
@@ -228,7 +283,6 @@ def controller_names() -> list[str]:
 
 # ----- the probe ---------------------------------------------------------------------------
 PROBE_SAMPLES = 20
-CANARY = 4
 
 
 def check_controller(ctrl: Controller) -> None:
@@ -238,6 +292,17 @@ def check_controller(ctrl: Controller) -> None:
 
 @functools.cache
 def _probe(cls: type[Controller], obs_cls: type[Observer]) -> None:
+    """Run the compiled parts for :data:`PROBE_SAMPLES` samples with the default settings:
+    a plug-in that indexes outside its arrays (bounds-checked, :mod:`ehakit.control.guard`),
+    raises, or returns a non-finite command is refused naming it."""
+    from ehakit.control.guard import (
+        PartFailed,
+        Parts,
+        compiled_failure,
+        describe,
+        python_sample,
+        sizes,
+    )
     from ehakit.control.sample import update_sample
     from ehakit.model import pack_model
 
@@ -247,40 +312,33 @@ def _probe(cls: type[Controller], obs_cls: type[Observer]) -> None:
         ctrl = dataclasses.replace(ctrl, observer=None if obs_cls is NoObserver else obs_cls())
     ctrl = dataclasses.replace(ctrl, u_limit=2000.0) if math.isinf(ctrl.u_limit) else ctrl
     step, correct, predict = ctrl.parts()
+    parts = Parts.of(ctrl)
     c, m, o = ctrl.pack(), pack_model(ctrl.model), ctrl.active_observer.pack()
-    n_mem, n_est = cls.memory_size, obs_cls.estimate_size
-
-    def run(fill: float):
-        state = ctrl.init(0.05)
-        mem = np.full(n_mem + CANARY, fill)
-        est = np.full(n_est + CANARY, fill)
-        mem[:n_mem], est[:n_est] = state.memory, state.estimate
-        truth = np.array([0.05, 0.0, 3e6, 1e6, 0.0])
-        us = []
-        for k in range(PROBE_SAMPLES):
-            t = k * 1e-3
-            y = 0.05 + 0.01 * math.sin(2 * math.pi * t)
-            r = 0.05 + 0.02 * math.sin(2 * math.pi * t)
-            u, _ = update_sample(step, correct, predict, c, m, o, mem[:n_mem], est[:n_est],
-                                 truth, y, r, 0.04 * math.pi, 0.0, 1e-3)  # fmt: skip
-            us.append(u)
-        return np.array(us), mem[n_mem:], est[n_est:]
-
-    us, mem_tail, est_tail = run(math.nan)
-    if not (np.isnan(mem_tail).all() and np.isnan(est_tail).all()):
-        which = "memory" if not np.isnan(mem_tail).all() else "estimate"
-        size, decl = (n_mem, "memory_size") if which == "memory" else (n_est, "estimate_size")
-        raise PluginError(f"{label} writes past its {which} ({size} slots declared by {decl})")
-    if not np.isfinite(us).all():
-        us0, _, _ = run(0.0)
-        if np.isfinite(us0).all():
-            raise PluginError(f"{label} reads past its memory or estimate (declared "
-                              f"memory_size {n_mem}, estimate_size {n_est})")  # fmt: skip
-        k = int(np.argmax(~np.isfinite(us)))
-        raise PluginError(
-            f"{label}: its step returned {us[k]} at sample {k} of a probe run with its "
-            "default settings (it must return a finite command)"
-        )
+    state = ctrl.init(0.05)
+    mem, est = state.memory.copy(), state.estimate.copy()
+    truth = np.array([0.05, 0.0, 3e6, 1e6, 0.0])
+    for k in range(PROBE_SAMPLES):
+        t = k * 1e-3
+        y = 0.05 + 0.01 * math.sin(2 * math.pi * t)
+        r = 0.05 + 0.02 * math.sin(2 * math.pi * t)
+        sample = (truth, y, r, 0.04 * math.pi, 0.0, 1e-3)
+        before = (mem.copy(), est.copy())
+        try:
+            u, _ = update_sample(step, correct, predict, c, m, o, mem, est, *sample)
+        except Exception as exc:
+            if not parts.any_plugin:
+                raise
+            when = f" at sample {k} of a probe run with its default settings"
+            try:
+                python_sample(parts, c, m, o, *before, *sample)
+            except PartFailed as failed:
+                raise PluginError(describe(failed, sizes(c, m, *before, truth), when)) from None
+            raise PluginError(compiled_failure(parts, exc)) from None
+        if not math.isfinite(u):
+            raise PluginError(
+                f"{label}: its step returned {u} at sample {k} of a probe run with its "
+                "default settings (it must return a finite command)"
+            )
 
 
 __all__ = [

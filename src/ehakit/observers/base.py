@@ -87,17 +87,17 @@ def _compiled_parts(cls):
         PREDICT_ARGS,
         PREDICT_SIGNATURE,
         compile_part,
+        is_builtin,
     )
 
     label = f"observer {cls.name!r}"
+    own = is_builtin(cls)
     correct = compile_part(
-        cls.correct, CORRECT_SIGNATURE, CORRECT_ARGS,
-        f"{label}: correct",
-    )  # fmt: skip
+        cls.correct, CORRECT_SIGNATURE, CORRECT_ARGS, f"{label}: correct", builtin=own
+    )
     predict = compile_part(
-        cls.predict, PREDICT_SIGNATURE, PREDICT_ARGS,
-        f"{label}: predict",
-    )  # fmt: skip
+        cls.predict, PREDICT_SIGNATURE, PREDICT_ARGS, f"{label}: predict", builtin=own
+    )
     return correct, predict
 
 

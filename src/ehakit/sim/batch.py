@@ -7,6 +7,12 @@ the controllers run lane by lane, the plant's RK4 runs on all lanes in one vecto
 loop, and the groups are spread over the cores. Every lane does the single-run arithmetic,
 so each log and index equals :func:`~ehakit.simulate`'s bit for bit. Runs that diverge are
 flagged in the table, never raised.
+
+A plug-in controller cannot corrupt another run: its step is compiled with numba's bounds
+check (:mod:`ehakit.control.guard`), so an index outside its arrays raises instead of
+writing into the next lane's memory. The lane group of a run that faults is run again one
+run at a time (each lane's log is the single run's, bit for bit): the runs that fault are
+named, the others finish as if alone.
 """
 
 from __future__ import annotations
@@ -14,17 +20,19 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from ehakit.control.base import Controller
+from ehakit.control.guard import PartFailed, describe
+from ehakit.control.interface import PluginError
 from ehakit.metrics import INDEXES, all_indexes
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
 from ehakit.sim.kernel import COL, FULL_COLUMNS, LANES, METRIC_COLUMNS, closed_loop_lanes
-from ehakit.sim.run import LoopInputs, failure_message, prepare
+from ehakit.sim.run import LoopInputs, diagnose_fault, failure_message, prepare, run_compiled
 
 # Bytes of log one chunk may hold, and lane groups per thread in a chunk; chunks set how
 # often ``progress`` is called.
@@ -42,6 +50,10 @@ class RunSpec:
     seed: int = 0
 
 
+#: ``status`` of a run whose plug-in faulted (its message is in ``BatchResult.faults``).
+PLUGIN_FAULT = -1
+
+
 @dataclass(frozen=True)
 class BatchResult:
     """Outcome of :func:`simulate_batch`.
@@ -52,10 +64,14 @@ class BatchResult:
     :data:`ehakit.metrics.INDEXES` over the scenario's evaluation window (NaN if diverged).
     ``logs`` holds each run's full log (:data:`~ehakit.sim.kernel.FULL_COLUMNS`) if asked
     for, else None; a diverged run's log ends with the last sample before the failure.
+    ``faults`` maps a run whose plug-in faulted (``on_plugin_fault="flag"``) to the message
+    naming the plug-in, the slot and the time; that run's row is flagged ``diverged`` with
+    the message as ``reason``, its log (if kept) is empty.
     """
 
     table: pd.DataFrame
     logs: list[np.ndarray] | None
+    faults: dict[int, str] = field(default_factory=dict)
 
 
 def _submit_lanes(
@@ -93,7 +109,10 @@ def _execute_python(inputs: list[LoopInputs], full: bool):
     k_end = np.zeros(len(inputs), dtype=np.int64)
     fail = np.zeros(inputs[0].x0.shape[0])
     for j, p in enumerate(inputs):
-        status[j], k_end[j] = python_loop(p.python, p, full, logs[j], fail)
+        try:
+            status[j], k_end[j] = python_loop(p.python, p, full, logs[j], fail)
+        except PartFailed as failed:
+            raise PluginError(describe(failed, {})) from None
     return logs, status, k_end
 
 
@@ -137,6 +156,20 @@ def _start_chunk(pool, inputs: list[LoopInputs], full: bool):
     return logs, status, k_end, futures
 
 
+def _isolate(chunk, lanes, full, logs, status, k_end, idx, faults) -> None:
+    """Run a lane group whose plug-in raised again one run at a time, each on its own
+    arrays; a run that faults gets :data:`PLUGIN_FAULT` and its message in ``faults``."""
+    for j in lanes:
+        p = chunk[j]
+        logs[j] = 0.0
+        try:
+            status[j], k_end[j] = run_compiled(p, 0 if full else p.eval_start, full, logs[j],
+                                            np.zeros_like(p.x0))  # fmt: skip
+        except Exception as exc:
+            status[j], k_end[j] = PLUGIN_FAULT, 0
+            faults[idx[j]] = diagnose_fault(p, exc)
+
+
 def _stack(rows: list[np.ndarray]) -> np.ndarray:
     """Stack equal-length vectors into a C-contiguous (n, width) matrix (width may be 0)."""
     return np.ascontiguousarray(np.stack(rows).reshape(len(rows), -1))
@@ -153,6 +186,7 @@ def simulate_batch(
     workers: int | None = None,
     keep_logs: bool = False,
     progress: Callable[[int], None] | None = None,
+    on_plugin_fault: str = "raise",
 ) -> BatchResult:
     """Simulate many closed-loop runs on ``workers`` threads (None: all cores).
 
@@ -169,6 +203,10 @@ def simulate_batch(
         runs x samples x 184 bytes).
     progress : callable, optional
         Called with the number of runs finished so far, after each chunk.
+    on_plugin_fault : {"raise", "flag"}
+        A plug-in whose step indexes outside its arrays or raises: ``"raise"`` a
+        :class:`~ehakit.PluginError` naming the run, the plug-in and the slot (default);
+        ``"flag"`` the run in the table (and ``faults``) and finish the others.
 
     Returns
     -------
@@ -176,8 +214,11 @@ def simulate_batch(
         The table of indexes (one row per run, in order) and the logs if asked for.
         Each row equals ``simulate(...).metrics()`` of the same run bit for bit.
     """
+    if on_plugin_fault not in ("raise", "flag"):
+        raise ValueError(f"on_plugin_fault = {on_plugin_fault!r}: 'raise' or 'flag'")
     runs = list(runs)
     inputs = [prepare(r.controller, r.scenario, r.rig, r.seed) for r in runs]
+    faults: dict[int, str] = {}
     n = len(runs)
     values = {name: np.full(n, np.nan) for name in INDEXES}
     diverged = np.zeros(n, dtype=bool)
@@ -212,9 +253,20 @@ def simulate_batch(
         """Wait for a started chunk; fill its rows of the table (and its logs)."""
         nonlocal done
         out, status, k_end, futures = started
-        for f in futures:
-            f.result()
         chunk = [inputs[i] for i in idx]
+        for g, f in enumerate(futures):
+            try:
+                f.result()
+            except Exception:
+                lanes = range(g * LANES, min((g + 1) * LANES, len(idx)))
+                if chunk[lanes[0]].guard is None:
+                    raise  # ehakit's own parts: a bug of ehakit's
+                _isolate(chunk, lanes, keep_logs, out, status, k_end, idx, faults)
+                if on_plugin_fault == "raise":
+                    i = min(faults)
+                    raise PluginError(
+                        f"run {i} ({runs[i].controller.name}, {runs[i].scenario.name}): {faults[i]}"
+                    ) from None
         ok = status == 0
         if keep_logs:
             w = slice(n_steps - n_eval, None)
@@ -228,6 +280,9 @@ def simulate_batch(
             if ok[j]:
                 for name in INDEXES:
                     values[name][i] = got[name][j]
+            elif status[j] == PLUGIN_FAULT:
+                diverged[i] = True
+                reason[i] = faults[i]
             else:
                 diverged[i] = True
                 t_div[i] = k_end[j] * chunk[j].sample_time
@@ -271,7 +326,7 @@ def simulate_batch(
             **values,
         }
     )
-    return BatchResult(table=table, logs=logs if keep_logs else None)
+    return BatchResult(table=table, logs=logs if keep_logs else None, faults=faults)
 
 
-__all__ = ["BatchResult", "RunSpec", "simulate_batch"]
+__all__ = ["PLUGIN_FAULT", "BatchResult", "RunSpec", "simulate_batch"]

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from ehakit.control.guard import ContractError, PartFailed
 from ehakit.plant import THETA, hold
 from ehakit.reference import reference_at
 from ehakit.sim.kernel import COUNTS, DELAY, measure, sample_back, sample_status
@@ -20,7 +21,9 @@ from ehakit.sim.kernel import COUNTS, DELAY, measure, sample_back, sample_status
 
 def python_loop(ctrl, inputs, full: bool, log: np.ndarray, fail_state: np.ndarray):
     """Run ``inputs`` (from :func:`ehakit.sim.run.prepare`) with the Python controller
-    ``ctrl``; fill ``log`` like :func:`closed_loop`; return ``(status, k)`` as it does."""
+    ``ctrl``; fill ``log`` like :func:`closed_loop`; return ``(status, k)`` as it does.
+    A controller whose ``init``/``update`` raises, or breaks the ``(u, state)`` shape,
+    raises :class:`~ehakit.control.guard.PartFailed` with the time."""
     x = inputs.x0.copy()
     p, m, sensor, ref = inputs.plant, inputs.model, inputs.sensor, inputs.reference
     ts, substeps, noise = inputs.sample_time, inputs.substeps, inputs.noise
@@ -28,14 +31,27 @@ def python_loop(ctrl, inputs, full: bool, log: np.ndarray, fail_state: np.ndarra
     pending = np.zeros(max(int(sensor[DELAY]), 1))
     empty = np.zeros(0)
     h = ts / substeps
-    state = ctrl.init(float(measure(x[THETA], noise[0], sensor[COUNTS])))
+    label = f"controller {getattr(ctrl, 'name', '?')!r}: its "
+    try:
+        state = ctrl.init(float(measure(x[THETA], noise[0], sensor[COUNTS])))
+    except Exception as exc:
+        raise PartFailed(label + "init", exc, 0.0) from None
     for k in range(inputs.n_steps):
         t = k * ts
         r, rd, rdd = reference_at(ref, t)
         y = float(measure(x[THETA], noise[k], sensor[COUNTS]))
         truth = x.copy() if ctrl.simulator_only else None
-        u, state = ctrl.update(state, y, (float(r), float(rd), float(rdd)), ts, truth)
-        u = float(u)
+        try:
+            out = ctrl.update(state, y, (float(r), float(rd), float(rdd)), ts, truth)
+            if not (isinstance(out, tuple) and len(out) == 2):
+                raise ContractError(f"returned {type(out).__name__}, not (u, state)")
+            u, state = out
+            u = float(u)
+        except PartFailed as failed:
+            failed.time = t
+            raise
+        except Exception as exc:
+            raise PartFailed(label + "update", exc, t) from None
         row = k - start
         u_drive = sample_back(k, t, p, m, sensor, pending, x, log, row, full, r, rd, y, u, 0.0)
         if full and row >= 0:

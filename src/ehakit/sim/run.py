@@ -9,6 +9,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehakit.control.base import Controller
+from ehakit.control.guard import (
+    PartFailed,
+    Parts,
+    compiled_failure,
+    describe,
+    python_sample,
+    sizes,
+)
+from ehakit.control.interface import PluginError
 from ehakit.model import pack_model
 from ehakit.params.presets import load_rig
 from ehakit.params.rig import Rig
@@ -53,6 +62,7 @@ class LoopInputs:
     u_limit: float
     name: str = ""
     python: Controller | None = None  # a plain-Python controller runs its own loop
+    guard: Parts | None = None  # a plug-in's parts, to say what it did if the loop raises
 
 
 def resolve(controller: Controller, rig: Rig) -> Controller:
@@ -80,6 +90,7 @@ def prepare(
     ctrl = resolve(controller, rig)
     sensor = np.array([rig.sensor.counts_per_rev, rig.sensor.delay_samples], dtype=float)
     x0 = initial_state(plant, theta0)
+    guard = None
     if is_python(ctrl):
         parts, memory, estimate = (), np.zeros(0), np.zeros(0)
     else:
@@ -88,6 +99,7 @@ def prepare(
         check_controller(ctrl)
         state = ctrl.init(float(measure(x0[0], noise[0], sensor[COUNTS])))
         parts, memory, estimate = ctrl.parts(), state.memory, state.estimate
+        guard = Parts.of(ctrl)
     return LoopInputs(
         parts=parts,
         plant=pack_plant(plant),
@@ -107,6 +119,7 @@ def prepare(
         u_limit=min(ctrl.u_limit, plant.pump_speed_max),
         name=ctrl.name,
         python=ctrl if is_python(ctrl) else None,
+        guard=None if is_python(ctrl) or not guard.any_plugin else guard,
     )
 
 
@@ -125,15 +138,24 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
     if inputs.python is not None:
         from ehakit.sim.python_loop import python_loop
 
-        status, k = python_loop(inputs.python, inputs, full, log, fail)
+        try:
+            status, k = python_loop(inputs.python, inputs, full, log, fail)
+        except PartFailed as failed:
+            raise PluginError(describe(failed, {})) from None
     else:
-        status, k = _compiled(inputs, start, full, log, fail)
+        try:
+            status, k = run_compiled(inputs, start, full, log, fail)
+        except Exception as exc:
+            if inputs.guard is None:
+                raise  # ehakit's own parts: a bug of ehakit's (exit 3)
+            raise PluginError(diagnose_fault(inputs, exc)) from None
     if status != 0:
         raise SimulationError(failure_message(status, inputs), k * inputs.sample_time, fail)
     return log
 
 
-def _compiled(inputs: LoopInputs, start: int, full: bool, log, fail):
+def run_compiled(inputs: LoopInputs, start: int, full: bool, log, fail):
+    """:func:`~ehakit.sim.kernel.closed_loop` on ``inputs``; returns ``(status, k)``."""
     return closed_loop(
         *inputs.parts,
         inputs.plant,
@@ -154,6 +176,49 @@ def _compiled(inputs: LoopInputs, start: int, full: bool, log, fail):
         log,
         fail,
     )
+
+
+#: Longest run replayed in Python to name a plug-in's fault (about 40 µs a sample).
+REPLAY_LIMIT = 200_000
+
+
+class _Replay:
+    """The run's controller sample in Python (for :func:`ehakit.sim.python_loop.python_loop`),
+    counting samples: the replay that names the slot and the time of a plug-in's fault."""
+
+    simulator_only = True  # the loop passes the true state, as the compiled loop does
+
+    def __init__(self, inputs: LoopInputs):
+        self.inputs = inputs
+
+    def init(self, y0: float):
+        return self.inputs.memory.copy(), self.inputs.estimate.copy()
+
+    def update(self, state, y, ref, ts, truth):
+        i, (cs, xh) = self.inputs, state
+        u, _ = python_sample(i.guard, i.controller, i.model, i.observer, cs, xh, truth, y,
+                             *ref, ts)  # fmt: skip
+        return u, state
+
+
+def diagnose_fault(inputs: LoopInputs, exc: BaseException) -> str:
+    """One line saying what a plug-in's part did when the compiled loop raised ``exc``:
+    the run is replayed in Python up to the failing sample (:mod:`ehakit.control.guard`),
+    which names the array, the slot (or the exception) and the time."""
+    from ehakit.sim.python_loop import python_loop
+
+    if inputs.n_steps <= REPLAY_LIMIT:
+        replay = _Replay(inputs)
+        log = np.zeros((inputs.n_steps - inputs.eval_start, len(METRIC_COLUMNS)))
+        try:
+            python_loop(replay, inputs, False, log, np.zeros_like(inputs.x0))
+        except PartFailed as failed:
+            shape = sizes(inputs.controller, inputs.model, inputs.memory, inputs.estimate,
+                          inputs.x0)  # fmt: skip
+            return describe(failed, shape)
+        except Exception:  # the replay itself failed: say what the compiled loop saw
+            pass
+    return compiled_failure(inputs.guard, exc)
 
 
 def failure_message(status: int, inputs: LoopInputs) -> str:
