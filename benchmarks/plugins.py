@@ -5,7 +5,9 @@ figures are ratios measured in the same run (the machine may be shared):
 
 * **user vs built-in**: a copy of ESMOBC's step, defined in this file and registered as a
   plug-in (``user-esmobc``), against the built-in ESMOBC: same arithmetic, so any
-  difference is the cost of being a plug-in. Single warm fast-light runs and a batch.
+  difference is the cost of being a plug-in, which includes numba's bounds check on every
+  index of a plug-in's step (``unchecked``: the same copy compiled without it, to show the
+  check's own share). Single warm fast-light runs and a batch.
 * **compile**: a fresh controller file compiled in a new process (cold), then loaded in
   another new process (cached).
 * **plain Python**: the same P + feed-forward law as a compiled step and as an
@@ -20,6 +22,7 @@ figures are ratios measured in the same run (the machine may be shared):
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -31,11 +34,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
+import numba
 import numpy as np
 
 import ehakit as ek
 from ehakit.control.base import ULIM
 from ehakit.control.esmobc import A1F, A2F, ESMOBC, K1, K2, K3, OMEGA, PRINTED, STARTED, T1, T2
+from ehakit.control.interface import STEP_SIGNATURE
 from ehakit.model import f1, f2, g2
 from ehakit.sim.batch import RunSpec, simulate_batch
 
@@ -69,10 +74,30 @@ def user_esmobc_step(c, m, cs, xh, truth, y, r, rd, rdd, ts, v):
 
 @dataclass(frozen=True)
 class UserESMOBC(ESMOBC):
-    """ESMOBC's law as a plug-in (benchmark)."""
+    """ESMOBC's law as a plug-in (benchmark); compiled with the bounds check, as every
+    plug-in is."""
 
     name: ClassVar[str] = "user-esmobc"
     step = staticmethod(user_esmobc_step)
+
+
+@functools.cache
+def _unchecked_step():
+    # The same step without the bounds check (uncached: numba's cache key ignores the flag).
+    return numba.njit(STEP_SIGNATURE, nogil=True, error_model="numpy", boundscheck=False)(
+        user_esmobc_step
+    )
+
+
+@dataclass(frozen=True)
+class UncheckedESMOBC(ESMOBC):
+    """The plug-in copy compiled without the bounds check: isolates what the check costs."""
+
+    name: ClassVar[str] = "user-esmobc-unchecked"
+
+    @classmethod
+    def compiled_step(cls):
+        return _unchecked_step()
 
 
 def _pff_step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
@@ -191,20 +216,21 @@ def user_vs_builtin(repeats: int, batch: int) -> dict:
     """Same arithmetic as a plug-in and as the built-in: single runs and a batch."""
     rig = ek.load_rig()
     scen = ek.load_scenario("fast-light")
-    user, builtin = UserESMOBC(), ek.make_controller("esmobc")
-    np.testing.assert_array_equal(ek.simulate(user, scen, rig).log,
-                                  ek.simulate(builtin, scen, rig).log)  # fmt: skip
-    ctrls = {"user": user, "builtin": builtin}
-    singles = {"user": [], "builtin": []}
-    for i in range(repeats):  # interleaved, order alternating, so both see the same load
-        for k in ("user", "builtin") if i % 2 == 0 else ("builtin", "user"):
+    ctrls = {"user": UserESMOBC(), "unchecked": UncheckedESMOBC(),
+             "builtin": ek.make_controller("esmobc")}  # fmt: skip
+    reference = ek.simulate(ctrls["builtin"], scen, rig).log
+    for k in ("user", "unchecked"):
+        np.testing.assert_array_equal(ek.simulate(ctrls[k], scen, rig).log, reference)
+    names = list(ctrls)
+    singles: dict[str, list] = {k: [] for k in names}
+    for i in range(repeats):  # interleaved, order rotating, so all see the same load
+        for k in names[i % 3 :] + names[: i % 3]:
             singles[k].append(_median_time(lambda k=k: ek.simulate(ctrls[k], scen, rig), 1))
     short = scen.with_overrides({"duration": 2.0, "eval_window": 1.0})
-    runs = {k: [RunSpec(c, short, rig, seed=i) for i in range(batch)]
-            for k, c in (("user", user), ("builtin", builtin))}  # fmt: skip
-    batches = {"user": [], "builtin": []}
+    runs = {k: [RunSpec(c, short, rig, seed=i) for i in range(batch)] for k, c in ctrls.items()}
+    batches: dict[str, list] = {k: [] for k in names}
     for i in range(max(3, repeats)):
-        for k in ("user", "builtin") if i % 2 == 0 else ("builtin", "user"):
+        for k in names[i % 3 :] + names[: i % 3]:
             batches[k].append(_median_time(lambda k=k: simulate_batch(runs[k]), 1))
     s = {k: statistics.median(v) for k, v in singles.items()}
     b = {k: statistics.median(v) for k, v in batches.items()}
@@ -215,10 +241,12 @@ def user_vs_builtin(repeats: int, batch: int) -> dict:
         "single_s": s,
         "single_ratio": s["user"] / s["builtin"],
         "single_ratio_best": s_min["user"] / s_min["builtin"],
+        "single_check_ratio": s["user"] / s["unchecked"],
         "batch_s": b,
         "batch_runs": batch,
         "batch_ratio": b["user"] / b["builtin"],
         "batch_ratio_best": b_min["user"] / b_min["builtin"],
+        "batch_check_ratio": b["user"] / b["unchecked"],
     }
 
 

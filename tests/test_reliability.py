@@ -157,6 +157,14 @@ class Proto(ek.PythonController):
 '''
 
 
+NYQUIST = {
+    "tone700.toml": 'kind = "multisine"\nfrequencies_hz = [0.1, 700.0]\n'
+    "amplitudes_deg = [5.0, 0.1]\nphases = [0.0, 0.0]\n",
+    "chirp.toml": 'kind = "chirp"\nf0_hz = 1.0\nf1_hz = 400.0\nsweep_s = 1.0\n',  # 799 Hz at 2 s
+    "steps.toml": 'kind = "prbs"\ntimes_s = [0.5]\nlevels_deg = [5.0]\ntransition_s = 5e-4\n',
+}
+
+
 @pytest.fixture(scope="session")
 def plugin_files(tmp_path_factory) -> Path:
     """The test plug-ins, written once: a plug-in's identity is its resolved file, so every
@@ -189,6 +197,9 @@ def workspace(tmp_path, monkeypatch, plugin_files):
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
+    # References above the controller's Nyquist frequency (1/(2 Ts) = 500 Hz), every kind.
+    for name, ref in NYQUIST.items():
+        (tmp_path / name).write_text(f"duration = 2.0\neval_window = 1.0\n[reference]\n{ref}")
     for plugin in plugin_files.iterdir():
         (tmp_path / plugin.name).symlink_to(plugin)
     return tmp_path
@@ -323,6 +334,15 @@ for _cmd, _args in WRITERS.items():
     for _where in ("/", "/proc/x", "/usr/ehakit-out"):
         BATTERY[f"{_cmd}-out-{_where.strip('/').split('/')[0] or 'root'}"] = _args(_where)
 BATTERY["calibrate-resume-empty"] = ["calibrate", "--out", "user/sub", "--resume"]
+# Inputs that passed: every reference kind against Nyquist; an evaluation window of no
+# sample; an empty scenario file (ran the default scenario); a held-out set checked only
+# after the whole search.
+for _name in NYQUIST:
+    BATTERY[f"nyquist-{_name[:-5]}"] = ["simulate", "-c", "pid", "-s", _name]
+BATTERY["excite-f-max-nyquist"] = ["excite", "--out", "e.toml", "--f-max", "600"]
+BATTERY["simulate-eval-window-tiny"] = [*SIM, "--set", "scenario.eval_window=1e-6"]
+BATTERY["simulate-scenario-empty"] = ["simulate", "-c", "pid", "-s", "empty.toml"]
+BATTERY["tune-holdout-huge"] = ["tune", "-c", "pid", "--out", "new", "--holdout", "1000000000"]
 # Plug-ins: a step that indexes outside its memory (1, 5, 8 and 1000 slots past; a read),
 # raises, returns None; a plain-Python update of the wrong shape; a name clash with an
 # installed plug-in (the file's class says name = "adrc").
@@ -436,6 +456,46 @@ def test_dask_address_from_the_environment_is_checked(workspace, capsys, monkeyp
     code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "new")
     assert code == 2 and "$DASK_SCHEDULER_ADDRESS" in err and "Traceback" not in err
     assert tree_hash(workspace) == before
+
+
+def _command_paths() -> list[list[str]]:
+    """Every leaf command of the ``ehakit`` CLI (``["rig", "serve"]`` included)."""
+    import typer.main
+
+    from ehakit.cli import app
+
+    paths = []
+
+    def walk(group, path):
+        for name, cmd in sorted(group.commands.items()):
+            (walk(cmd, [*path, name]) if getattr(cmd, "commands", None) else
+             paths.append([*path, name]))  # fmt: skip
+
+    walk(typer.main.get_command(app), [])
+    return paths
+
+
+def _declared_help(path: list[str]) -> list[str]:
+    import typer.main
+
+    from ehakit.cli import app
+
+    cmd = typer.main.get_command(app)
+    for name in path:
+        cmd = cmd.commands[name]
+    return [cmd.help or ""] + [getattr(p, "help", None) or "" for p in cmd.params]
+
+
+@pytest.mark.parametrize("path", _command_paths(), ids=" ".join)
+def test_every_commands_help_shows_each_declared_unit(path, capsys):
+    """Rich markup read "[s]", "[kg]", "[deg]", "[ms]", "[rad/s²]" as style tags and deleted
+    them ("Length .") in excite, run, rig serve and identify; every flag showed <bool>."""
+    code, out, _ = run_cli(capsys, *path, "--help")
+    assert code == 0
+    shown = " ".join(out.split())
+    units = {u for text in _declared_help(path) for u in re.findall(r"\[[^\[\]]+\]", text)}
+    assert [u for u in sorted(units) if " ".join(u.split()) not in shown] == []
+    assert "<bool>" not in out
 
 
 def test_version_and_exit_codes_in_help(capsys):
@@ -768,6 +828,18 @@ def test_nyquist_refused_and_observer_warned(capsys):
     assert code == 0, err
     assert "warning: observer eta/eps" in err
     assert any("Hurwitz" in w for w in json.loads(out)["warnings"])
+
+
+def test_an_unstable_observer_update_is_warned_before_the_run_for_a_monitor_too():
+    """PID at Ts = 3.5 ms ended with NaN at 6.2 s (exit 1) and no word before: its ESMO
+    monitor's one Euler step a sample is unstable above 1.49 ms (L = 250 1/s)."""
+    rig = load_rig("default-rig").with_overrides({"timing.sample_time": 3.5e-3})
+    warns = check_run(ek.make_controller("pid"), load_scenario("fast-light"), rig)
+    assert any("forward-Euler" in w and "substeps >= 3" in w and "monitor" in w for w in warns)
+    esmo = ek.make_controller("pid").observer
+    assert esmo.euler_stable(1.4e-3) and not esmo.euler_stable(1.6e-3)
+    assert esmo.stable_substeps(3.5e-3) == 3 and esmo.euler_stable(3.5e-3, 3)
+    assert check_run(ek.make_controller("pid"), load_scenario("fast-light"), load_rig()) == []
 
 
 def test_a_command_pinned_at_the_pump_limit_is_warned(capsys):

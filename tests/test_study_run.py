@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -187,12 +190,24 @@ def test_resume_computes_only_the_missing_chunks(tmp_path, reference):
     execute_study(study, out, workers=1)
     chunks = sorted((out / "chunks").glob("chunk-*.parquet"))
     chunks[1].unlink()
-    (out / "chunks" / ".chunk-000001.parquet.123.tmp").write_bytes(b"half a file")
+    # A resumed run killed (SIGKILL) halfway through writing chunk 1: its temporary stays.
+    code = textwrap.dedent(f"""
+        import os, signal
+        from ehakit.outdir import atomic_path, output_folder
+        from ehakit.study.store import STUDY_OUTPUTS
+        with output_folder({str(out)!r}, "montecarlo", resume=True, planned=STUDY_OUTPUTS,
+                           can_resume=True):
+            with atomic_path({str(chunks[1])!r}) as tmp:
+                tmp.write_bytes(b"half a file")
+                os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    assert subprocess.run([sys.executable, "-c", code]).returncode == -9
+    assert len(list((out / "chunks").glob(".*ehakit-tmp*"))) == 1
     before = {p.name: p.stat().st_mtime_ns for p in chunks if p.exists()}
     report = execute_study(study, out, resume=True, workers=1)
     assert report.computed == [1] and report.skipped == [0, 2]
     assert {p.name: p.stat().st_mtime_ns for p in chunks if p.name in before} == before
-    assert not list((out / "chunks").glob(".*.tmp"))
+    assert not list((out / "chunks").glob(".*ehakit-tmp*"))  # the killed run's temporary
     pd.testing.assert_frame_equal(read_results(out), table)
 
 

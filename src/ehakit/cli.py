@@ -23,22 +23,20 @@ from ehakit.cli_common import (
     RigOption,
     guarded,
     print_warnings,
+    progress_bar,
     set_interrupt_hint,
+    typer_app,
 )
 from ehakit.overrides import SET_HELP, Settings, apply_settings, check_setting, parse_settings
 from ehakit.params.presets import DEFAULT_RIG
 
 __all__ = ["Settings", "app", "apply_settings", "check_setting", "main", "parse_settings"]
 
-app = typer.Typer(
+app = typer_app(
     name="ehakit",
     help="Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).\n\n"
     "Exit status: 0 ok, 1 a simulation diverged, 2 bad input (one `error:` line), "
     "3 internal error, 130 interrupted.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 
@@ -156,7 +154,7 @@ def _reproduce(
 
     import platform
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
     from ehakit import report, report_html
     from ehakit.control import make_controller
@@ -183,7 +181,7 @@ def _reproduce(
     warnings: list[str] = []
     started = time.perf_counter()
     n_runs = len(scenarios) * len(chosen)
-    with Progress(
+    with progress_bar(
         "[progress.description]{task.description}",
         BarColumn(),
         MofNCompleteColumn(),

@@ -106,6 +106,33 @@ def resume_command(fallback: str, replace: dict[str, str] | None = None) -> str:
     return shlex.join(["ehakit", *args])
 
 
+def typer_app(**options: Any) -> typer.Typer:
+    """A ``typer.Typer`` for an ehakit command group, with the settings every group shares.
+
+    Help text is plain (``rich_markup_mode=None``): rich markup would read the units in
+    help strings, ``[s]``, ``[kg]``, ``[deg]``, ``[rad/s²]``, as style tags and delete them
+    ("Length ."), and the rich layout shows a ``<bool>`` metavar on every flag.
+    """
+    defaults: dict[str, Any] = {
+        "add_completion": False,
+        "no_args_is_help": True,
+        "pretty_exceptions_enable": False,
+        "rich_markup_mode": None,
+        "context_settings": {"help_option_names": ["-h", "--help"]},
+    }
+    return typer.Typer(**{**defaults, **options})
+
+
+def progress_bar(*columns: Any, console: Any = None, **options: Any):
+    """A rich ``Progress`` on stderr, shown only on a terminal: to a file or pipe it prints
+    nothing (it used to leave its last state as a line before an ``error:`` line)."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    console = console or Console(stderr=True, highlight=False)
+    return Progress(*columns, console=console, disable=not console.is_terminal, **options)
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     """Print ``error: <message>`` (one line) on stderr and return the ``typer.Exit`` to raise."""
     text = " ".join(str(message).split())
@@ -194,7 +221,9 @@ __all__ = [
     "fail",
     "guarded",
     "print_warnings",
+    "progress_bar",
     "record_command_line",
     "resume_command",
     "set_interrupt_hint",
+    "typer_app",
 ]

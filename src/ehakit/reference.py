@@ -46,6 +46,11 @@ class Sine:
         """Period [s] (inf for a constant reference)."""
         return math.inf if self.frequency_hz == 0 else 1.0 / self.frequency_hz
 
+    def top_frequency(self, duration: float) -> tuple[float, str]:
+        """The highest frequency [Hz] the reference holds over ``duration`` [s], and the
+        field that sets it (for the pre-run Nyquist check)."""
+        return self.frequency_hz, f"scenario.reference.frequency_hz = {self.frequency_hz:g} Hz"
+
     def pack(self) -> np.ndarray:
         """Packed vector [amplitude rad, angular frequency rad/s, phase rad, offset rad]."""
         return np.array(
@@ -198,6 +203,13 @@ class Multisine:
         """No single period: inf."""
         return math.inf
 
+    def top_frequency(self, duration: float) -> tuple[float, str]:
+        """Its highest tone [Hz] (of non-zero amplitude) and the field (see :class:`Sine`)."""
+        tones = [(f, i) for i, (f, a) in enumerate(zip(self.frequencies_hz, self.amplitudes_deg,
+                                                       strict=True)) if a != 0]  # fmt: skip
+        f, i = max(tones, default=(0.0, 0))
+        return f, f"scenario.reference.frequencies_hz[{i}] = {f:g} Hz"
+
     def pack(self) -> np.ndarray:
         """Packed vector read by :func:`reference_at`."""
         rows = [
@@ -232,6 +244,17 @@ class Chirp:
     def period(self) -> float:
         """No single period: inf."""
         return math.inf
+
+    def top_frequency(self, duration: float) -> tuple[float, str]:
+        """The highest instantaneous frequency [Hz] reached within ``duration`` [s] (the
+        sweep goes on past ``sweep_s`` at the same rate) and the fields (see :class:`Sine`)."""
+        end = self.f0_hz + (self.f1_hz - self.f0_hz) * duration / self.sweep_s
+        f = max(self.f0_hz, end, 0.0)
+        return f, (
+            f"the chirp's frequency (scenario.reference.f0_hz = {self.f0_hz:g}, f1_hz = "
+            f"{self.f1_hz:g} Hz over sweep_s = {self.sweep_s:g} s) reaches {f:g} Hz by "
+            f"t = {duration:g} s"
+        )
 
     def pack(self) -> np.ndarray:
         """Packed vector read by :func:`reference_at`."""
@@ -282,6 +305,15 @@ class SmoothSteps:
     def period(self) -> float:
         """No single period: inf."""
         return math.inf
+
+    def top_frequency(self, duration: float) -> tuple[float, str]:
+        """1/(2 transition_s) [Hz]: the frequency of the half cosine a quintic step of that
+        length resembles (``ehakit excite`` sets transition = 0.5/f_max), and the field."""
+        f = 0.5 / self.transition_s
+        return f, (
+            f"scenario.reference.transition_s = {self.transition_s:g} s (a step that fast "
+            f"holds frequencies up to about 1/(2 transition_s) = {f:g} Hz)"
+        )
 
     def pack(self) -> np.ndarray:
         """Packed vector read by :func:`reference_at`."""

@@ -92,5 +92,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = Path(text)
         if not (path.suffix == ".toml" or path.exists()):
             raise ParameterError(f"unknown scenario {text!r}; known: {', '.join(scenario_names())}")
-        return Scenario.from_dict(read_toml(path, "scenario file"), source=str(path))
+        data = read_toml(path, "scenario file")
+        if not data:  # it would silently mean the default scenario
+            raise ParameterError(
+                f"scenario file {path} is empty; give at least duration, eval_window and a "
+                "[reference] table (ehakit excite writes one)"
+            )
+        return Scenario.from_dict(data, source=str(path))
     return Scenario.from_dict(read_toml(path), source=str(path.name))

@@ -29,6 +29,7 @@ import numpy as np
 
 from ehakit.analysis.envelope import Envelope
 from ehakit.model import f1, f2, pack_model
+from ehakit.observers.esmo import error_matrix as esmo_error_matrix
 from ehakit.params.rig import ModelParams
 
 
@@ -60,16 +61,9 @@ def model_slopes(model: ModelParams, x1: float, x2: float, dv: float = 1e-7) -> 
 
 
 def error_matrix(omega: float, L: float, s: Slopes = REDUCED) -> np.ndarray:
-    """M of the module docstring for bandwidth ``omega`` [rad/s] and fast gain ``L`` [1/s]."""
-    w = omega
-    return np.array(
-        [
-            [-L, 1.0, 0.0, 0.0],
-            [-3.0 * w * L, s.a1, 1.0, 0.0],
-            [-3.0 * w * w * L, s.b2, s.b3, 1.0],
-            [-(w**3) * L, 0.0, 0.0, 0.0],
-        ]
-    )
+    """M of the module docstring for bandwidth ``omega`` [rad/s] and fast gain ``L`` [1/s]
+    (the observer's own declaration, :func:`ehakit.observers.esmo.error_matrix`)."""
+    return esmo_error_matrix(omega, L, s.a1, s.b2, s.b3)
 
 
 def continuous_poles(omega: float, L: float, s: Slopes = REDUCED) -> np.ndarray:

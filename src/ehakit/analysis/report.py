@@ -368,16 +368,17 @@ def analyze(
     """
     scens = scenarios or [load_scenario(n) for n in scenario_names()]
     ctrl = resolve(controller, rig)
+    o = ctrl.observer
+    if not isinstance(o, ESMO):  # Theorem 1 and the boundary layer are the ESMO's: say so first
+        runs = "runs without an observer" if o is None else f"runs the {o.name!r} observer"
+        raise ValueError(
+            f"ehakit analyze is built on the ESMO (Theorem 1, the boundary-layer observer): "
+            f"controller {ctrl.name!r} {runs}; analyze a controller that runs the ESMO"
+        )
     env = Envelope.from_scenarios(scens, ctrl.model, rig)
     lip = lipschitz_constants(ctrl.model, env)
     dist = disturbance_bounds(ctrl, rig, scens)
     th = theorem1_bounds(OMEGA_GRID if omega_grid is None else omega_grid, lip, dist, Q)
-    o = ctrl.observer
-    if not isinstance(o, ESMO):  # Theorem 1 and the boundary layer are the ESMO's
-        raise ValueError(
-            f"ehakit analyze is built on the ESMO (Theorem 1, the boundary-layer observer): "
-            f"controller {ctrl.name!r} uses a {type(o).__name__} observer; not supported"
-        )
     ts = rig.timing.sample_time
     bl = boundary_layer_report(o.omega, o.eta, o.eps, ts, int(o.substeps), ctrl.model, env)
     notes: list[str] = []

@@ -13,7 +13,14 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import MAX_SEED, CliError, guarded, resume_command, set_interrupt_hint
+from ehakit.cli_common import (
+    MAX_SEED,
+    CliError,
+    guarded,
+    progress_bar,
+    resume_command,
+    set_interrupt_hint,
+)
 
 BUDGET_HELP = "Search effort: smoke (plumbing check), quick (minutes) or full (the shipped fit)."
 
@@ -86,10 +93,10 @@ def calibrate_command(
         command = f"ehakit calibrate --out {out} --seed {seed} --budget {budget}"
 
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
     con = Console(stderr=True, highlight=False)
-    with Progress(
+    with progress_bar(
         "[progress.description]{task.description}",
         BarColumn(),
         MofNCompleteColumn(),

@@ -198,17 +198,24 @@ class Controller:
         memory = state.memory.copy()
         estimate = state.estimate.copy()
         t = TRUTH_ON_RIG if truth is None else np.ascontiguousarray(truth, dtype=np.float64)
-        u, _ = update_sample(
-            *self._kernel_vectors,
-            memory,
-            estimate,
-            t,
-            float(y),
-            float(ref[0]),
-            float(ref[1]),
-            float(ref[2]),
-            float(ts),
-        )
+        try:
+            u, _ = update_sample(
+                *self._kernel_vectors,
+                memory,
+                estimate,
+                t,
+                float(y),
+                float(ref[0]),
+                float(ref[1]),
+                float(ref[2]),
+                float(ts),
+            )
+        except Exception as exc:  # a plug-in's step indexed outside its arrays, or raised
+            from ehakit.control.guard import Parts, update_failure
+
+            if not Parts.of(self).any_plugin:
+                raise
+            raise update_failure(self, exc, state, truth, y, ref, ts) from None
         return float(u), ControllerState(memory, estimate)
 
     # ----- settings ----------------------------------------------------------------------

@@ -73,6 +73,13 @@ def design(d: Design, rig: Rig) -> Scenario:
         raise ParameterError(f"--amplitude must be > 0 deg and finite, got {d.amplitude_deg:g}")
     if d.kind == "multisine" and not 1 <= d.tones <= MAX_TONES:
         raise ParameterError(f"--tones {d.tones}: allowed [1, {MAX_TONES}]")
+    nyquist = 0.5 / rig.timing.sample_time
+    if d.f_max >= nyquist:
+        raise ParameterError(
+            f"--f-max {d.f_max:g} Hz is at or above the controller's Nyquist frequency "
+            f"{nyquist:g} Hz (timing.sample_time = {rig.timing.sample_time:g} s of the rig): "
+            "the sampled reference would alias"
+        )
     if d.duration * d.f_min < 1.0:
         raise ParameterError(
             f"--duration {d.duration:g} s holds less than one period of --f-min "

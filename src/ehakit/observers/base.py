@@ -17,7 +17,8 @@ Declare, as class attributes:
     The two parts, as ``staticmethod``.
 
 and override :meth:`values` (the numbers the parts read as ``settings``; default: the
-numeric fields in order) and :meth:`initial_estimate` if needed. Register with
+numeric fields in order), :meth:`initial_estimate` and :meth:`pre_run_warnings` (its own
+stability limits at a sample time, checked before every run) if needed. Register with
 :func:`ehakit.register_observer`. The first four estimate slots are logged as
 ``xh1, xh2, xh3, xhe`` (NaN where the estimate is shorter).
 """
@@ -64,6 +65,11 @@ class Observer:
     def pack(self) -> np.ndarray:
         """Packed float64 settings vector read by the compiled parts."""
         return np.array(self.values(), dtype=np.float64)
+
+    def pre_run_warnings(self, sample_time: float) -> list[str]:
+        """Warnings (sentences) about settings outside the observer's stable range at the
+        controller's ``sample_time`` [s]; the pre-run checks print them. Default: none."""
+        return []
 
     def initial_estimate(self, y0: float) -> np.ndarray:
         """Estimate at the first sample, whose measured angle is ``y0`` [rad]: zeros with

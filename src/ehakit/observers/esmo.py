@@ -84,6 +84,62 @@ class ESMO(Observer):
         """x^(0) = [y0, 0, 0, 0]: only the angle is known at start [rad, rad/s, rad/s², rad/s³]."""
         return np.array([y0, 0.0, 0.0, 0.0], dtype=np.float64)
 
+    # ----- its stability limits (the pre-run checks and the analysis read them) ----------
+    @property
+    def fast_gain(self) -> float:
+        """L = eta/eps [1/s]: the observer's linear gain inside the tanh boundary layer."""
+        return self.eta / self.eps
+
+    def euler_stable(self, sample_time: float, substeps: int | None = None) -> bool:
+        """Is the forward-Euler update of ``substeps`` (default: its own) steps per sample of
+        ``sample_time`` [s] stable for the reduced error system (|1 + h λ| < 1, h = Ts/m,
+        for every eigenvalue λ of :func:`error_matrix`; the model's slopes set to zero)."""
+        m = int(self.substeps if substeps is None else substeps)
+        lam = np.linalg.eigvals(error_matrix(self.omega, self.fast_gain))
+        return bool(np.all(np.abs(1.0 + (sample_time / m) * lam) < 1.0))
+
+    def stable_substeps(self, sample_time: float, most: int = 1000) -> int:
+        """The fewest Euler steps per sample that keep the update stable (0: none <= most)."""
+        return next((m for m in range(1, most + 1) if self.euler_stable(sample_time, m)), 0)
+
+    def pre_run_warnings(self, sample_time: float) -> list[str]:
+        """Settings outside the observer's stable range, as warning sentences: inside the
+        boundary layer the error polynomial s⁴ + L(s + ω)³ is Hurwitz only for L > 9ω/8,
+        and the forward-Euler update must be stable at the sample time (measured: PID at
+        Ts = 3.5 ms with one step ran until its ESMO monitor overflowed, at 6.2 s)."""
+        L, w = self.fast_gain, self.omega
+        if 9 * w / 8 >= L:
+            return [
+                f"observer eta/eps = {L:.4g} 1/s is at or below 9*omega/8 = {9 * w / 8:.4g} "
+                "1/s: inside the boundary layer the ESMO's error polynomial s^4 + L(s+omega)^3 "
+                "is not Hurwitz (raise eta or lower eps)"
+            ]
+        if self.euler_stable(sample_time):
+            return []
+        need = self.stable_substeps(sample_time)
+        fix = f">= {need}" if need else "(none up to 1000 is stable: lower the sample time)"
+        return [
+            f"the ESMO's forward-Euler step h = Ts/observer.substeps = "
+            f"{sample_time / self.substeps:.3g} s is unstable for eta/eps = {L:.4g} 1/s, "
+            f"omega = {w:g} rad/s: set controller.observer.substeps {fix}"
+        ]
+
+
+def error_matrix(omega: float, L: float, a1: float = 0.0, b2: float = 0.0, b3: float = 0.0):
+    """The ESMO's error system inside the boundary layer, x~' = M x~ (bandwidth ``omega``
+    [rad/s], fast gain ``L`` [1/s]; the design model's slopes a1 = f1'(x^2) [1/s],
+    b2 = df2/dx2 [1/s²], b3 = df2/dx3 [1/s], zero for the reduced model). The analysis
+    (:mod:`ehakit.analysis.boundary_layer`) derives it and builds on it."""
+    w = omega
+    return np.array(
+        [
+            [-L, 1.0, 0.0, 0.0],
+            [-3.0 * w * L, a1, 1.0, 0.0],
+            [-3.0 * w * w * L, b2, b3, 1.0],
+            [-(w**3) * L, 0.0, 0.0, 0.0],
+        ]
+    )
+
 
 @njit(inline="always")
 def _inject(o, e):

@@ -25,7 +25,7 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import RigOption
+from ehakit.cli_common import RigOption, typer_app
 
 EXIT_FAULTED = 1
 EXIT_INTERRUPTED = 130
@@ -49,9 +49,8 @@ def _realtime(priority: int):
         yield
 
 
-rig_app = typer.Typer(
-    help="The virtual rig: the truth plant on the wall clock behind the UDP frame protocol.",
-    no_args_is_help=True,
+rig_app = typer_app(
+    help="The virtual rig: the truth plant on the wall clock behind the UDP frame protocol."
 )
 
 

@@ -16,11 +16,15 @@
   more (docs/reliability.md, "Where the bound is not enough").
 - **Nyquist**: a reference at or above half the controller's sampling rate aliases (the
   controller sees a constant or a slower sine) and is refused; above a tenth, a warning.
-- **ESMO** (ESMOBC only): inside the tanh boundary layer the observer is linear with fast
-  gain L = eta/eps; its error polynomial s⁴ + L (s + ω)³ is Hurwitz only for L > 9ω/8, and
-  its forward-Euler discretisation at h = Ts/observer.substeps is stable only if
-  |1 + h λ| < 1 for its poles (:mod:`ehakit.analysis.boundary_layer`). Either failing is
-  a warning: it is the controller as configured (on a rig it would behave the same).
+- **Observer** (every controller that runs one, a monitor too): the observer declares its
+  own limits (:meth:`ehakit.Observer.pre_run_warnings`). The ESMO: inside the tanh
+  boundary layer it is linear with fast gain L = eta/eps; its error polynomial
+  s⁴ + L (s + ω)³ is Hurwitz only for L > 9ω/8, and its forward-Euler update at
+  h = Ts/observer.substeps is stable only if |1 + h λ| < 1 for its poles. Either failing
+  is a warning naming the substeps needed: it is the controller as configured (on a rig it
+  would behave the same). PID at Ts = 3.5 ms (one step) ended with NaN at 6.2 s: its
+  ESMO monitor's update is unstable above 1.49 ms; the plant-PID loop itself stays stable
+  there (loop radius 0.977-0.9998 at the sliding points of ``ehakit analyze``).
 - **Relief valves** (:func:`check_relief`, after a run): a run that took a chamber past its
   relief valve's cracking pressure is refused if RK4 is unstable for the valve's mode
   there (a relief valve part-way open is the stiffest thing in the plant; beta = 1e10
@@ -235,47 +239,39 @@ def check_rk4(rig, scenario) -> None:
 
 # ----------------------------------------------------------------------------- the rest
 def check_nyquist(rig, scenario) -> list[str]:
-    """Refuse a reference at or above the Nyquist frequency; warn above a tenth of fs."""
-    f = float(getattr(scenario.reference, "frequency_hz", 0.0))
+    """Refuse a reference whose highest frequency (every kind declares it:
+    ``top_frequency``; a sine's frequency, a multisine's top tone, where a chirp's sweep
+    ends, a smoothed step's 1/(2 transition)) is at or above the controller's Nyquist
+    frequency; warn above a tenth of the sampling rate."""
+    f, what = scenario.reference.top_frequency(scenario.duration)
     fs = 1.0 / rig.timing.sample_time
     if f >= fs / 2:
         raise PreflightError(
-            f"scenario.reference.frequency_hz = {f:g} Hz is at or above the controller's "
-            f"Nyquist frequency {fs / 2:g} Hz (timing.sample_time = {rig.timing.sample_time:g}"
-            " s): the sampled reference aliases and the indexes mean nothing"
+            f"{what}: at or above the controller's Nyquist frequency {fs / 2:g} Hz "
+            f"(timing.sample_time = {rig.timing.sample_time:g} s): the sampled reference "
+            "aliases and the indexes mean nothing"
         )
     if f > fs / 10:
         return [
-            f"scenario.reference.frequency_hz = {f:g} Hz leaves fewer than 10 controller "
-            f"samples per period (fs = {fs:g} Hz): expect large sampling errors"
+            f"{what}: fewer than 10 controller samples per period (fs = {fs:g} Hz): expect "
+            "large sampling errors"
         ]
     return []
 
 
 def check_observer(controller, rig) -> list[str]:
-    """Warnings for ESMO settings outside its stable range (controllers whose law reads the
-    ESMO's estimate, as their class declares: ESMOBC among the built-ins)."""
-    if getattr(type(controller), "uses_observer", None) != "esmo":
-        return []
-    from ehakit.analysis.boundary_layer import REDUCED, is_stable, max_stable_sample_time
-
-    o = controller.observer
-    L = o.eta / o.eps
-    out = []
-    if 9 * o.omega / 8 >= L:
-        out.append(
-            f"observer eta/eps = {L:.4g} 1/s is at or below 9*omega/8 = {9 * o.omega / 8:.4g} "
-            "1/s: inside the boundary layer the ESMO's error polynomial s^4 + L(s+omega)^3 is "
-            "not Hurwitz (raise eta or lower eps)"
-        )
-    ts, sub = rig.timing.sample_time, int(o.substeps)
-    if not out and not is_stable(o.omega, L, REDUCED, ts, sub):
-        limit = max_stable_sample_time(o.omega, L, sub, REDUCED)
-        out.append(
-            f"the ESMO's forward-Euler step h = Ts/observer.substeps = {ts / sub:.3g} s is "
-            f"unstable for eta/eps = {L:.4g} 1/s, omega = {o.omega:g} rad/s (stable for "
-            f"Ts <= {limit:.3g} s at {sub} substeps): raise controller.observer.substeps"
-        )
+    """Warnings for observer settings outside the observer's stable range at the rig's
+    sample time, as the observer declares them (:meth:`ehakit.Observer.pre_run_warnings`;
+    the ESMO's: Hurwitz bound and forward-Euler step). Also for an observer a controller
+    runs only as a monitor (PID's ESMO): its estimate overflowing stops the run."""
+    obs = controller.active_observer
+    out = obs.pre_run_warnings(rig.timing.sample_time)
+    if out and type(controller).uses_observer != obs.name:
+        out = [
+            f"{w} (the {obs.name.upper()} runs beside {controller.name} as a monitor; if its "
+            "estimate overflows, the run stops)"
+            for w in out
+        ]
     return out
 
 

@@ -21,6 +21,7 @@ from ehakit.control.interface import PluginError
 from ehakit.model import pack_model
 from ehakit.params.presets import load_rig
 from ehakit.params.rig import Rig
+from ehakit.params.spec import ParameterError
 from ehakit.plant import HEALTH_MESSAGES, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
@@ -81,6 +82,13 @@ def prepare(
     n = scenario.n_steps(ts)
     if n < 2:
         raise ValueError(f"scenario.duration gives {n} samples at Ts = {ts:g} s; need >= 2")
+    n_eval = n - scenario.eval_start(ts)
+    if n_eval < 2:
+        raise ParameterError(
+            f"scenario.eval_window = {scenario.eval_window:g} s holds {n_eval} samples at "
+            f"timing.sample_time = {ts:g} s; the indexes need at least 2 (eval_window >= "
+            f"{2 * ts:g} s)"
+        )
     theta0 = scenario.start_angle
     check_start(plant, scenario)
     check_memory(n, len(FULL_COLUMNS), rig.sensor.noise_std > 0, ts)  # before allocating

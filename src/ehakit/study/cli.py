@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import guarded, resume_command, set_interrupt_hint
+from ehakit.cli_common import guarded, progress_bar, resume_command, set_interrupt_hint, typer_app
 
 SpecArg = Annotated[Path, typer.Argument(help="Study spec (TOML).", show_default=False)]
 OutOpt = Annotated[
@@ -36,9 +36,7 @@ ResumeOpt = Annotated[
 ]
 ForceOpt = Annotated[
     bool,
-    typer.Option(
-        "--force", help="Replace the study ehakit wrote in --out (other files are kept)."
-    ),
+    typer.Option("--force", help="Replace the study ehakit wrote in --out (other files are kept)."),
 ]
 FiguresOpt = Annotated[bool, typer.Option("--figures/--no-figures", help="Write PNG figures.")]
 
@@ -47,7 +45,6 @@ def _progress():
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
-        Progress,
         ProgressColumn,
         TextColumn,
         TimeElapsedColumn,
@@ -62,7 +59,7 @@ def _progress():
                 return Text("-- runs/s")
             return Text(f"{task.completed / elapsed:,.1f} runs/s")
 
-    return Progress(
+    return progress_bar(
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
@@ -82,12 +79,14 @@ def _run(kind: str, spec, out, workers, scheduler, resume, force, figures):
 
     console = Console()
     set_interrupt_hint(
-        lambda: "finished chunks are kept; continue with: "
-        + resume_command(
-            f"ehakit {kind} {shlex.quote(str(spec))} --out {shlex.quote(str(out))} --resume"
+        lambda: (
+            "finished chunks are kept; continue with: "
+            + resume_command(
+                f"ehakit {kind} {shlex.quote(str(spec))} --out {shlex.quote(str(out))} --resume"
+            )
+            if (Path(out) / "manifest.json").is_file()
+            else "nothing was written"
         )
-        if (Path(out) / "manifest.json").is_file()
-        else "nothing was written"
     )
     with _progress() as bar:
         task = bar.add_task(kind, total=None)
@@ -159,11 +158,6 @@ def sweep_command(
     console.print(f"results in {out}/ (sweep.csv, chunks/, figures/map-*.png)")
 
 
-app = typer.Typer(
-    name="ehakit-study",
-    help="Robustness studies: Monte Carlo and parameter sweeps.",
-    no_args_is_help=True,
-    add_completion=False,
-)
+app = typer_app(name="ehakit-study", help="Robustness studies: Monte Carlo and parameter sweeps.")
 app.command("montecarlo")(montecarlo_command)
 app.command("sweep")(sweep_command)

@@ -141,34 +141,32 @@ def save_summary(summary: dict, root: Path) -> list[Path]:
 
 
 def summary_table(summary: dict, indexes: tuple[str, ...] = ("Me_deg", "mu_deg", "sigma_deg")):
-    """A :class:`rich.table.Table` of the summary: per index "median / p95 / worst"."""
+    """A :class:`rich.table.Table` of the summary, one row per group and index (median, p95,
+    worst in their own columns), so it reads at 80 columns: a row per group with an
+    index per column wrapped into unreadable stacks there."""
     from rich import box
     from rich.table import Table
 
     table = Table(title=f"{summary['study']}: {summary['runs']} runs", box=box.SIMPLE_HEAD,
-                  collapse_padding=True)  # fmt: skip
-    # Names are never cut: their columns keep the longest name's width and do not wrap; the
-    # numbers wrap at " / " (or fold) when the console is narrow.
-    for head, key in (("controller", "controller"), ("scenario", "scenario")):
-        width = max([len(head), *(len(str(g[key])) for g in summary["groups"])])
-        table.add_column(head, no_wrap=True, min_width=width)
-    table.add_column("runs", justify="right", no_wrap=True)
-    table.add_column("diverged", justify="right", no_wrap=True)
-    for name in indexes:
-        table.add_column(f"{name}\nmedian / p95 / worst", justify="right", overflow="fold")
+                  padding=0, show_edge=False)  # fmt: skip
+    for head, right in (("controller", False), ("scenario", False), ("runs", True),
+                        ("diverged", True), ("index", False), *((st, True) for st in STATS)):
+        table.add_column(head, justify="right" if right else "left", no_wrap=True,
+                         min_width=len(head))  # fmt: skip
 
     def fmt(v):
         return "-" if v is None else f"{v:.3g}"
 
     for g in summary["groups"]:
         rate = g["divergence_rate"]
-        cells = [
+        head = [
             g["controller"],
             g["scenario"],
             str(g["runs"]),
             f"{100 * rate:.1f} %" if rate is not None else "-",
         ]
-        for name in indexes:
-            cells.append(" / ".join(fmt(g["indexes"][name][stat]) for stat in STATS))
-        table.add_row(*cells)
+        for i, name in enumerate(indexes):
+            cells = head if i == 0 else [""] * len(head)
+            table.add_row(*cells, name, *(fmt(g["indexes"][name][stat]) for stat in STATS),
+                          end_section=i == len(indexes) - 1)  # fmt: skip
     return table

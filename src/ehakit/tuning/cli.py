@@ -12,7 +12,14 @@ from typing import Annotated
 
 import typer
 
-from ehakit.cli_common import MAX_SEED, RigOption, guarded, resume_command, set_interrupt_hint
+from ehakit.cli_common import (
+    MAX_SEED,
+    RigOption,
+    guarded,
+    progress_bar,
+    resume_command,
+    set_interrupt_hint,
+)
 
 ALL = ("esmobc", "pid", "pidvff", "stw")
 
@@ -70,7 +77,7 @@ def tune_command(
     a checkpoint and an evaluation log, and OUT/summary.md across the tuned controllers.
     """
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from ehakit.tuning.driver import TuneSettings, preflight
     from ehakit.tuning.pipeline import tune
@@ -101,7 +108,7 @@ def tune_command(
                 else None
             )
         )
-        with Progress(
+        with progress_bar(
             TextColumn("[progress.description]{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),

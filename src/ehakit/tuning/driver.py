@@ -36,6 +36,9 @@ from ehakit.tuning.variations import TUNE_STREAM, Variation, sample_variations
 CHECKPOINT_FORMAT = 1
 #: Settings that may differ between a checkpoint and a resumed run.
 RESUMABLE = ("budget", "holdout")
+#: Largest tuning set and held-out set (plant variations).
+MAX_VARIATIONS = 200
+MAX_HOLDOUT = 1000
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,17 @@ class TuneSettings:
             raise ValueError(f"budget must be at least 1 evaluation, got {self.budget}")
         if self.n_variations < 1 or self.holdout < 1:
             raise ValueError("need at least one tuning and one held-out variation")
+        # Checked before the search (the held-out set used to be drawn only after it).
+        if self.n_variations > MAX_VARIATIONS:
+            raise ValueError(
+                f"--variations {self.n_variations}: allowed 1..{MAX_VARIATIONS} (every "
+                "candidate runs every scenario on every variation)"
+            )
+        if self.holdout > MAX_HOLDOUT:
+            raise ValueError(
+                f"--holdout {self.holdout}: allowed 1..{MAX_HOLDOUT} (each held-out variation "
+                "runs every scenario for the tuned and the paper gains)"
+            )
         if not 0 <= self.spread < 1:
             raise ValueError(f"--spread {self.spread:g}: must be in [0, 1)")
         if self.popsize != 0 and self.popsize < 2:
