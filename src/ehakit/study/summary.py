@@ -149,10 +149,10 @@ def summary_table(summary: dict, indexes: tuple[str, ...] = ("Me_deg", "mu_deg",
 
     table = Table(title=f"{summary['study']}: {summary['runs']} runs", box=box.SIMPLE_HEAD,
                   padding=0, show_edge=False)  # fmt: skip
-    for head, right in (("controller", False), ("scenario", False), ("runs", True),
-                        ("diverged", True), ("index", False), *((st, True) for st in STATS)):
-        table.add_column(head, justify="right" if right else "left", no_wrap=True,
-                         min_width=len(head))  # fmt: skip
+    columns = [("controller", "left"), ("scenario", "left"), ("runs", "right"),
+               ("diverged", "right"), ("index", "left"), *((st, "right") for st in STATS)]  # fmt: skip
+    for head, justify in columns:
+        table.add_column(head, justify=justify, no_wrap=True, min_width=len(head))
 
     def fmt(v):
         return "-" if v is None else f"{v:.3g}"
