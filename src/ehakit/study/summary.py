@@ -149,9 +149,9 @@ def summary_table(summary: dict, indexes: tuple[str, ...] = ("Me_deg", "mu_deg",
 
     table = Table(title=f"{summary['study']}: {summary['runs']} runs", box=box.SIMPLE_HEAD,
                   padding=0, show_edge=False)  # fmt: skip
-    columns = [("controller", "left"), ("scenario", "left"), ("runs", "right"),
-               ("diverged", "right"), ("index", "left"), *((st, "right") for st in STATS)]  # fmt: skip
-    for head, justify in columns:
+    left = ("controller", "scenario", "index")
+    for head in ("controller", "scenario", "runs", "diverged", "index", *STATS):
+        justify = "left" if head in left else "right"
         table.add_column(head, justify=justify, no_wrap=True, min_width=len(head))
 
     def fmt(v):
