@@ -9,8 +9,10 @@ of silently running stale machine code. ``NUMBA_CACHE_DIR`` set by the user wins
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import os
+import threading
 from pathlib import Path
 
 import numba
@@ -50,16 +52,44 @@ def njit(func=None, *, inline: str = "never", nogil: bool = False, signature=Non
     ``@njit(nogil=True)`` releases the GIL while it runs, so Python threads can run it on
     several cores at once (the batch engine does).
     ``signature`` compiles once, for exactly those types (the kernels that take a
-    controller's step as a first-class function value need it: no per-function copies).
+    controller's step as a first-class function value need it: no per-function copies),
+    on the first call from Python (:class:`FixedSignature`): numba compiles or loads such a
+    function where it is decorated, so importing a module would load every kernel in it,
+    used or not (a ``simulate`` loaded the batch and analysis kernels).
     """
 
     def compile_(f):
         options = dict(cache=True, fastmath=False, error_model="numpy", nogil=nogil)
-        if signature is not None:
+        if signature is not None and not numba.config.DISABLE_JIT:
+            return FixedSignature(f, signature, options)
+        if signature is not None:  # NUMBA_DISABLE_JIT: the plain function
             return numba.njit(signature, **options)(f)
         return numba.njit(inline=inline, **options)(f)
 
     return compile_ if func is None else compile_(func)
+
+
+class FixedSignature:
+    """A function compiled with one fixed signature when first called (then loaded from the
+    disk cache in later processes); it is called from Python only. ``compiled()`` is the
+    numba dispatcher; ``py_func`` the Python source."""
+
+    def __init__(self, func, signature, options: dict):
+        functools.update_wrapper(self, func)
+        self.py_func, self.signature, self._options = func, signature, options
+        self._dispatcher = None
+        self._lock = threading.Lock()
+
+    def compiled(self):
+        """The dispatcher (compiled or loaded on the first call; thread-safe)."""
+        if self._dispatcher is None:
+            with self._lock:
+                if self._dispatcher is None:
+                    self._dispatcher = numba.njit(self.signature, **self._options)(self.py_func)
+        return self._dispatcher
+
+    def __call__(self, *args):
+        return self.compiled()(*args)
 
 
 @intrinsic

@@ -318,9 +318,13 @@ def _simulate(
     from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError
     from ehakit.sim.run import simulate as run
-    from ehakit.tuning.gains import controller_from_gains
 
-    base = controller_from_gains(controller, *gains) if gains else make_controller(controller)
+    if gains:
+        from ehakit.tuning.gains import controller_from_gains
+
+        base = controller_from_gains(controller, *gains)
+    else:
+        base = make_controller(controller)
     the_rig, ctrl, scen = apply_settings(
         parsed,
         load_rig(rig_name or DEFAULT_RIG),
@@ -568,5 +572,36 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
+def console() -> None:
+    """The ``ehakit`` console script: :func:`main`, then a prompt exit.
+
+    After the command has finished (its files closed, its output flushed), the
+    interpreter's teardown of the loaded compiled code costs about 0.25 s of CPU on every
+    run (measured on ``simulate``: 1.42 s against 1.10 s with a prompt exit); the exit
+    handlers still run, and a garbage collection closes any file left open, before the
+    process ends with the command's status. Called from Python, use :func:`main`.
+    """
+    import atexit
+    import gc
+
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    if not isinstance(code, int):
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = 0 if code is None else 1
+    atexit._run_exitfuncs()
+    gc.collect()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say
+            code = code or 1
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    console()

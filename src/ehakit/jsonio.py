@@ -15,8 +15,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ehakit.outdir import write_text
-
 INF_TEXT = {math.inf: "inf", -math.inf: "-inf"}
 
 
@@ -45,6 +43,8 @@ def dumps(obj: Any, indent: int | None = 2, sort_keys: bool = False) -> str:
 def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> Path:
     """Write ``obj`` to ``path`` atomically (temporary file, then rename; recorded by the
     open output folder it lies in, :func:`ehakit.outdir.atomic_path`); returns the path."""
+    from ehakit.outdir import write_text
+
     return write_text(path, dumps(obj, indent))
 
 

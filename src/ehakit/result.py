@@ -12,7 +12,6 @@ import numpy as np
 from ehakit import __version__
 from ehakit.control.base import Controller
 from ehakit.metrics import all_indexes
-from ehakit.outdir import atomic_path, write_text
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
 from ehakit.sim.kernel import COL, FULL_COLUMNS
@@ -107,6 +106,8 @@ class RunResult:
         header = ",".join(f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS)
         buffer = io.StringIO()
         np.savetxt(buffer, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
+        from ehakit.outdir import write_text
+
         write_text(path, re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
 
     def to_parquet(self, path: str | Path) -> None:
@@ -118,6 +119,7 @@ class RunResult:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
+        from ehakit.outdir import atomic_path
         from ehakit.report import dump_json
 
         names = [f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS]

@@ -6,8 +6,12 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from ehakit.params.spec import ParameterError, read_toml, replace_checked, spec, validate
 from ehakit.reference import REFERENCE_KINDS, Reference, Sine
+
+ZERO_TIME = np.zeros(1)
 
 
 @dataclass(frozen=True)
@@ -71,7 +75,9 @@ class Scenario:
     @property
     def start_angle(self) -> float:
         """Reference angle at t = 0 [rad]: the rig starts at rest there."""
-        return float(self.reference(0.0)[0])
+        # At a one-sample time array: the compiled reference evaluation every caller of a
+        # run uses (a 0-d time would load a second specialisation at start-up).
+        return float(self.reference(ZERO_TIME)[0][0])
 
 
 def _scenario_dir() -> Path:

@@ -263,8 +263,10 @@ def controller_class(name: str) -> type[Controller]:
     """The registered controller class ``name`` or a ``file.py:ClassName`` reference."""
     if ".py:" in name:
         return load_file(name)
-    load_entry_points()
     key = name.lower()
+    if key in CONTROLLERS and is_builtin(CONTROLLERS[key]):
+        return CONTROLLERS[key]  # a built-in name is never an installed plug-in's
+    load_entry_points()
     if key in CONTROLLERS:
         return CONTROLLERS[key]
     if key in BROKEN:
@@ -286,7 +288,10 @@ PROBE_SAMPLES = 20
 
 
 def check_controller(ctrl: Controller) -> None:
-    """Compile the controller's parts and probe them once per class (see module doc)."""
+    """Compile a plug-in's parts and probe them once per class (see module doc); ehakit's
+    own controllers and observers are tested, not probed."""
+    if is_builtin(type(ctrl)) and is_builtin(type(ctrl.active_observer)):
+        return
     _probe(type(ctrl), type(ctrl.active_observer))
 
 

@@ -9,15 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehakit.control.base import Controller
-from ehakit.control.guard import (
-    PartFailed,
-    Parts,
-    compiled_failure,
-    describe,
-    python_sample,
-    sizes,
-)
-from ehakit.control.interface import PluginError
+from ehakit.control.interface import PluginError, is_builtin
 from ehakit.model import pack_model
 from ehakit.params.presets import load_rig
 from ehakit.params.rig import Rig
@@ -63,7 +55,7 @@ class LoopInputs:
     u_limit: float
     name: str = ""
     python: Controller | None = None  # a plain-Python controller runs its own loop
-    guard: Parts | None = None  # a plug-in's parts, to say what it did if the loop raises
+    guard: object = None  # a plug-in's guard.Parts, to say what it did if the loop raises
 
 
 def resolve(controller: Controller, rig: Rig) -> Controller:
@@ -107,7 +99,10 @@ def prepare(
         check_controller(ctrl)
         state = ctrl.init(float(measure(x0[0], noise[0], sensor[COUNTS])))
         parts, memory, estimate = ctrl.parts(), state.memory, state.estimate
-        guard = Parts.of(ctrl)
+        if not (is_builtin(type(ctrl)) and is_builtin(type(ctrl.active_observer))):
+            from ehakit.control.guard import Parts
+
+            guard = Parts.of(ctrl)
     return LoopInputs(
         parts=parts,
         plant=pack_plant(plant),
@@ -127,7 +122,7 @@ def prepare(
         u_limit=min(ctrl.u_limit, plant.pump_speed_max),
         name=ctrl.name,
         python=ctrl if is_python(ctrl) else None,
-        guard=None if is_python(ctrl) or not guard.any_plugin else guard,
+        guard=guard,
     )
 
 
@@ -144,6 +139,7 @@ def execute(inputs: LoopInputs, full: bool = True) -> np.ndarray:
     log = np.zeros((inputs.n_steps - start, cols))
     fail = np.zeros_like(inputs.x0)
     if inputs.python is not None:
+        from ehakit.control.guard import PartFailed, describe
         from ehakit.sim.python_loop import python_loop
 
         try:
@@ -203,6 +199,8 @@ class _Replay:
         return self.inputs.memory.copy(), self.inputs.estimate.copy()
 
     def update(self, state, y, ref, ts, truth):
+        from ehakit.control.guard import python_sample
+
         i, (cs, xh) = self.inputs, state
         u, _ = python_sample(i.guard, i.controller, i.model, i.observer, cs, xh, truth, y,
                              *ref, ts)  # fmt: skip
@@ -213,6 +211,7 @@ def diagnose_fault(inputs: LoopInputs, exc: BaseException) -> str:
     """One line saying what a plug-in's part did when the compiled loop raised ``exc``:
     the run is replayed in Python up to the failing sample (:mod:`ehakit.control.guard`),
     which names the array, the slot (or the exception) and the time."""
+    from ehakit.control.guard import PartFailed, compiled_failure, describe, sizes
     from ehakit.sim.python_loop import python_loop
 
     if inputs.n_steps <= REPLAY_LIMIT:
