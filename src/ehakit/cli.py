@@ -550,6 +550,12 @@ def main(argv: list[str] | None = None) -> None:
 
     args = sys.argv[1:] if argv is None else list(argv)
     record_command_line(args)
+    if args and not {"-h", "--help", "--version"} & set(args):
+        # A command that computes: load numpy and numba here, at a shallow call depth.
+        # Imported inside the command, ~40 frames deep in typer, CPython 3.11 allocated and
+        # freed its 16-KiB frame-stack chunk some 12 000 times while numba's modules were
+        # executed (strace: 12 694 mmap calls against 988), 0.05-0.1 s of system time.
+        import ehakit._jit  # noqa: F401
     for i, a in enumerate(args):  # `--out $UNSET` would mean the current folder
         opt, eq, value = a.partition("=")
         if a == "" or (eq and opt.startswith("--") and not value):
@@ -578,11 +584,12 @@ def console() -> None:
     After the command has finished (its files closed, its output flushed), the
     interpreter's teardown of the loaded compiled code costs about 0.25 s of CPU on every
     run (measured on ``simulate``: 1.42 s against 1.10 s with a prompt exit); the exit
-    handlers still run, and a garbage collection closes any file left open, before the
-    process ends with the command's status. Called from Python, use :func:`main`.
+    handlers still run and the standard streams are flushed before the process ends with
+    the command's status. ehakit closes every file it writes before that; a plug-in that
+    keeps a file open in a global is not flushed (close it). Called from Python, use
+    :func:`main`.
     """
     import atexit
-    import gc
 
     try:
         main()
@@ -594,7 +601,6 @@ def console() -> None:
             print(code, file=sys.stderr)
         code = 0 if code is None else 1
     atexit._run_exitfuncs()
-    gc.collect()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
