@@ -173,7 +173,7 @@ def test_oracle_against_esmobc_on_a_matched_plant(matched_rig):
 
 
 def test_oracle_is_simulator_only_and_gives_no_number_without_truth():
-    from ehakit.realtime import SimulatedHardware, run_loop
+    from ehakit.runtime import SimulatedHardware, run_loop
 
     oracle = ek.make_controller("oracle")
     rig = ek.load_rig("default-rig")

@@ -17,7 +17,7 @@ import pytest
 
 import ehakit as ek
 from ehakit.control import registry
-from ehakit.realtime import SimulatedHardware, run_loop
+from ehakit.runtime import SimulatedHardware, run_loop
 from ehakit.sim.batch import RunSpec, simulate_batch
 
 DOC = Path(__file__).parents[1] / "docs" / "controllers.md"

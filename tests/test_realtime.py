@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import ehakit as ek
-from ehakit.realtime import SimulatedHardware, run_loop
+from ehakit.runtime import SimulatedHardware, run_loop
 
 
 @pytest.fixture(scope="module")

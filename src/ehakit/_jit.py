@@ -39,7 +39,7 @@ def cache_dir() -> Path:
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = str(cache_dir())
+    numba.config.CACHE_DIR = str(cache_dir())  # type: ignore[attr-defined]
 
 
 def njit(func=None, *, inline: str = "never", nogil: bool = False, signature=None):

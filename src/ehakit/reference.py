@@ -11,6 +11,7 @@ carries their offset.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,7 +152,7 @@ def _numbers(obj, name: str, lo: float, hi: float, unit: str) -> tuple[float, ..
     return tuple(out)
 
 
-def _packed(offset_deg: float, fade_s: float, rows: list[tuple[float, ...]]) -> np.ndarray:
+def _packed(offset_deg: float, fade_s: float, rows: Sequence[tuple[float, ...]]) -> np.ndarray:
     head = [0.0, 0.0, 0.0, math.radians(offset_deg), fade_s, float(len(rows))]
     return np.array(head + [x for row in rows for x in row], dtype=np.float64)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.control.base import Controller
 from ehakit.metrics import all_indexes
 from ehakit.params.rig import Rig
@@ -117,14 +117,12 @@ class RunResult:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from ehakit.report import dump_json
-
         names = [f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS]
         # NaN (the estimate of an observer the controller runs without) becomes null.
         table = pa.table(
             {n: pa.array(self.log[:, i], from_pandas=True) for i, n in enumerate(names)}
         )
-        table = table.replace_schema_metadata({"ehakit": dump_json(self.metadata())})
+        table = table.replace_schema_metadata({"ehakit": jsonio.dumps(self.metadata())})
         pq.write_table(table, path, compression="zstd", compression_level=9,
                        use_dictionary=False, use_byte_stream_split=True)  # fmt: skip
 

@@ -11,28 +11,30 @@ Table 3 is held out and ESMOBC is predicted. ``ehakit calibrate`` runs it::
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ehakit._lazy import lazy_exports
 
-_EXPORTS = {
-    "BUDGETS": "driver",
-    "Budget": "driver",
-    "CalibrationSetup": "driver",
-    "ResumeError": "driver",
-    "run_search": "driver",
-    "PENALTY_RATIO": "objective",
-    "Evaluation": "objective",
-    "Objective": "objective",
-    "log_ratio": "objective",
-    "score": "objective",
-    "CATALOGUE": "space",
-    "DEFAULT_FIT": "space",
-    "FIXED": "space",
-    "Parameter": "space",
-    "ParameterSpace": "space",
-    "Cell": "targets",
-    "fit_cells": "targets",
-    "paper_cells": "targets",
-    "calibrate": "pipeline",
-}
+if TYPE_CHECKING:
+    from ehakit.calibration.driver import BUDGETS as BUDGETS
+    from ehakit.calibration.driver import Budget as Budget
+    from ehakit.calibration.driver import CalibrationSetup as CalibrationSetup
+    from ehakit.calibration.driver import ResumeError as ResumeError
+    from ehakit.calibration.driver import run_search as run_search
+    from ehakit.calibration.objective import PENALTY_RATIO as PENALTY_RATIO
+    from ehakit.calibration.objective import Evaluation as Evaluation
+    from ehakit.calibration.objective import Objective as Objective
+    from ehakit.calibration.objective import log_ratio as log_ratio
+    from ehakit.calibration.objective import score as score
+    from ehakit.calibration.pipeline import calibrate as calibrate
+    from ehakit.calibration.space import CATALOGUE as CATALOGUE
+    from ehakit.calibration.space import DEFAULT_FIT as DEFAULT_FIT
+    from ehakit.calibration.space import FIXED as FIXED
+    from ehakit.calibration.space import Parameter as Parameter
+    from ehakit.calibration.space import ParameterSpace as ParameterSpace
+    from ehakit.calibration.targets import Cell as Cell
+    from ehakit.calibration.targets import fit_cells as fit_cells
+    from ehakit.calibration.targets import paper_cells as paper_cells
 
-__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)
+if not TYPE_CHECKING:  # type checkers see the imports above, not a fallback
+    __getattr__, __dir__, __all__ = lazy_exports(__name__, __file__)

@@ -161,7 +161,7 @@ def adrc_model_step(c, m, cs, xh, truth, y, r, rd, rdd, ts, v):
 
 
 def _gain_space(wc: float, omega: float, extra=()):
-    from ehakit.tuning.space import Gain, around
+    from ehakit.params.search import Gain, around
 
     return (
         around("wc", wc, 1, "rad/s", "a decade either side of the default"),
@@ -194,7 +194,7 @@ class ADRC(Controller):
     @classmethod
     def search_space(cls):
         """wc a decade either side, omega_o x4, b0 ±50 %."""
-        from ehakit.tuning.space import Gain
+        from ehakit.params.search import Gain
 
         return _gain_space(100.0, 400.0, (
             Gain("observer.b0", 0.5 * B0_TABLE1, 1.5 * B0_TABLE1, "rad/s³ per rad/s",

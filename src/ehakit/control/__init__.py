@@ -20,10 +20,10 @@ from ehakit.control.stw import STW
 from ehakit.observers.base import NoObserver, Observer
 from ehakit.observers.esmo import ESMO
 
-for _cls in (ESMOBC, PID, PIDVFF, STW):
-    register_controller(_cls)
-for _cls in (ESMO, NoObserver):
-    register_observer(_cls)
+for _ctrl in (ESMOBC, PID, PIDVFF, STW):
+    register_controller(_ctrl)
+for _obs in (ESMO, NoObserver):
+    register_observer(_obs)
 
 
 def make_controller(name: str, **settings) -> Controller:

@@ -37,7 +37,7 @@ Subclass :class:`Controller` as a ``@dataclass(frozen=True)`` and declare:
     controller has started. ``linearizable`` (default True) with ``not_linearizable``
     (the reason) refuses a law the finite-difference linearisation cannot treat.
 ``search_space`` : classmethod, optional
-    The tuned settings for ``ehakit tune`` (a tuple of :class:`ehakit.tuning.space.Gain`).
+    The tuned settings for ``ehakit tune`` (a tuple of :class:`ehakit.params.search.Gain`).
 ``values`` : method, optional
     The numbers the step reads after ``u_limit``; default: the numeric fields the
     subclass declares, in order (bools as 0/1).

@@ -72,7 +72,7 @@ class ESMOBC(Controller):
     def values(self) -> list[float]:
         """k1, k2, k3, T1, T2, printed_law, then the observer's omega (the law needs w)."""
         return [self.k1, self.k2, self.k3, self.T1, self.T2, float(self.printed_law),
-                self.observer.omega]  # fmt: skip
+                self.observer.omega]  # type: ignore[union-attr]  # fmt: skip
 
     def steady_memory(self, rate: float, xh3: float, pump: float) -> np.ndarray:
         """Memory at steady sliding at ``rate`` [rad/s] (analysis): a1f = v0, a2f = x^3."""
@@ -81,7 +81,7 @@ class ESMOBC(Controller):
     @classmethod
     def search_space(cls):
         """A decade either side of the paper's gains; ESMO as (omega, L/omega, eps)."""
-        from ehakit.tuning.space import L_RATIO, Gain, around
+        from ehakit.params.search import L_RATIO, Gain, around
 
         paper = cls()
         dec = "a decade either side of the paper's value"

@@ -77,7 +77,7 @@ class PID(Controller):
     @classmethod
     def search_space(cls):
         """Two decades below, three above the paper's gains (their units are not stated)."""
-        from ehakit.tuning.space import Gain, around
+        from ehakit.params.search import Gain, around
 
         paper = cls()
         wide = "two decades below, three above the paper's value (gain units not stated)"

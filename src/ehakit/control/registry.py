@@ -82,7 +82,7 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     label = f"controller {name!r}"
     if not dataclasses.is_dataclass(cls) or "__dataclass_fields__" not in cls.__dict__:
         raise PluginError(f"{label}: decorate the class with @dataclass(frozen=True)")
-    if not cls.__dataclass_params__.frozen:
+    if not cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
         raise PluginError(f"{label}: the dataclass must be frozen (@dataclass(frozen=True))")
     size = cls.memory_size
     if isinstance(size, bool) or not isinstance(size, int) or size < 0:
@@ -233,7 +233,7 @@ CANARY = 4
 
 def check_controller(ctrl: Controller) -> None:
     """Compile the controller's parts and probe them once per class (see module doc)."""
-    _probe(type(ctrl), type(ctrl.active_observer))
+    _probe(type(ctrl), type(ctrl.active_observer))  # type: ignore[arg-type]
 
 
 @functools.cache

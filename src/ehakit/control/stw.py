@@ -56,7 +56,7 @@ class STW(Controller):
     @classmethod
     def search_space(cls):
         """Two decades below, three above the paper's gains (their units are not stated)."""
-        from ehakit.tuning.space import around
+        from ehakit.params.search import around
 
         paper = cls()
         wide = "two decades below, three above the paper's value (gain units not stated)"

@@ -134,5 +134,5 @@ def propagate(o, m, xh, y, u, ts):
     xh[0], xh[1], xh[2], xh[3] = x1, x2, x3, xe
 
 
-ESMO.correct = staticmethod(esmo_correct)
-ESMO.predict = staticmethod(esmo_predict)
+ESMO.correct = staticmethod(esmo_correct)  # type: ignore[attr-defined]
+ESMO.predict = staticmethod(esmo_predict)  # type: ignore[attr-defined]

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from ehakit.params.spec import ParameterError, replace_checked, spec, validate
@@ -223,16 +222,6 @@ class Rig:
             name=str(data.get("name", name)),
             description=str(data.get("description", "")),
         )
-
-    @classmethod
-    def from_toml(cls, path: str | Path) -> Rig:
-        """Load a rig TOML file (``base`` preset plus ``[plant]``/``[sensor]``/``[timing]``).
-
-        See :func:`ehakit.params.presets.load_rig_file`.
-        """
-        from ehakit.params.presets import load_rig_file
-
-        return load_rig_file(path)
 
     def to_dict(self) -> dict:
         """Plain-data form, as written to ``results.json`` and TOML."""

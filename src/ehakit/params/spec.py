@@ -10,10 +10,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 class ParameterError(ValueError):
@@ -49,7 +53,7 @@ def spec(
     return dataclasses.field(default=default, metadata=meta)
 
 
-def _describe_range(meta: dict) -> str:
+def _describe_range(meta: Mapping) -> str:
     left = "(" if meta["lo_open"] else "["
     return f"{left}{meta['lo']:g}, {meta['hi']:g}] {meta['unit']}".rstrip()
 

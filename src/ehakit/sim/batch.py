@@ -15,6 +15,7 @@ import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import pandas as pd
@@ -34,7 +35,21 @@ CHUNK_GROUPS = 8
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of a batch: controller, scenario, truth rig and sensor-noise seed."""
+    """One run of a batch: controller, scenario, truth rig and sensor-noise seed.
+
+    ``controller`` is any registered controller (:func:`ehakit.make_controller`),
+    ``scenario`` a :class:`~ehakit.scenario.Scenario` (:func:`ehakit.load_scenario`),
+    ``rig`` the truth :class:`~ehakit.params.Rig` (:func:`ehakit.load_rig`) and ``seed``
+    the sensor-noise stream's seed (used only if the rig has noise).
+
+    Examples
+    --------
+    >>> import ehakit as ek
+    >>> run = ek.RunSpec(ek.make_controller("pid"), ek.load_scenario("fast-light"),
+    ...                  ek.load_rig(), seed=1)
+    >>> run.controller.name, run.scenario.name, run.rig.name
+    ('pid', 'fast-light', 'table1-low-leak')
+    """
 
     controller: Controller
     scenario: Scenario
@@ -52,6 +67,18 @@ class BatchResult:
     :data:`ehakit.metrics.INDEXES` over the scenario's evaluation window (NaN if diverged).
     ``logs`` holds each run's full log (:data:`~ehakit.sim.kernel.FULL_COLUMNS`) if asked
     for, else None; a diverged run's log ends with the last sample before the failure.
+
+    Examples
+    --------
+    >>> import ehakit as ek
+    >>> short = ek.load_scenario("fast-light").with_overrides({"duration": 1.0,
+    ...                                                         "eval_window": 0.5})
+    >>> runs = [ek.RunSpec(ek.make_controller(c), short, ek.load_rig()) for c in ("pid", "stw")]
+    >>> result = ek.simulate_batch(runs, keep_logs=True)
+    >>> list(result.table["controller"]), bool(result.table["diverged"].any())
+    (['pid', 'stw'], False)
+    >>> result.logs[0].shape                    # 1000 samples x 23 columns (FULL_COLUMNS)
+    (1000, 23)
     """
 
     table: pd.DataFrame
@@ -175,6 +202,24 @@ def simulate_batch(
     BatchResult
         The table of indexes (one row per run, in order) and the logs if asked for.
         Each row equals ``simulate(...).metrics()`` of the same run bit for bit.
+
+    Examples
+    --------
+    Ten PID runs on plants whose friction ``Af`` varies by ±20 %, on a 2-s fast sine:
+
+    >>> import numpy as np
+    >>> import ehakit as ek
+    >>> rig, pid = ek.load_rig(), ek.make_controller("pid")
+    >>> short = ek.load_scenario("fast-light").with_overrides({"duration": 2.0,
+    ...                                                         "eval_window": 1.0})
+    >>> runs = [ek.RunSpec(pid, short, rig.with_overrides({"plant.Af": af}))
+    ...         for af in np.linspace(0.8, 1.2, 10) * rig.plant.Af]
+    >>> table = ek.simulate_batch(runs).table
+    >>> len(table), int(table["diverged"].sum())
+    (10, 0)
+    >>> single = ek.simulate(pid, short, runs[0].rig).metrics()["Me_deg"]
+    >>> bool(table["Me_deg"][0] == single)      # a batch row equals the single run, bit for bit
+    True
     """
     runs = list(runs)
     inputs = [prepare(r.controller, r.scenario, r.rig, r.seed) for r in runs]
@@ -271,7 +316,7 @@ def simulate_batch(
             **values,
         }
     )
-    return BatchResult(table=table, logs=logs if keep_logs else None)
+    return BatchResult(table=table, logs=cast(list[np.ndarray], logs) if keep_logs else None)
 
 
 __all__ = ["BatchResult", "RunSpec", "simulate_batch"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +17,9 @@ from ehakit.plant import HEALTH_MESSAGES, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
 from ehakit.sim.preflight import check_memory, check_relief, check_run, check_start
+
+if TYPE_CHECKING:  # the run record imports the engine's column layout
+    from ehakit.result import RunResult
 
 
 class SimulationError(RuntimeError):
@@ -168,7 +172,7 @@ def simulate(
     scenario: Scenario | str,
     rig: Rig | str | None = None,
     seed: int | None = 0,
-):
+) -> RunResult:
     """Simulate one closed-loop run and return a :class:`~ehakit.result.RunResult`.
 
     Parameters

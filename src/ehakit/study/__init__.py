@@ -17,30 +17,32 @@ loading numba or scipy.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ehakit._lazy import lazy_exports
 
-_EXPORTS = {
-    "Choice": "ehakit.study.distributions",
-    "Distribution": "ehakit.study.distributions",
-    "Fixed": "ehakit.study.distributions",
-    "LogNormal": "ehakit.study.distributions",
-    "Normal": "ehakit.study.distributions",
-    "Uniform": "ehakit.study.distributions",
-    "ExecutionReport": "ehakit.study.execute",
-    "execute_study": "ehakit.study.execute",
-    "StudyOutcome": "ehakit.study.pipeline",
-    "finish_montecarlo": "ehakit.study.pipeline",
-    "finish_sweep": "ehakit.study.pipeline",
-    "run_study_file": "ehakit.study.pipeline",
-    "run_chunk": "ehakit.study.runs",
-    "Axis": "ehakit.study.spec",
-    "Parameter": "ehakit.study.spec",
-    "Study": "ehakit.study.spec",
-    "load_study": "ehakit.study.spec",
-    "parse_study": "ehakit.study.spec",
-    "StudyFolder": "ehakit.study.store",
-    "StudyFolderError": "ehakit.study.store",
-    "read_results": "ehakit.study.store",
-}
+if TYPE_CHECKING:
+    from ehakit.study.design import Axis as Axis
+    from ehakit.study.design import Parameter as Parameter
+    from ehakit.study.design import Study as Study
+    from ehakit.study.distributions import Choice as Choice
+    from ehakit.study.distributions import Distribution as Distribution
+    from ehakit.study.distributions import Fixed as Fixed
+    from ehakit.study.distributions import LogNormal as LogNormal
+    from ehakit.study.distributions import Normal as Normal
+    from ehakit.study.distributions import Uniform as Uniform
+    from ehakit.study.execute import ExecutionReport as ExecutionReport
+    from ehakit.study.execute import execute_study as execute_study
+    from ehakit.study.pipeline import StudyOutcome as StudyOutcome
+    from ehakit.study.pipeline import finish_montecarlo as finish_montecarlo
+    from ehakit.study.pipeline import finish_sweep as finish_sweep
+    from ehakit.study.pipeline import run_study_file as run_study_file
+    from ehakit.study.runs import run_chunk as run_chunk
+    from ehakit.study.spec import load_study as load_study
+    from ehakit.study.spec import parse_study as parse_study
+    from ehakit.study.store import StudyFolder as StudyFolder
+    from ehakit.study.store import StudyFolderError as StudyFolderError
+    from ehakit.study.store import read_results as read_results
 
-__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)
+if not TYPE_CHECKING:  # type checkers see the imports above, not a fallback
+    __getattr__, __dir__, __all__ = lazy_exports(__name__, __file__)

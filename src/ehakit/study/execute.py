@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from ehakit.params.spec import ParameterError
+from ehakit.study.design import Study
 from ehakit.study.runs import chunk_points, run_chunk
-from ehakit.study.spec import Study
 from ehakit.study.store import StudyFolder, open_study_folder
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"

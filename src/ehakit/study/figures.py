@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from ehakit.metrics import INDEX_UNITS, INDEXES
-from ehakit.study.spec import Study
+from ehakit.study.design import Study
 from ehakit.study.store import StudyFolder
 from ehakit.study.summary import varying_columns
 from ehakit.study.worst import WorstRun

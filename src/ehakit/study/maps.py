@@ -17,10 +17,10 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from ehakit.metrics import INDEX_UNITS, INDEXES
+from ehakit.study.design import Axis, Study
 from ehakit.study.figures import save_png
 from ehakit.study.keys import base_object, field_meta
 from ehakit.study.sampling import grid_shape
-from ehakit.study.spec import Axis, Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
 
 

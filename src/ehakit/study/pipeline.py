@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ehakit.study.design import MONTECARLO, SWEEP, Study
 from ehakit.study.execute import ExecutionReport, Progress, execute_study
-from ehakit.study.spec import MONTECARLO, SWEEP, Study, load_study
+from ehakit.study.spec import load_study
 from ehakit.study.store import StudyFolder
 
 

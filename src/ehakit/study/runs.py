@@ -18,8 +18,8 @@ from ehakit.params.spec import ParameterError
 from ehakit.sim.batch import RunSpec, simulate_batch
 from ehakit.sim.run import prepare
 from ehakit.study import keys
+from ehakit.study.design import SWEEP, Study
 from ehakit.study.sampling import grid_values, noise_seeds, unit_draws
-from ehakit.study.spec import SWEEP, Study
 
 # numba's default (workqueue) threading layer must not be entered by two threads at once;
 # a Dask worker with several threads therefore runs its chunks one after another.

@@ -21,7 +21,7 @@ import zlib
 
 import numpy as np
 
-from ehakit.study.spec import SWEEP, Study
+from ehakit.study.design import SWEEP, Study
 
 PARAMETER_STREAM, LHS_STREAM, NOISE_STREAM = 1, 2, 3
 

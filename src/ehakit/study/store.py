@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 
 from ehakit import __version__, jsonio
 from ehakit.outdir import LOCK_FILE, OutputFolderError, check_output, output_folder
-from ehakit.study.spec import Study
+from ehakit.study.design import Study
 
 FORMAT = 1
 _CHUNK = re.compile(r"^chunk-(\d+)\.parquet$")

@@ -21,7 +21,7 @@ import pandas as pd
 
 from ehakit import jsonio
 from ehakit.metrics import INDEXES
-from ehakit.study.spec import Study
+from ehakit.study.design import Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
 
 STATS = ("median", "p95", "worst")

@@ -18,8 +18,8 @@ from ehakit import jsonio
 from ehakit.result import RunResult
 from ehakit.sim.batch import simulate_batch
 from ehakit.sim.run import prepare, resolve
+from ehakit.study.design import Study
 from ehakit.study.runs import build_runs
-from ehakit.study.spec import Study
 from ehakit.study.store import StudyFolder, atomic_write_bytes
 
 

@@ -11,37 +11,39 @@ Names are imported lazily, so ``from ehakit.tuning.cli import tune_command`` (an
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ehakit._lazy import lazy_exports
 
-_EXPORTS = {
-    "SearchState": "ehakit.tuning.driver",
-    "TuneSettings": "ehakit.tuning.driver",
-    "load_state": "ehakit.tuning.driver",
-    "paths": "ehakit.tuning.driver",
-    "preflight": "ehakit.tuning.driver",
-    "run_search": "ehakit.tuning.driver",
-    "controller_from_gains": "ehakit.tuning.gains",
-    "gains_toml": "ehakit.tuning.gains",
-    "load_gains": "ehakit.tuning.gains",
-    "write_gains": "ehakit.tuning.gains",
-    "Evaluation": "ehakit.tuning.objective",
-    "Objective": "ehakit.tuning.objective",
-    "Weights": "ehakit.tuning.objective",
-    "score": "ehakit.tuning.objective",
-    "tuning_scenarios": "ehakit.tuning.objective",
-    "TuneOutcome": "ehakit.tuning.pipeline",
-    "tune": "ehakit.tuning.pipeline",
-    "write_summary": "ehakit.tuning.report",
-    "L_RATIO": "ehakit.tuning.space",
-    "Gain": "ehakit.tuning.space",
-    "SearchSpace": "ehakit.tuning.space",
-    "default_space": "ehakit.tuning.space",
-    "LoopRule": "ehakit.tuning.stability",
-    "ObserverCheck": "ehakit.tuning.stability",
-    "StabilityRules": "ehakit.tuning.stability",
-    "check_observer": "ehakit.tuning.stability",
-    "Variation": "ehakit.tuning.variations",
-    "sample_variations": "ehakit.tuning.variations",
-}
+if TYPE_CHECKING:
+    from ehakit.params.search import L_RATIO as L_RATIO
+    from ehakit.params.search import Gain as Gain
+    from ehakit.tuning.driver import SearchState as SearchState
+    from ehakit.tuning.driver import TuneSettings as TuneSettings
+    from ehakit.tuning.driver import load_state as load_state
+    from ehakit.tuning.driver import paths as paths
+    from ehakit.tuning.driver import preflight as preflight
+    from ehakit.tuning.driver import run_search as run_search
+    from ehakit.tuning.gains import controller_from_gains as controller_from_gains
+    from ehakit.tuning.gains import gains_toml as gains_toml
+    from ehakit.tuning.gains import load_gains as load_gains
+    from ehakit.tuning.gains import write_gains as write_gains
+    from ehakit.tuning.objective import Evaluation as Evaluation
+    from ehakit.tuning.objective import Objective as Objective
+    from ehakit.tuning.objective import Weights as Weights
+    from ehakit.tuning.objective import score as score
+    from ehakit.tuning.objective import tuning_scenarios as tuning_scenarios
+    from ehakit.tuning.pipeline import TuneOutcome as TuneOutcome
+    from ehakit.tuning.pipeline import tune as tune
+    from ehakit.tuning.report import write_summary as write_summary
+    from ehakit.tuning.space import SearchSpace as SearchSpace
+    from ehakit.tuning.space import default_space as default_space
+    from ehakit.tuning.stability import LoopRule as LoopRule
+    from ehakit.tuning.stability import ObserverCheck as ObserverCheck
+    from ehakit.tuning.stability import StabilityRules as StabilityRules
+    from ehakit.tuning.stability import check_observer as check_observer
+    from ehakit.tuning.variations import Variation as Variation
+    from ehakit.tuning.variations import sample_variations as sample_variations
 
-__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)
+if not TYPE_CHECKING:  # type checkers see the imports above, not a fallback
+    __getattr__, __dir__, __all__ = lazy_exports(__name__, __file__)

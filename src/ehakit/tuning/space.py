@@ -24,67 +24,13 @@ into ``observer.eta`` = (L/ω)·ω·ε by :meth:`SearchSpace.overrides`.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ehakit.control.base import Controller
-
-#: Derived search key: the ESMO's fast gain over its bandwidth, L/ω = η/(ε ω) [-].
-L_RATIO = "observer.L/omega"
-
-
-@dataclass(frozen=True)
-class Gain:
-    """One tuned setting.
-
-    Attributes
-    ----------
-    key : str
-        Override key for :meth:`Controller.with_overrides`, e.g. ``"k1"`` or
-        ``"observer.omega"``.
-    lo, hi : float
-        Bounds, in ``unit`` (0 < lo < hi).
-    unit : str
-        Unit of the value.
-    reason : str
-        Why the bounds are where they are.
-    """
-
-    key: str
-    lo: float
-    hi: float
-    unit: str
-    reason: str = ""
-
-    def __post_init__(self) -> None:
-        if not 0 < self.lo < self.hi:
-            raise ValueError(f"{self.key}: need 0 < lo < hi, got [{self.lo:g}, {self.hi:g}]")
-
-    def from_unit(self, z: float) -> float:
-        """Value for the unit coordinate ``z`` (clipped to [0, 1])."""
-        z = min(max(float(z), 0.0), 1.0)
-        return float(self.lo * (self.hi / self.lo) ** z)
-
-    def to_unit(self, value: float) -> float:
-        """Unit coordinate of ``value`` (clipped to the bounds)."""
-        v = min(max(float(value), self.lo), self.hi)
-        return float(math.log(v / self.lo) / math.log(self.hi / self.lo))
-
-    def to_dict(self) -> dict:
-        """Plain-data form for reports."""
-        return {"key": self.key, "lo": self.lo, "hi": self.hi, "unit": self.unit,
-                "reason": self.reason}  # fmt: skip
-
-
-def around(
-    key: str, paper: float, decades: float, unit: str, reason: str, up: float | None = None
-) -> Gain:
-    """Bounds ``decades`` below and ``up`` (default: as many) decades above ``paper``."""
-    return Gain(key, paper / 10.0**decades, paper * 10.0 ** (decades if up is None else up),
-                unit, reason)  # fmt: skip
+from ehakit.params.search import L_RATIO, Gain, around
 
 
 def _get(controller: Controller, key: str) -> float:
