@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 INDEXES = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv", "sat_frac")
+"""Names of the indexes of a run, in order: Me, mu_e, sigma_e, RMSE [deg], max abs(u)
+[rad/s], total variation of u [rad/s], share of the window at the pump limit [-]."""
 #: Unit of each index, in :data:`INDEXES` order.
 INDEX_UNITS = {
     "Me_deg": "deg",

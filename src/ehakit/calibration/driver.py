@@ -60,6 +60,8 @@ BUDGETS = {
     # The shipped calibration: 6.9 min measured on the shared 2-core machine (1440 candidates).
     "full": Budget("full", popsize=12, screen_generations=10, generations=80),
 }
+"""The named search budgets of ``ehakit calibrate --budget`` (population, generations,
+screening generations)."""
 
 
 @dataclass

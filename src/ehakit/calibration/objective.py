@@ -38,6 +38,7 @@ from ehakit.sim.kernel import COL, FULL_COLUMNS
 
 # A diverged run (or an invalid candidate) scores as if each of its indexes were 100x off.
 PENALTY_RATIO = 100.0
+"""The ratio a diverged run (or an invalid candidate) scores for each of its indexes [-]."""
 # The pressure penalty starts at this share of the relief cracking pressure (absolute) ...
 PRESSURE_MARGIN = 0.9
 # ... the cavitation penalty this far [Pa] above vapour pressure (the plant's floor band) ...

@@ -224,6 +224,7 @@ CATALOGUE: dict[str, Parameter] = {
         ),
     )
 }
+"""Every plant parameter the calibration can fit, by key, with its bounds, scale and reason."""
 
 # Fitted by default: every candidate the light-load baseline tables respond to. Pulley radius
 # and pump slew barely move the 1 kg runs (see the sensitivity table), so fitting them would
@@ -243,6 +244,7 @@ DEFAULT_FIT = (
     "plant.driver_deadband",
     "plant.pump_speed_max",
 )
+"""The keys fitted by default (the comment above gives why the others are fixed)."""
 
 # Values of the twin that are not fitted by default, with the reason for each; they override
 # the base rig (a key that is fitted is dropped from here).
@@ -252,6 +254,8 @@ FIXED: dict[str, tuple[float, str]] = {
     "plant.pump_speed_max": (419.0, "4000 rpm: the top speed of a small 24 V DC-motor pump"),
     "plant.beta": (1.5e9, "Table 1"),
 }
+"""Values of the twin that are not fitted by default, with the reason for each:
+``{key: (value, reason)}``."""
 
 
 class ParameterSpace:

@@ -39,6 +39,8 @@ PAPER_CONTROLLERS = ("esmobc", "pid", "pidvff", "stw")
 NAME = re.compile(r"^[a-z][a-z0-9_-]*$")
 
 CONTROLLERS: dict[str, type[Controller]] = {}
+"""Registered controller classes by name: the built-ins, entry-point plug-ins and every
+class passed to :func:`register_controller`."""
 OBSERVERS: dict[str, type[Observer]] = {}
 #: Entry points that failed to load: name -> message (reported when asked for).
 BROKEN: dict[str, str] = {}

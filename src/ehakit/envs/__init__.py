@@ -26,6 +26,7 @@ from ehakit.envs.policy import ControllerPolicy
 from ehakit.envs.vector import EHAVectorEnv
 
 ENV_ID = "ehakit/EHA-v0"
+"""The Gymnasium id that importing :mod:`ehakit.envs` registers."""
 
 if ENV_ID not in gym.registry:
     gym.register(

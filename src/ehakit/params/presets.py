@@ -24,6 +24,7 @@ def preset_names() -> list[str]:
 
 
 PRESETS = tuple(preset_names())
+"""Names of the shipped rig presets (``ehakit list`` shows them with their descriptions)."""
 
 
 def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:

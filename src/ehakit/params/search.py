@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-#: Derived search key: the ESMO's fast gain over its bandwidth, L/ω = η/(ε ω) [-].
 L_RATIO = "observer.L/omega"
+"""Derived search key: the ESMO's fast gain over its bandwidth, L/ω = η/(ε ω) [-]."""
 
 
 @dataclass(frozen=True)
