@@ -79,3 +79,15 @@ def test_analyze_command_writes_report_statespace_and_figures(tmp_path):
     ):
         bad = CliRunner().invoke(app, ["analyze", *args])
         assert bad.exit_code == 2, (args, bad.output)
+
+
+def test_report_renders_through_the_render_layer(report):
+    """Markdown and HTML come from one Document: the same sections and table rows."""
+    doc = report.document()
+    md, html = report.to_markdown(), report.to_html()
+    assert md == doc.to_markdown()
+    for key in ("Theorem 1 (ESMO in sliding mode)", "Closed loop linearised", "Notes"):
+        assert key in md and key in html
+    rules = [line for line in md.splitlines() if line.startswith("|---")]
+    assert html.count("<table>") == len(rules) == 2
+    assert md.count("\n| fast-light |") == len(report.points)

@@ -224,7 +224,9 @@ FIGURES = {
 
 def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
     """Write every figure of :data:`FIGURES` into ``out``; return the paths."""
-    plt = _plt()
+    from ehakit.render import save_png
+
+    _plt()  # the non-interactive backend, before any figure
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -233,9 +235,5 @@ def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
             continue
         if name == "ts-sweep" and not report.sweeps:
             continue
-        fig = make(report)
-        path = out / f"{name}.{fmt}"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_png(make(report), out / f"{name}.{fmt}"))
     return paths

@@ -38,6 +38,7 @@ from ehakit.analysis.theorem2 import Theorem2Rate, theorem2_rate
 from ehakit.control.base import Controller
 from ehakit.observers.esmo import ESMO
 from ehakit.params.rig import Rig
+from ehakit.render import Document, Table
 from ehakit.scenario import Scenario, load_scenario, scenario_names
 from ehakit.sim.run import resolve
 
@@ -223,8 +224,9 @@ class AnalysisReport:
         """Write :meth:`to_dict` as JSON."""
         jsonio.write_json(path, self.to_dict(), indent=1)
 
-    def to_markdown(self) -> str:
-        """A readable summary with units."""
+    def document(self) -> Document:
+        """The report as a :class:`~ehakit.render.Document` (what it says; the render layer
+        formats it as Markdown or HTML)."""
         c = self.controller
         o = c.observer
         th = self.theorem1
@@ -232,64 +234,59 @@ class AnalysisReport:
         lip = self.lipschitz
         d = self.disturbances
         at = self.theorem1_at(o.omega)
-        lines = [
-            f"# ehakit analyze: {c.name} on {self.rig.name}, Ts = {_ms(self.sample_time)}",
-            "",
-            "## Theorem 1 (ESMO in sliding mode)",
-            "",
-            f"- envelope: {self.envelope.describe()} ({self.envelope.source})",
-            f"- Lipschitz: C1 = {lip.C1:.6g} 1/s (|f1'| peak at {lip.C1_at:.2g} rad/s; "
+        doc = Document(f"ehakit analyze: {c.name} on {self.rig.name}, Ts = {_ms(self.sample_time)}")
+        doc.heading("Theorem 1 (ESMO in sliding mode)")
+        theorem = [
+            f"envelope: {self.envelope.describe()} ({self.envelope.source})",
+            f"Lipschitz: C1 = {lip.C1:.6g} 1/s (|f1'| peak at {lip.C1_at:.2g} rad/s; "
             f"f1' spans {lip.f1_slope_range[0]:.5g} .. {lip.f1_slope_range[1]:.5g} 1/s), "
             f"C2 = {lip.C2:.6g} 1/s², C3 = {lip.C3:.6g} 1/s (C_x1 = {lip.C_x1:.4g} 1/s³, unused)",
-            f"- measured from simulation ({d.window} windows): δ1 = max|d1| = {d.delta1:.4g} "
+            f"measured from simulation ({d.window} windows): δ1 = max|d1| = {d.delta1:.4g} "
             f"rad/s², γ2 = max|h2| = {d.gamma2:.4g} rad/s⁴ (99th percentile {d.gamma2_p99:.3g})",
-            f"- A eigenvalues: {_fmt_c(np.linalg.eigvals(_A()))} (characteristic (s+1)³)",
-            f"- Q = {_fmt_mat(th.Q)}, P = {_fmt_mat(th.P)}, "
+            f"A eigenvalues: {_fmt_c(np.linalg.eigvals(_A()))} (characteristic (s+1)³)",
+            f"Q = {_fmt_mat(th.Q)}, P = {_fmt_mat(th.P)}, "
             f"eig(P) = {_fmt_r(np.linalg.eigvalsh(th.P))}",
-            f"- λ1 = ‖PB‖² = {th.lambdas[0]:.4g}, λ2 = ‖PC‖² = {th.lambdas[1]:.4g}, "
+            f"λ1 = ‖PB‖² = {th.lambdas[0]:.4g}, λ2 = ‖PC‖² = {th.lambdas[1]:.4g}, "
             f"λ3 = ‖PD‖² = {th.lambdas[2]:.4g}",
-            f"- Γ_ESMO > 0 for ω in {_fmt_intervals(th.omega_positive)} rad/s "
+            f"Γ_ESMO > 0 for ω in {_fmt_intervals(th.omega_positive)} rad/s "
             f"(best scalar Q: ω > {self.theorem1_opt_threshold:.4g} rad/s)",
-            f"- at ω = {o.omega:g} rad/s: Γ = {at['Gamma']:.4g} 1/s, Π = {at['Pi']:.4g} "
+            f"at ω = {o.omega:g} rad/s: Γ = {at['Gamma']:.4g} 1/s, Π = {at['Pi']:.4g} "
             f"(rad/s)²/s; with the best scalar Q ({at['q_scale_opt']:.3g} I): "
             f"Γ = {at['Gamma_opt']:.4g} 1/s"
             + ("" if at["Gamma"] > 0 else " — the theorem gives no bound here"),
         ]
         t2 = self.theorem2()
         if t2 is not None:
-            lines.append(
-                f"- Theorem 2: Γc = min(2 min(k - ½) = {t2.gain_term:.4g}, 2 min(1/T - 1) = "
+            theorem.append(
+                f"Theorem 2: Γc = min(2 min(k - ½) = {t2.gain_term:.4g}, 2 min(1/T - 1) = "
                 f"{t2.filter_term:.4g}, Γ_ESMO = {t2.esmo_term:.4g}) = {t2.rate:.4g} 1/s, "
                 f"set by the {t2.limited_by}"
             )
-        lines += [
-            "",
-            "## Boundary-layer observer (tanh ESMO, linear inside the layer)",
-            "",
-            f"- L = η/ε = {o.eta:g}/{o.eps:g} = {bl.L:.5g} 1/s, ω = {o.omega:g} rad/s, "
+        doc.bullets(theorem)
+        doc.heading("Boundary-layer observer (tanh ESMO, linear inside the layer)")
+        doc.bullets([
+            f"L = η/ε = {o.eta:g}/{o.eps:g} = {bl.L:.5g} 1/s, ω = {o.omega:g} rad/s, "
             f"{o.substeps:g} Euler substeps per sample",
-            f"- reduced model s⁴ + L(s+ω)³: poles {_fmt_c(bl.poles_reduced)} 1/s; "
+            f"reduced model s⁴ + L(s+ω)³: poles {_fmt_c(bl.poles_reduced)} 1/s; "
             f"discrete {_fmt_c(bl.zpoles_reduced)}",
-            f"- at standstill (f1' = {bl.rest.a1:.5g} 1/s): poles {_fmt_c(bl.poles_rest)} 1/s; "
+            f"at standstill (f1' = {bl.rest.a1:.5g} 1/s): poles {_fmt_c(bl.poles_rest)} 1/s; "
             f"discrete {_fmt_c(bl.zpoles_rest)}",
-            f"- smallest stable L: {bl.L_min_reduced:.5g} 1/s reduced (9ω/8), "
+            f"smallest stable L: {bl.L_min_reduced:.5g} 1/s reduced (9ω/8), "
             f"{bl.L_min_worst:.5g} 1/s worst over the envelope (at {bl.worst_L_at.x2:.3g} rad/s, "
             f"f1' = {bl.worst_L_at.a1:.4g} 1/s)",
-            "- stable L of the discrete update at Ts: "
+            "stable L of the discrete update at Ts: "
             f"{_fmt_interval(bl.L_interval_discrete_reduced)} reduced, "
             f"{_fmt_interval(bl.L_interval_discrete_worst)} worst case",
-            f"- largest stable Ts at this L: {_ms(bl.ts_max_reduced)} reduced, "
+            f"largest stable Ts at this L: {_ms(bl.ts_max_reduced)} reduced, "
             f"{_ms(bl.ts_max_worst)} worst (at {bl.worst_ts_at.x2:.3g} rad/s, "
             f"f1' = {bl.worst_ts_at.a1:.5g} 1/s)",
-            f"- linear part of the layer: |x~1| < {bl.layer_width * 1e3:.3g} mrad "
+            f"linear part of the layer: |x~1| < {bl.layer_width * 1e3:.3g} mrad "
             f"(local gain L sech² stays above the worst-case L_min)",
-            "",
-            "## Closed loop linearised at sliding points along the references",
-            "",
-            "| scenario | t [s] | angle [deg] | rate [rad/s] | radius | loop radius | GM | "
-            "GM low | PM [deg] | w_gc [rad/s] | min|1+L| |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
-        ]
+        ])  # fmt: skip
+        doc.heading("Closed loop linearised at sliding points along the references")
+        points = Table(["scenario", "t [s]", "angle [deg]", "rate [rad/s]", "radius",
+                        "loop radius", "GM", "GM low", "PM [deg]", "w_gc [rad/s]",
+                        "min|1+L|"])  # fmt: skip
         for p in self.points:
             m = p.margins
             mm = (
@@ -303,12 +300,12 @@ class AnalysisReport:
                     f"{m.stability_margin:.3g}",
                 ]
             )
-            lines.append(
-                f"| {p.scenario} | {p.t:.2f} | {math.degrees(p.angle):.2f} | {p.rate:+.4f} | "
-                f"{p.radius:.6f} | {p.loop_radius:.6f} | " + " | ".join(mm) + " |"
-            )
+            points.add(p.scenario, f"{p.t:.2f}", f"{math.degrees(p.angle):.2f}",
+                       f"{p.rate:+.4f}", f"{p.radius:.6f}", f"{p.loop_radius:.6f}",
+                       *mm)  # fmt: skip
+        doc.table(points)
         crossings = [
-            f"- {p.scenario} t = {p.t:.2f} s: negative real axis at "
+            f"{p.scenario} t = {p.t:.2f} s: negative real axis at "
             + (", ".join(f"{w:.4g} rad/s (GM {g:.4g})" for w, g in p.margins.phase_crossings)
                or "none")
             + "; |L| = 1 at "
@@ -318,35 +315,37 @@ class AnalysisReport:
             if p.margins is not None
         ]  # fmt: skip
         if crossings:
-            lines += ["", "Every crossing of the Nyquist curve (python-control, "
-                      "docs/reliability.md):", "", *crossings]  # fmt: skip
-        lines += [
-            "",
+            doc.paragraph("Every crossing of the Nyquist curve (python-control, "
+                          "docs/reliability.md):").bullets(crossings)  # fmt: skip
+        doc.paragraph(
             "Margins are those of the loop broken at the plant input and mean something only "
-            "where the loop radius is below 1.",
-        ]
-        for scan in self.speed_scans:
-            lines.append(
-                f"- steady sliding at {math.degrees(scan.angle):.1f}°, {scan.load_mass:g} kg: "
-                "unstable for speeds "
-                + (", ".join(f"{a:+.3g}..{b:+.3g}" for a, b in scan.unstable) or "(none)")
-                + f" rad/s (of {scan.rate.min():+.3g}..{scan.rate.max():+.3g} scanned)"
-            )
-        lines += [
-            "",
-            "## Largest stable sampling time (Ts swept, point re-solved at each Ts)",
-            "",
-            "| angle [deg] | rate [rad/s] | load [kg] | Ts_max (all) | Ts_max (loop) |",
-            "|---|---|---|---|---|",
-        ]
+            "where the loop radius is below 1."
+        )
+        doc.bullets([
+            f"steady sliding at {math.degrees(scan.angle):.1f}°, {scan.load_mass:g} kg: "
+            "unstable for speeds "
+            + (", ".join(f"{a:+.3g}..{b:+.3g}" for a, b in scan.unstable) or "(none)")
+            + f" rad/s (of {scan.rate.min():+.3g}..{scan.rate.max():+.3g} scanned)"
+            for scan in self.speed_scans
+        ])  # fmt: skip
+        doc.heading("Largest stable sampling time (Ts swept, point re-solved at each Ts)")
+        sweeps = Table(["angle [deg]", "rate [rad/s]", "load [kg]", "Ts_max (all)",
+                        "Ts_max (loop)"])  # fmt: skip
         for s in self.sweeps:
-            lines.append(
-                f"| {math.degrees(s.angle):.1f} | {s.rate:+.4f} | {s.load_mass:g} | "
-                f"{_ms_bound(s.ts_max, s.ts)} | {_ms_bound(s.ts_max_loop, s.ts)} |"
-            )
+            sweeps.add(f"{math.degrees(s.angle):.1f}", f"{s.rate:+.4f}", f"{s.load_mass:g}",
+                       _ms_bound(s.ts_max, s.ts), _ms_bound(s.ts_max_loop, s.ts))  # fmt: skip
+        doc.table(sweeps)
         if self.notes:
-            lines += ["", "## Notes", ""] + [f"- {n}" for n in self.notes]
-        return "\n".join(lines) + "\n"
+            doc.heading("Notes").bullets(self.notes)
+        return doc
+
+    def to_markdown(self) -> str:
+        """A readable summary with units (``report.md``)."""
+        return self.document().to_markdown()
+
+    def to_html(self) -> str:
+        """The same summary as one self-contained HTML page."""
+        return self.document().to_html()
 
 
 def analyze(

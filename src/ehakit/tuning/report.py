@@ -25,6 +25,7 @@ import numpy as np
 from ehakit import __version__, jsonio
 from ehakit.control import Controller
 from ehakit.params.rig import Rig
+from ehakit.render import Document, Table, number
 from ehakit.scenario import Scenario
 from ehakit.tuning.objective import USED, Weights, score
 from ehakit.tuning.stability import (
@@ -281,24 +282,25 @@ def report_document(
 
 
 def _f(v, spec: str = ".4g") -> str:
-    return "n/a" if v is None else format(v, spec)
+    return number(v, spec)
 
 
-def markdown_report(doc: dict) -> str:
-    """``<controller>-report.md`` from :func:`report_document`'s output."""
+def report(doc: dict) -> Document:
+    """``<controller>-report`` as a :class:`~ehakit.render.Document`, from
+    :func:`report_document`'s output."""
     c = doc["controller"]
     s = doc["settings"]
     srch = doc["search"]
     h = doc["holdout"]
-    lines = [
-        f"# Tuned {c} vs the paper's gains on {doc['rig']['name']}",
-        "",
+    out = Document(f"Tuned {c} vs the paper's gains on {doc['rig']['name']}")
+    out.paragraph(
         f"ehakit {doc['version']}, {doc['created']}; seed {s['seed']}; "
         f"{srch['evaluations']} candidates in {srch['generations']} generations "
         f"({srch['simulated_runs']} simulated runs, {srch['search_seconds']:.0f} s of search)"
         + (f"; CMA-ES stopped early: {srch['stopped']}" if srch["stopped"] else "")
-        + ".",
-        "",
+        + "."
+    )
+    out.paragraph(
         f"**Objective.** {doc['objective']['definition']}; "
         f"w = {doc['objective']['hinge_weight']:g}, g_me = {doc['objective']['me_goal']:g}, "
         f"g_mu = {doc['objective']['mu_goal']:g}, g_tv = {doc['objective']['tv_goal']:g} "
@@ -309,8 +311,9 @@ def markdown_report(doc: dict) -> str:
         + ", ".join(f"{x['name']} {x['duration']:g} s (last {x['eval_window']:g} s scored)"
                     for x in doc["tuning_scenarios"])
         + ". Start J = " + _f(srch["start_J"]) + f" ({srch['start_status']}), best J = "
-        + _f(srch["best_J"]) + ".",
-        "",
+        + _f(srch["best_J"]) + "."
+    )  # fmt: skip
+    out.paragraph(
         "**Stability constraint.** Rejected before simulation if the boundary-layer ESMO "
         f"is unstable at L/{s['rules']['L_margin']:g} or its update at "
         f"{s['rules']['ts_margin']:g} Ts, or if the linearised loop at "
@@ -318,93 +321,84 @@ def markdown_report(doc: dict) -> str:
         "gains are stable (ehakit.analysis); rejected after simulation if any "
         f"run diverges or a run at {s['rules']['ts_margin']:g} Ts on "
         f"{s['rules']['margin_scenario']} is not bounded (Me > {s['rules']['me_factor']:g}x, "
-        "or on the pump limit).",
-        "",
-        "## Settings",
-        "",
-        "| setting | unit | bounds | paper | tuned | tuned/paper |",
-        "|---|---|---|---|---|---|",
-    ]  # fmt: skip
+        "or on the pump limit)."
+    )
+    out.heading("Settings")
+    settings = Table(["setting", "unit", "bounds", "paper", "tuned", "tuned/paper"])
     for g in doc["space"]:
-        lines.append(
-            f"| {g['key']} | {g['unit']} | {g['lo']:.4g} .. {g['hi']:.4g} | {g['paper']:.5g} | "
-            f"{g['tuned']:.5g} | {_f(_ratio(g['tuned'], g['paper']), '.3g')} |"
-        )
+        settings.add(g["key"], g["unit"], f"{g['lo']:.4g} .. {g['hi']:.4g}", f"{g['paper']:.5g}",
+                     f"{g['tuned']:.5g}", _f(_ratio(g["tuned"], g["paper"]), ".3g"))  # fmt: skip
+    out.table(settings)
     nv = len(doc["holdout_variations"]) - 1
-    lines += [
-        "",
-        f"## Held-out comparison ({nv} variations never used in tuning, full scenarios)",
-        "",
+    out.heading(f"Held-out comparison ({nv} variations never used in tuning, full scenarios)")
+    out.paragraph(
         "Means (and worst) over the held-out variations; 'nominal' is the rig itself with a "
-        "held-out noise seed. Ratio = tuned mean / paper mean.",
-        "",
-    ]
+        "held-out noise seed. Ratio = tuned mean / paper mean."
+    )
     for name, e in h["per_scenario"].items():
-        lines += [f"### {name}", "",
-                  "| index | paper mean (worst) | tuned mean (worst) | ratio | paper nominal "
-                  "| tuned nominal |", "|---|---|---|---|---|---|"]  # fmt: skip
+        out.heading(name, level=3)
+        table = Table(["index", "paper mean (worst)", "tuned mean (worst)", "ratio",
+                       "paper nominal", "tuned nominal"])  # fmt: skip
         for k in SHOWN:
             p, t = e["paper"]["variations"][k], e["tuned"]["variations"][k]
             pn = (e["paper"]["nominal"] or {}).get(k)
             tn = (e["tuned"]["nominal"] or {}).get(k)
-            lines.append(
-                f"| {LABELS[k]} | {_f(p['mean'])} ({_f(p['max'])}) | {_f(t['mean'])} "
-                f"({_f(t['max'])}) | {_f(e['ratios'][k], '.3f')} | {_f(pn)} | {_f(tn)} |"
-            )
+            table.add(LABELS[k], f"{_f(p['mean'])} ({_f(p['max'])})",
+                      f"{_f(t['mean'])} ({_f(t['max'])})", _f(e["ratios"][k], ".3f"), _f(pn),
+                      _f(tn))  # fmt: skip
+        out.table(table)
         tg = e["target"]
-        lines += [
-            "",
+        out.paragraph(
             f"Target in {name}: Me halved {'yes' if tg['Me_halved'] else 'NO'}, mu_e no worse "
             f"{'yes' if tg['mu_no_worse'] else 'NO'}, TV(u) no worse "
             f"{'yes' if tg['tv_no_worse'] else 'NO'}, diverged tuned runs "
             f"{e['tuned']['variations']['diverged']}; paired share of variations with Me "
-            f"halved {_f(tg['paired_Me_halved_share'], '.0%')}.",
-            "",
-        ]
-    lines += [
+            f"halved {_f(tg['paired_Me_halved_share'], '.0%')}."
+        )
+    out.paragraph(
         f"**Target (every scenario): {'MET' if h['target_met'] else 'NOT MET'}.** "
         f"Held-out J: tuned {_f(h['J'].get('tuned'))}, paper {_f(h['J'].get('paper'))}"
         + (f", paper ESMOBC {_f(h['J'].get('yardstick'))}" if "yardstick" in h["J"] else "")
-        + ".",
-        "",
-        "## Stability",
-        "",
-    ]
+        + "."
+    )
+    out.heading("Stability")
     ob = doc["stability"]["observer"]
     if ob["paper"] is None or ob["tuned"] is None:
-        lines.append("The controller's observer is not the ESMO: no ESMO margins apply.")
+        out.paragraph("The controller's observer is not the ESMO: no ESMO margins apply.")
     else:
-        lines += ["| ESMO | omega [rad/s] | L = eta/eps [1/s] | smallest stable L [1/s] | "
-                  "largest stable Ts of its update [ms] |", "|---|---|---|---|---|"]  # fmt: skip
-    for lab in ("paper", "tuned") if ob["paper"] is not None and ob["tuned"] is not None else ():
-        o = ob[lab]
-        lines.append(
-            f"| {lab} | {o['omega']:.4g} | {o['L']:.4g} | {_f(o['L_min'])} | "
-            f"{o['ts_max'] * 1e3:.4g} |"
-        )
+        esmo = Table(["ESMO", "omega [rad/s]", "L = eta/eps [1/s]", "smallest stable L [1/s]",
+                      "largest stable Ts of its update [ms]"])  # fmt: skip
+        for lab in ("paper", "tuned"):
+            o = ob[lab]
+            esmo.add(lab, f"{o['omega']:.4g}", f"{o['L']:.4g}", _f(o["L_min"]),
+                     f"{o['ts_max'] * 1e3:.4g}")  # fmt: skip
+        out.table(esmo)
     st = doc["stability"]
     lr, lm, k = st["loop_radius"], st["loop_radius_margin"], st["ts_margin"]
-    lines += [
-        "",
+    out.paragraph(
         f"Linearised sampled loop (ehakit.analysis), spectral radius at sliding points at Ts "
         f"and at {k:g} Ts. The constraint: at {k:g} Ts the tuned radius must be < 1 wherever "
         "the paper's is (with a time constant under "
         f"{doc['settings']['rules']['linear_tau_max']:g} s). Radii > 1, e.g. on the "
-        "friction's Stribeck branch, come with small bounded limit cycles in the simulations.",
-        "",
-        f"| angle [deg] | rate [rad/s] | load [kg] | paper, Ts | tuned, Ts | paper, {k:g} Ts "
-        f"| tuned, {k:g} Ts |",
-        "|---|---|---|---|---|---|---|",
-    ]
+        "friction's Stribeck branch, come with small bounded limit cycles in the simulations."
+    )
+    loop = Table(["angle [deg]", "rate [rad/s]", "load [kg]", "paper, Ts", "tuned, Ts",
+                  f"paper, {k:g} Ts", f"tuned, {k:g} Ts"])  # fmt: skip
     for i, pt in enumerate(st["loop_points"]):
-        lines.append(f"| {pt['angle_deg']:.1f} | {pt['rate']:+.3f} | {pt['load_mass']:g} | "
-                     f"{_f(lr['paper'][i], '.5f')} | {_f(lr['tuned'][i], '.5f')} | "
-                     f"{_f(lm['paper'][i], '.5f')} | {_f(lm['tuned'][i], '.5f')} |")  # fmt: skip
+        loop.add(f"{pt['angle_deg']:.1f}", f"{pt['rate']:+.3f}", f"{pt['load_mass']:g}",
+                 _f(lr["paper"][i], ".5f"), _f(lr["tuned"][i], ".5f"),
+                 _f(lm["paper"][i], ".5f"), _f(lm["tuned"][i], ".5f"))  # fmt: skip
+    out.table(loop)
     if doc["stability"].get("loop_note"):
-        lines += ["", f"n/a: {doc['stability']['loop_note']}"]
-    lines += ["", f"Wall time: search {doc['seconds']['search']:.0f} s, held-out "
-              f"{doc['seconds']['holdout']:.0f} s.", ""]  # fmt: skip
-    return "\n".join(lines)
+        out.paragraph(f"n/a: {doc['stability']['loop_note']}")
+    out.paragraph(f"Wall time: search {doc['seconds']['search']:.0f} s, held-out "
+                  f"{doc['seconds']['holdout']:.0f} s.")  # fmt: skip
+    return out
+
+
+def markdown_report(doc: dict) -> str:
+    """``<controller>-report.md`` from :func:`report_document`'s output."""
+    return report(doc).to_markdown()
 
 
 def write_report(doc: dict, md_path: Path, json_path: Path) -> None:
@@ -455,44 +449,47 @@ def summary_document(reports: Sequence[dict]) -> dict:
     })  # fmt: skip
 
 
-def summary_markdown(doc: dict) -> str:
-    """``summary.md`` from :func:`summary_document`'s output."""
-    lines = ["# Tuning summary (held-out means)", ""]
+def summary(doc: dict) -> Document:
+    """``summary`` as a :class:`~ehakit.render.Document`, from :func:`summary_document`'s
+    output."""
+    out = Document("Tuning summary (held-out means)")
     if not doc["comparable"]:
-        lines += ["**Warning:** the reports in this directory used different rigs or held-out "
-                  "sets; the rows are not comparable.", ""]  # fmt: skip
-    lines += [f"Rig: {', '.join(doc['rig'])}. J_holdout is the tuning objective with the "
-              "paper ESMOBC on the held-out set as yardstick (lower is better).", ""]  # fmt: skip
+        out.paragraph("**Warning:** the reports in this directory used different rigs or "
+                      "held-out sets; the rows are not comparable.")  # fmt: skip
+    out.paragraph(f"Rig: {', '.join(doc['rig'])}. J_holdout is the tuning objective with the "
+                  "paper ESMOBC on the held-out set as yardstick (lower is better).")  # fmt: skip
     for s in doc["scenarios"]:
-        lines += [f"### {s}", "", "| controller | gains | " + " | ".join(LABELS[k] for k in SHOWN)
-                  + " |", "|---|---|" + "---|" * len(SHOWN)]  # fmt: skip
+        out.heading(s, level=3)
+        table = Table(["controller", "gains", *(LABELS[k] for k in SHOWN)])
         for r in doc["rows"]:
-            lines.append(f"| {r['controller']} | {r['gains']} | "
-                         + " | ".join(_f(r[s][k]) for k in SHOWN) + " |")  # fmt: skip
-        lines.append("")
-    lines += ["| controller | gains | J_holdout | diverged runs |", "|---|---|---|---|"]
+            table.add(r["controller"], r["gains"], *(_f(r[s][k]) for k in SHOWN))
+        out.table(table)
+    overall = Table(["controller", "gains", "J_holdout", "diverged runs"])
     for r in doc["rows"]:
-        lines.append(f"| {r['controller']} | {r['gains']} | {_f(r['J_holdout'])} | "
-                     f"{r['diverged']} |")  # fmt: skip
-    lines.append("")
+        overall.add(r["controller"], r["gains"], _f(r["J_holdout"]), str(r["diverged"]))
+    out.table(overall)
     if doc["esmobc_target_met"] is not None:
-        lines.append("ESMOBC target (Me halved, mu_e and TV(u) no worse, every scenario): "
-                     + ("**met**." if doc["esmobc_target_met"] else "**not met**."))  # fmt: skip
+        out.paragraph("ESMOBC target (Me halved, mu_e and TV(u) no worse, every scenario): "
+                      + ("**met**." if doc["esmobc_target_met"] else "**not met**."))  # fmt: skip
     if doc["gap_esmobc_over_best_baseline"]:
         b = doc["best_tuned_baseline"]
-        lines += ["", f"Headline: tuned ESMOBC / best tuned baseline ({b}), held-out means:", "",
-                  "| scenario | " + " | ".join(LABELS[k] for k in SHOWN) + " |",
-                  "|---|" + "---|" * len(SHOWN)]  # fmt: skip
+        out.paragraph(f"Headline: tuned ESMOBC / best tuned baseline ({b}), held-out means:")
+        gap = Table(["scenario", *(LABELS[k] for k in SHOWN)])
         for s, g in doc["gap_esmobc_over_best_baseline"].items():
-            lines.append(f"| {s} | " + " | ".join(_f(g[k], ".3f") for k in SHOWN) + " |")
-        lines += ["", "Stricter: tuned ESMOBC / the best tuned baseline in each index and "
-                  "scenario separately:", "",
-                  "| scenario | " + " | ".join(LABELS[k] for k in SHOWN) + " |",
-                  "|---|" + "---|" * len(SHOWN)]  # fmt: skip
+            gap.add(s, *(_f(g[k], ".3f") for k in SHOWN))
+        out.table(gap)
+        out.paragraph("Stricter: tuned ESMOBC / the best tuned baseline in each index and "
+                      "scenario separately:")  # fmt: skip
+        each = Table(["scenario", *(LABELS[k] for k in SHOWN)])
         for s, g in doc["gap_esmobc_over_best_baseline_each_index"].items():
-            lines.append(f"| {s} | " + " | ".join(_f(g[k], ".3f") for k in SHOWN) + " |")
-    lines.append("")
-    return "\n".join(lines)
+            each.add(s, *(_f(g[k], ".3f") for k in SHOWN))
+        out.table(each)
+    return out
+
+
+def summary_markdown(doc: dict) -> str:
+    """``summary.md`` from :func:`summary_document`'s output."""
+    return summary(doc).to_markdown()
 
 
 def write_summary(out: Path) -> Path | None:

@@ -1,0 +1,69 @@
+"""The rendering layer (ehakit.render): tables, numbers, figures and documents."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from ehakit.render import Document, Table, number, save_png
+
+
+def test_number_has_one_rule_for_missing_and_infinite_values():
+    assert number(None) == "n/a" and number(math.nan) == "n/a"
+    assert number(math.inf) == "inf" and number(-math.inf) == "-inf"
+    assert number(0.123456) == "0.1235" and number(0.5, ".0%") == "50%"
+
+
+def test_table_renders_the_same_cells_to_markdown_html_and_terminal():
+    t = Table(["index", "value"], align=["left", "right"], caption="Me <deg>")
+    t.add("Me", 0.4426)
+    t.add("mu & sigma", None)
+    assert t.to_markdown().splitlines() == [
+        "| index | value |",
+        "|---|---:|",
+        "| Me | 0.4426 |",
+        "| mu & sigma | n/a |",
+    ]
+    html = t.to_html()
+    assert "<caption>Me &lt;deg&gt;</caption>" in html and "mu &amp; sigma" in html
+    assert html.count("<tr>") == 3 and 'style="text-align:right"' in html
+    from rich.console import Console
+
+    console = Console(width=60, record=True)
+    console.print(t.to_rich())
+    text = console.export_text()
+    assert "0.4426" in text and "n/a" in text
+
+
+def test_table_refuses_a_row_of_the_wrong_width():
+    with pytest.raises(ValueError, match="2 cells for 3 columns"):
+        Table(["a", "b", "c"], [["1", "2"]])
+
+
+def test_document_renders_markdown_and_a_self_contained_html_page(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    (tmp_path / "figures").mkdir()
+    png = save_png(fig, tmp_path / "figures" / "line.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not plt.get_fignums()  # closed
+
+    doc = Document("Report of `pid`")
+    doc.heading("Results").paragraph("**Verdict.** PID <is> slower.")
+    doc.bullets(["one", "two"]).bullets([])
+    doc.table(Table(["a"], [["1"]]))
+    doc.figure(png, "a line")
+    md = doc.write_markdown(tmp_path / "report.md").read_text()
+    assert md.startswith("# Report of `pid`\n\n## Results\n\n**Verdict.** PID <is> slower.")
+    assert "- one\n- two" in md and "| a |\n|---|\n| 1 |" in md
+    assert "![a line](figures/line.png)" in md and md.endswith("\n")
+    page = doc.write_html(tmp_path / "report.html").read_text()
+    assert "<code>pid</code>" in page and "<strong>Verdict.</strong> PID &lt;is&gt; slower." in page
+    assert "data:image/png;base64," in page and "figures/line.png" not in page
+    assert "http://" not in page and "https://" not in page  # opens offline
