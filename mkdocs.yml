@@ -56,6 +56,8 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - docs/hooks/sphinx_roles.py
             docstring_style: numpy
             show_source: false
             show_root_heading: true

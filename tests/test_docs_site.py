@@ -217,3 +217,29 @@ def test_built_site_renders_in_chromium_and_search_finds_simulate(built_site, ch
             browser.close()
     finally:
         server.shutdown()
+
+
+def test_readme_examples_run(tmp_path, monkeypatch):
+    """The README's Python blocks run as written (in order, one namespace)."""
+    import re
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    monkeypatch.chdir(tmp_path)
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert len(blocks) >= 2
+    namespace: dict = {}
+    before = dict(ehakit.CONTROLLERS)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the plug-in's step is compiled without the cache
+            for code in blocks:
+                exec(compile(code, "README.md", "exec"), namespace)
+        assert len(namespace["table"]) == 3 and not namespace["table"]["diverged"].any()
+        assert "pff" in ehakit.CONTROLLERS
+    finally:  # the README's plug-in leaves the registry as it found it
+        ehakit.CONTROLLERS.clear()
+        ehakit.CONTROLLERS.update(before)
