@@ -52,7 +52,7 @@ def test_document_renders_markdown_and_a_self_contained_html_page(tmp_path):
     (tmp_path / "figures").mkdir()
     png = save_png(fig, tmp_path / "figures" / "line.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert not plt.get_fignums()  # closed
+    assert not plt.fignum_exists(fig.number)  # closed
 
     doc = Document("Report of `pid`")
     doc.heading("Results").paragraph("**Verdict.** PID <is> slower.")
