@@ -6,12 +6,16 @@ the controllers, so that a controller declares its space without importing the t
 tools (which import the controller registry); :mod:`ehakit.tuning.space` builds the search
 from them.
 
-Example::
+Example (the unit cube is what the optimiser searches; a gain is log-scaled in it):
 
-    from ehakit.params import Gain, around
-
-    around("k1", 90.0, 1, "1/s", "a decade either side of the paper's value")
-    # Gain(key='k1', lo=9.0, hi=900.0, unit='1/s', reason="a decade either side ...")
+>>> from ehakit.params import Gain, around
+>>> k1 = around("k1", 90.0, 1, "1/s", "a decade either side of the paper's value")
+>>> k1.lo, k1.hi
+(9.0, 900.0)
+>>> round(k1.from_unit(0.5), 9), k1.to_unit(900.0)
+(90.0, 1.0)
+>>> Gain("T1", 1e-3, 0.1, "s", "1 ms to 0.1 s").to_unit(1e-2)
+0.5
 """
 
 from __future__ import annotations
