@@ -170,9 +170,7 @@ class Controller:
                 f"controller {self.name!r}: initial_memory gives {memory.shape[0]} slots, "
                 f"memory_size declares {self.memory_size}"
             )
-        estimate = np.ascontiguousarray(
-            self.active_observer.initial_estimate(y0), dtype=np.float64
-        )
+        estimate = np.ascontiguousarray(self.active_observer.initial_estimate(y0), dtype=np.float64)
         return ControllerState(memory, estimate)
 
     @functools.cached_property

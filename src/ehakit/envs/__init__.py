@@ -17,9 +17,7 @@ from __future__ import annotations
 try:
     import gymnasium as gym
 except ImportError as exc:  # pragma: no cover - depends on the install
-    raise ImportError(
-        "ehakit.envs needs gymnasium: pip install 'ehakit[rl]'"
-    ) from exc
+    raise ImportError("ehakit.envs needs gymnasium: pip install 'ehakit[rl]'") from exc
 
 from ehakit.envs.eha import EHAEnv
 from ehakit.envs.policy import ControllerPolicy

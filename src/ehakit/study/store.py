@@ -237,8 +237,9 @@ def open_study_folder(
     folder = StudyFolder(root)
     with (
         folder.lock(),
-        output_folder(root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS,
-                      can_resume=True),  # fmt: skip
+        output_folder(
+            root, kind, force=force, resume=resume, planned=STUDY_OUTPUTS, can_resume=True
+        ),  # fmt: skip
     ):
         yield folder
 
