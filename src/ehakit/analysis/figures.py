@@ -225,8 +225,9 @@ FIGURES = {
 def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
     """Write every figure of :data:`FIGURES` into ``out``; return the paths."""
     from ehakit.outdir import atomic_path
+    from ehakit.render import save_png
 
-    plt = _plt()
+    _plt()  # the non-interactive backend, before any figure
     out = Path(out)
     paths = []
     for name, make in FIGURES.items():
@@ -234,10 +235,8 @@ def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
             continue
         if name == "ts-sweep" and not report.sweeps:
             continue
-        fig = make(report)
         path = out / f"{name}.{fmt}"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=120, format=fmt)
-        plt.close(fig)
+        with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
+            save_png(make(report), tmp)
         paths.append(path)
     return paths

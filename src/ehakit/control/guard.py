@@ -97,7 +97,7 @@ class Parts:
             f"observer {obs.name!r}: its correct",
             f"observer {obs.name!r}: its predict",
         )
-        return cls(*funcs, labels=labels, builtin=flags)
+        return cls(funcs[0], funcs[1], funcs[2], labels=labels, builtin=flags)
 
     @property
     def any_plugin(self) -> bool:
@@ -186,8 +186,9 @@ def update_failure(controller, exc: BaseException, state, truth, y, ref, ts) -> 
     cs, xh = state.memory.copy(), state.estimate.copy()
     c, m, o = controller.pack(), pack_model(controller.model), controller.active_observer.pack()
     t = np.full(5, math.nan) if truth is None else np.array(truth, dtype=float)
+    r, rd, rdd = (float(v) for v in ref)
     try:
-        python_sample(parts, c, m, o, cs, xh, t, float(y), *map(float, ref), float(ts))
+        python_sample(parts, c, m, o, cs, xh, t, float(y), r, rd, rdd, float(ts))
     except PartFailed as failed:
         return PluginError(describe(failed, sizes(c, m, cs, xh, t)))
     return PluginError(compiled_failure(parts, exc))

@@ -45,6 +45,8 @@ PAPER_CONTROLLERS = ("esmobc", "pid", "pidvff", "stw")
 NAME = re.compile(r"^[a-z][a-z0-9_-]*$")
 
 CONTROLLERS: dict[str, type[Controller]] = {}
+"""Registered controller classes by name: the built-ins, entry-point plug-ins and every
+class passed to :func:`register_controller`."""
 OBSERVERS: dict[str, type[Observer]] = {}
 #: Where each registered plug-in came from (for a name clash): name -> description.
 ORIGINS: dict[str, str] = {}
@@ -71,8 +73,9 @@ def _check_name(kind: str, cls: type, table: dict) -> str:
 
 def _origin(cls: type) -> str:
     """Where a class comes from, for a message: its entry point or its file."""
-    known = ORIGINS.get(getattr(cls, "name", ""))
-    if known and CONTROLLERS.get(cls.name, OBSERVERS.get(cls.name)) is cls:
+    name = getattr(cls, "name", "")
+    known = ORIGINS.get(name)
+    if known and CONTROLLERS.get(name, OBSERVERS.get(name)) is cls:
         return known
     where = _identity(cls)[0]
     path = f" in {where}" if where else ""
@@ -102,7 +105,7 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     label = f"controller {name!r}"
     if not dataclasses.is_dataclass(cls) or "__dataclass_fields__" not in cls.__dict__:
         raise PluginError(f"{label}: decorate the class with @dataclass(frozen=True)")
-    if not cls.__dataclass_params__.frozen:
+    if not cls.__dataclass_params__.frozen:  # type: ignore[attr-defined]
         raise PluginError(f"{label}: the dataclass must be frozen (@dataclass(frozen=True))")
     size = cls.memory_size
     if isinstance(size, bool) or not isinstance(size, int) or size < 0:
@@ -142,6 +145,8 @@ def _check_python_signature(cls: type, label: str) -> None:
 
     for method, args in PYTHON_CALLS.items():
         func = getattr(cls, method, None)
+        if not callable(func):
+            raise PluginError(f"{label} defines no {method} method (docs/controllers.md)")
         try:
             inspect.signature(func).bind(None, *args)
         except TypeError:
@@ -292,7 +297,7 @@ def check_controller(ctrl: Controller) -> None:
     own controllers and observers are tested, not probed."""
     if is_builtin(type(ctrl)) and is_builtin(type(ctrl.active_observer)):
         return
-    _probe(type(ctrl), type(ctrl.active_observer))
+    _probe(type(ctrl), type(ctrl.active_observer))  # type: ignore[arg-type]
 
 
 @functools.cache

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,10 @@ from ehakit.plant import HEALTH_MESSAGES, initial_state, pack_plant
 from ehakit.scenario import Scenario, load_scenario
 from ehakit.sim.kernel import COUNTS, FULL_COLUMNS, METRIC_COLUMNS, closed_loop, measure
 from ehakit.sim.preflight import check_memory, check_relief, check_run, check_start
+
+if TYPE_CHECKING:  # the run record imports the engine's column layout
+    from ehakit.control.guard import Parts
+    from ehakit.result import RunResult
 
 
 class SimulationError(RuntimeError):
@@ -55,7 +60,7 @@ class LoopInputs:
     u_limit: float
     name: str = ""
     python: Controller | None = None  # a plain-Python controller runs its own loop
-    guard: object = None  # a plug-in's guard.Parts, to say what it did if the loop raises
+    guard: Parts | None = None  # a plug-in's parts, to say what it did if the loop raises
 
 
 def resolve(controller: Controller, rig: Rig) -> Controller:
@@ -214,6 +219,8 @@ def diagnose_fault(inputs: LoopInputs, exc: BaseException) -> str:
     from ehakit.control.guard import PartFailed, compiled_failure, describe, sizes
     from ehakit.sim.python_loop import python_loop
 
+    if inputs.guard is None:  # only a plug-in's run is diagnosed
+        return f"{type(exc).__name__}: {exc}"
     if inputs.n_steps <= REPLAY_LIMIT:
         replay = _Replay(inputs)
         log = np.zeros((inputs.n_steps - inputs.eval_start, len(METRIC_COLUMNS)))
@@ -240,7 +247,7 @@ def simulate(
     scenario: Scenario | str,
     rig: Rig | str | None = None,
     seed: int | None = 0,
-):
+) -> RunResult:
     """Simulate one closed-loop run and return a :class:`~ehakit.result.RunResult`.
 
     Parameters

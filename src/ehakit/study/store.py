@@ -41,7 +41,7 @@ from ehakit.outdir import (
     output_folder,
     read_record,
 )
-from ehakit.study.spec import Study
+from ehakit.study.design import Study
 
 FORMAT = 1
 _CHUNK = re.compile(r"^chunk-(\d+)\.parquet$")
