@@ -412,6 +412,17 @@ def test_a_plugin_fault_in_a_batch_leaves_the_other_lanes_bit_identical(workspac
         simulate_batch(runs)
 
 
+def test_a_plugin_fault_on_a_rig_sample_names_the_slot(workspace):
+    """Controller.update (the real-time loop's sample) maps the bounds check the same way,
+    replaying that one sample in Python; the state passed in is left as it was."""
+    rogue = ek.make_controller("rogue.py:Rogue", past=1000, after=0)
+    state = rogue.init(0.1)
+    before = state.memory.copy()
+    with pytest.raises(ek.PluginError, match=r"its step wrote memory\[1002\], outside"):
+        rogue.update(state, 0.1, (0.2, 0.0, 0.0), 1e-3)
+    np.testing.assert_array_equal(state.memory, before)
+
+
 @pytest.mark.parametrize("name", sorted(BAD_STEPS))
 def test_a_step_that_raises_or_returns_none_is_the_plugins_error(name, workspace, capsys):
     code, _, err = run_cli(capsys, "simulate", "-c", f"{name}:Bad", "-s", "fast-light", *SHORT)
