@@ -37,3 +37,20 @@ def integrate(
         if (i + 1) % every == 0:
             rows.append(x.copy())
     return np.array(rows)
+
+
+def tree_hash(root) -> dict[str, str]:
+    """Relative path -> sha256 of every file (and "dir" for every folder) under ``root``: a
+    folder hashed before and after a command shows that nothing was lost or changed."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    out = {}
+    for dirpath, dirs, files in os.walk(root):
+        for d in dirs:
+            out[str(Path(dirpath, d).relative_to(root))] = "dir"
+        for f in files:
+            p = Path(dirpath, f)
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out

@@ -9,7 +9,6 @@ the user adds files; then the next run starts. The folder is hashed before and a
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from core_helpers import tree_hash
 from ehakit.outdir import (
     JOURNAL,
     MANIFEST,
@@ -64,17 +64,6 @@ WRITER = textwrap.dedent(
 )
 
 
-def tree(root: Path) -> dict[str, str]:
-    out = {}
-    for dirpath, dirs, files in os.walk(root):
-        for d in dirs:
-            out[str(Path(dirpath, d).relative_to(root))] = "dir"
-        for f in files:
-            p = Path(dirpath, f)
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
-
 def killed_run(tmp_path: Path, mode: str) -> Path:
     out = tmp_path / "out"
     script = tmp_path / "writer.py"
@@ -91,17 +80,17 @@ def test_a_killed_run_leaves_no_orphan_and_the_next_run_keeps_the_users_files(tm
     record = read_record(out)
     assert record is not None and not record.complete
     # Everything of ehakit's on disk is on record: its files, or a temporary it announced.
-    on_disk = {r for r, h in tree(out).items() if h != "dir" and r not in (MANIFEST, JOURNAL)}
+    on_disk = {r for r, h in tree_hash(out).items() if h != "dir" and r not in (MANIFEST, JOURNAL)}
     assert on_disk <= set(record.files) | record.pending, on_disk
     # The user adds a note and a subfolder next to the interrupted output.
     (out / "notes.txt").write_text("mine")
     (out / "mine").mkdir()
     (out / "mine" / "k.txt").write_text("k")
-    users = {k: v for k, v in tree(out).items() if k.startswith(("notes", "mine"))}
+    users = {k: v for k, v in tree_hash(out).items() if k.startswith(("notes", "mine"))}
     # The next run replaces the interrupted one without --force, and keeps the user's files.
     with output_folder(out, "demo", planned=PLANNED):
         write_text(out / "a.txt", "again")
-    after = tree(out)
+    after = tree_hash(out)
     assert {k: after[k] for k in users} == users
     assert not [r for r in after if TMP_MARK in r]  # no temporary left behind
     manifest = json.loads((out / MANIFEST).read_text())
@@ -121,21 +110,21 @@ def test_users_files_where_the_killed_run_wrote_are_never_deleted_even_with_forc
     (out / "figs" / "2.png").write_text("the user's figure")
     (out / "logs" / "my.txt").write_text("the user's notes")
     (out / "a.txt").write_text("the user's a")
-    before = tree(out)
+    before = tree_hash(out)
     for force in (False, True):
         with (
             pytest.raises(OutputFolderError, match=r"(not written by|changed after) ehakit"),
             output_folder(out, "demo", force=force, planned=PLANNED),
         ):
             write_text(out / "a.txt", "would overwrite")
-        assert tree(out) == before
+        assert tree_hash(out) == before
     # Once the user has moved them away, --force replaces only ehakit's files.
     for rel in ("figs/2.png", "logs/my.txt", "a.txt"):
         (out / rel).rename(tmp_path / rel.replace("/", "_"))
     with output_folder(out, "demo", force=True, planned=PLANNED):
         write_text(out / "a.txt", "new")
     assert (out / "a.txt").read_text() == "new"
-    assert not [r for r in tree(out) if TMP_MARK in r or r.endswith((".png", ".bin"))]
+    assert not [r for r in tree_hash(out) if TMP_MARK in r or r.endswith((".png", ".bin"))]
 
 
 def test_a_finished_file_changed_by_the_user_is_theirs(tmp_path):

@@ -7,10 +7,8 @@ folder (the user's notes, subfolders, files) before and after: nothing lost or c
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import os
 import re
 import shlex
 import tracemalloc
@@ -23,6 +21,7 @@ import numpy as np
 import pytest
 
 import ehakit as ek
+from core_helpers import tree_hash
 from ehakit.cli import main
 from ehakit.outdir import MANIFEST, OutputFolderError, check_output, output_folder, write_text
 from ehakit.params.presets import load_rig
@@ -53,18 +52,6 @@ keep_worst = 1
 """
 SIM = ["simulate", "-c", "pid", "-s", "fast-light"]
 RUN = ["run", "-c", "pid", "-s", "fast-light", "--hardware", "udp://127.0.0.1:9"]
-
-
-def tree_hash(root: Path) -> dict[str, str]:
-    """Relative path -> sha256 of every file (and "dir" for every folder) under ``root``."""
-    out = {}
-    for dirpath, dirs, files in os.walk(root):
-        for d in dirs:
-            out[str(Path(dirpath, d).relative_to(root))] = "dir"
-        for f in files:
-            p = Path(dirpath, f)
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 def run_cli(capsys, *args: str) -> tuple[int, str, str]:
@@ -643,12 +630,9 @@ def test_an_interrupted_reproduce_never_deletes_or_overwrites_the_users_files(
     assert json.loads((rp7 / MANIFEST).read_text())["complete"] is True
 
 
-def test_an_interrupted_montecarlo_keeps_its_chunks_and_the_users_files(
-    workspace, capsys, monkeypatch
-):
-    """The issue's case: interrupt a study, add figures/mine.png, chunks/mine.txt and a
-    summary.csv of one's own, then run another spec into the folder (no --resume, no
-    --force): all three and the finished chunks were deleted, exit 0."""
+def ctrl_c_at_the_second_chunk(monkeypatch):
+    """Make a study's second chunk write raise KeyboardInterrupt (Ctrl-C); returns the
+    function that puts the real writer back."""
     from ehakit.study import store
 
     real = store.StudyFolder.write_chunk
@@ -661,9 +645,19 @@ def test_an_interrupted_montecarlo_keeps_its_chunks_and_the_users_files(
         return real(self, chunk, table)
 
     monkeypatch.setattr(store.StudyFolder, "write_chunk", interrupted)
+    return lambda: monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+
+
+def test_an_interrupted_montecarlo_keeps_its_chunks_and_the_users_files(
+    workspace, capsys, monkeypatch
+):
+    """The issue's case: interrupt a study, add figures/mine.png, chunks/mine.txt and a
+    summary.csv of one's own, then run another spec into the folder (no --resume, no
+    --force): all three and the finished chunks were deleted, exit 0."""
+    restore = ctrl_c_at_the_second_chunk(monkeypatch)
     code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "mci", "--no-figures")
     assert code == 130, err
-    monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+    restore()
     mci = workspace / "mci"
     assert [p.name for p in (mci / "chunks").glob("chunk-*.parquet")] == ["chunk-000000.parquet"]
     (workspace / "other.toml").write_text(SPEC.replace("seed = 1", "seed = 2"))
@@ -693,18 +687,7 @@ def test_an_interrupted_montecarlo_keeps_its_chunks_and_the_users_files(
 
 
 def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypatch):
-    from ehakit.study import store
-
-    real = store.StudyFolder.write_chunk
-    calls = {"n": 0}
-
-    def interrupted(self, chunk, table):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return real(self, chunk, table)
-
-    monkeypatch.setattr(store.StudyFolder, "write_chunk", interrupted)
+    restore = ctrl_c_at_the_second_chunk(monkeypatch)
     code, _, err = run_cli(
         capsys, "montecarlo", "spec.toml", "--out", "my mc", "--no-figures", "--force"
     )
@@ -713,7 +696,7 @@ def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypa
     # space quoted) and it works as printed.
     hint = err.strip().splitlines()[-1].split("continue with: ")[1]
     assert hint == "ehakit montecarlo spec.toml --out 'my mc' --no-figures --resume"
-    monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+    restore()
     code, out, err = run_cli(capsys, *shlex.split(hint)[1:])
     assert code == 0, err
     assert "already done 1" in out
