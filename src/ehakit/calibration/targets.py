@@ -75,3 +75,9 @@ def paper_cells() -> list[Cell]:
 def fit_cells() -> list[Cell]:
     """The 18 fitted cells (Tables 2 and 4, baselines): the only paper numbers the fit sees."""
     return [c for c in paper_cells() if c.role == "fit"]
+
+
+def baseline_cells() -> list[Cell]:
+    """The 27 baseline cells (Tables 2-4 × PID, PIDVFF, STW × Me, μe, σe): everything of the
+    tables the posterior calibration (:mod:`ehakit.evidence`) fits; ESMOBC's are held out."""
+    return [c for c in paper_cells() if c.controller in BASELINES]

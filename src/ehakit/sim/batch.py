@@ -12,7 +12,7 @@ flagged in the table, never raised.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -40,6 +40,30 @@ class RunSpec:
     scenario: Scenario
     rig: Rig
     seed: int = 0
+
+
+@dataclass(frozen=True)
+class Window:
+    """What a batch reduction (``simulate_batch(reduce=...)``) sees of one chunk of runs.
+
+    ``columns`` maps a log column name to a ``(runs, samples)`` array: ``e1``, ``u``,
+    ``u_drive`` over each run's evaluation window, or every name of
+    :data:`~ehakit.sim.kernel.FULL_COLUMNS` over the whole run when the batch keeps logs.
+    ``first_sample`` [-] is the sample index of column 0 (the window's start, or 0),
+    ``sample_time`` [s] the period shared by the chunk, ``finished`` which runs did not
+    diverge (a diverged run's samples after its failure are zeros).
+    """
+
+    runs: Sequence[RunSpec]
+    columns: Mapping[str, np.ndarray]
+    first_sample: np.ndarray
+    sample_time: float
+    finished: np.ndarray
+
+    def times(self) -> np.ndarray:
+        """Time [s] of every sample of ``columns``, one row per run."""
+        n = next(iter(self.columns.values())).shape[1]
+        return (self.first_sample[:, None] + np.arange(n)[None, :]) * self.sample_time
 
 
 @dataclass(frozen=True)
@@ -153,6 +177,7 @@ def simulate_batch(
     workers: int | None = None,
     keep_logs: bool = False,
     progress: Callable[[int], None] | None = None,
+    reduce: Callable[[Window], Mapping[str, np.ndarray]] | None = None,
 ) -> BatchResult:
     """Simulate many closed-loop runs on ``workers`` threads (None: all cores).
 
@@ -169,6 +194,11 @@ def simulate_batch(
         runs x samples x 184 bytes).
     progress : callable, optional
         Called with the number of runs finished so far, after each chunk.
+    reduce : callable, optional
+        Extra per-run scalars: called once per chunk with its :class:`Window`, returns
+        ``{name: array of one value per run}``; each name becomes a table column (NaN for
+        a diverged run). The logs it reads are dropped with the chunk unless
+        ``keep_logs``, so a reduction costs no memory beyond one chunk.
 
     Returns
     -------
@@ -184,6 +214,7 @@ def simulate_batch(
     t_div = np.full(n, np.nan)
     reason = [""] * n
     logs: list[np.ndarray | None] = [None] * n
+    extra: dict[str, np.ndarray] = {}
 
     # Group runs that can share lanes: same controller step and observer (the compiled
     # parts, with equal vector sizes), same sample count, period and substeps, and index
@@ -224,6 +255,18 @@ def simulate_batch(
         else:
             e1, u, ud = out[:, :, 0], out[:, :, 1], out[:, :, 2]
         got = _indexes(e1, u, ud, [p.u_limit for p in chunk])
+        if reduce is not None:
+            names = FULL_COLUMNS if keep_logs else METRIC_COLUMNS
+            window = Window(
+                runs=[runs[i] for i in idx],
+                columns={name: out[:, :, c] for c, name in enumerate(names)},
+                first_sample=np.array([0 if keep_logs else p.eval_start for p in chunk]),
+                sample_time=chunk[0].sample_time,
+                finished=ok,
+            )
+            for name, column in reduce(window).items():
+                target = extra.setdefault(name, np.full(n, np.nan))
+                target[idx] = np.where(ok, np.asarray(column, dtype=float), np.nan)
         for j, i in enumerate(idx):
             if ok[j]:
                 for name in INDEXES:
@@ -269,9 +312,10 @@ def simulate_batch(
             "diverge_time": t_div,
             "reason": reason,
             **values,
+            **extra,
         }
     )
     return BatchResult(table=table, logs=logs if keep_logs else None)
 
 
-__all__ = ["BatchResult", "RunSpec", "simulate_batch"]
+__all__ = ["BatchResult", "RunSpec", "Window", "simulate_batch"]
