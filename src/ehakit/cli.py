@@ -519,7 +519,7 @@ def _print_params(con) -> None:
 def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
-    from ehakit.calibration.cli import calibrate_command
+    from ehakit.evidence.cli import calibrate_command
     from ehakit.ident.cli import excite_command, identify_command
     from ehakit.runtime.cli import rig_app, run_command
     from ehakit.study.cli import montecarlo_command, sweep_command

@@ -29,12 +29,14 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ehakit import jsonio
 from ehakit.evidence.ensemble import READING
 from ehakit.evidence.likelihood import Likelihood
 
@@ -205,7 +207,7 @@ def _read_state(folder: Path) -> dict:
     if not path.is_file():
         raise ResumeError(f"{folder}: no {STATE}; nothing to resume")
     try:
-        return json.loads(path.read_text())
+        return jsonio.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise ResumeError(f"{path} is damaged ({exc}); start over with --force") from None
 
@@ -319,7 +321,7 @@ def sample(
             accepted_total=(prev + sampler.backend.accepted).tolist(),
             load=[*state.get("load", []), round(os.getloadavg()[0], 2)],
         )
-        _write_atomic(folder / STATE, json.dumps(_finite(state)))
+        _write_atomic(folder / STATE, jsonio.dumps(state, indent=None))
         if progress is not None:
             progress(
                 {
@@ -341,17 +343,6 @@ def _accepted_steps(sampler, before: np.ndarray) -> np.ndarray:
     return np.any(chain != previous, axis=-1)
 
 
-def _finite(obj):
-    """``obj`` with non-finite floats as strings (JSON without NaN; read back by float())."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else str(obj)
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
-
-
 def diagnostics(chain: Chain, budget: Budget) -> dict:
     """Acceptance, integrated autocorrelation time per coordinate (emcee's estimator, after
     the burn-in) and the effective sample size it implies."""
@@ -370,7 +361,9 @@ def diagnostics(chain: Chain, budget: Budget) -> dict:
     if kept.shape[0] >= 2:
         for d, key in enumerate(chain.keys):
             try:
-                t = float(emcee.autocorr.integrated_time(kept[:, :, d], quiet=True, tol=0)[0])
+                with warnings.catch_warnings(), np.errstate(invalid="ignore"):
+                    warnings.simplefilter("ignore")  # short chains: emcee warns, we report
+                    t = float(emcee.autocorr.integrated_time(kept[:, :, d], quiet=True, tol=0)[0])
             except Exception:  # emcee raises on constant chains
                 t = math.nan
             tau[key] = t
