@@ -2,8 +2,8 @@
 
 For PID, PIDVFF and STW (paper gains) on the slow and fast light-load scenarios, plots |e|
 [deg], the pump speed [rad/s] and the load pressure P1 - P2 [MPa] over the evaluation window,
-and prints the load pressure's limit-cycle content (``ehakit.metrics.oscillation``, with the
-calibration report's threshold): its peaks per reference period and their median swing.
+and prints the load pressure's limit-cycle content (``ehakit.metrics.oscillation``, peaks that
+stand out by 0.5 MPa): its peaks per reference period and their median swing.
 Smooth tracking gives about one peak per period; dozens at a swing of MPa mean the
 controller reaches its indexes through a limit cycle. Usage::
 
@@ -24,10 +24,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import ehakit as ek
-from ehakit.calibration.report import LIMIT_CYCLE_PROMINENCE_PA
 from ehakit.metrics import oscillation
 
 CONTROLLERS = ("pid", "pidvff", "stw")
+#: A load-pressure peak counts if it stands out by this much [Pa] (a limit cycle's swing).
+LIMIT_CYCLE_PROMINENCE_PA = 0.5e6
 SCENARIOS = ("slow-light", "fast-light")
 
 

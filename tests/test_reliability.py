@@ -191,7 +191,12 @@ BATTERY = {
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],
     "calibrate-out-not-empty": ["calibrate", "--out", "user"],
     "calibrate-budget": ["calibrate", "--out", "new", "--budget", "huge"],
-    "calibrate-readings": ["calibrate", "--out", "new", "--readings", "furlongs"],
+    "calibrate-evidence": ["calibrate", "--out", "new", "--evidence", "hearsay"],
+    "calibrate-evidence-twice": ["calibrate", "--out", "new", "--evidence", "text,text"],
+    "calibrate-evidence-empty": ["calibrate", "--out", "new", "--evidence", ","],
+    "calibrate-seed-negative": ["calibrate", "--out", "new", "--seed", "-1"],
+    "calibrate-resume-and-force": ["calibrate", "--out", "new", "--resume", "--force"],
+    "calibrate-params-twice": ["calibrate", "--out", "new", "--params", "plant.Ct,plant.Ct"],
     "calibrate-params": [
         "calibrate",
         "--out",

@@ -1,12 +1,13 @@
-"""A virtual twin of the paper's rig, calibrated on the model-free baselines.
+"""The pieces the posterior calibration (:mod:`ehakit.evidence`) builds on.
 
-The truth plant's doubtful values (pump displacement, leakage, friction, air, motor lag,
-deadband) are fitted so that PID, PIDVFF and STW reproduce the paper's Tables 2 and 4;
-Table 3 is held out and ESMOBC is predicted. ``ehakit calibrate`` runs it::
+- :mod:`ehakit.calibration.targets`: the paper's 36 table cells, each with its role (the
+  27 baseline cells are fitted, ESMOBC's nine are the held-out prediction);
+- :mod:`ehakit.calibration.space`: rig parameters with argued bounds and unit-cube maps;
+- :mod:`ehakit.calibration.objective`: J, the squared log-ratio misfit of the cells.
 
-    from ehakit.calibration import calibrate
-    doc = calibrate("calib", seed=1, budget="quick")
-    print(doc["objective"], doc["gain_units"])
+``ehakit calibrate`` (:mod:`ehakit.evidence.cli`) samples the rigs the paper's evidence
+allows; the CMA-ES point fit that produced the ``paper-rig`` preset was superseded by it
+(issue 19) and ``paper-rig`` stays a study preset.
 """
 
 from __future__ import annotations
@@ -14,14 +15,7 @@ from __future__ import annotations
 from ehakit._lazy import lazy_exports
 
 _EXPORTS = {
-    "BUDGETS": "driver",
-    "Budget": "driver",
-    "CalibrationSetup": "driver",
-    "ResumeError": "driver",
-    "run_search": "driver",
     "PENALTY_RATIO": "objective",
-    "Evaluation": "objective",
-    "Objective": "objective",
     "log_ratio": "objective",
     "score": "objective",
     "CATALOGUE": "space",
@@ -30,9 +24,9 @@ _EXPORTS = {
     "Parameter": "space",
     "ParameterSpace": "space",
     "Cell": "targets",
+    "baseline_cells": "targets",
     "fit_cells": "targets",
     "paper_cells": "targets",
-    "calibrate": "pipeline",
 }
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)

@@ -6,7 +6,7 @@ Table 1 where Table 1 has one, else the default rig). The optimiser works in the
 ``z in [0, 1]^n``; :class:`ParameterSpace` maps it to physical values and back.
 
 The unit reading of the baseline gains (``gain_units``) is a discrete choice and is not part
-of the continuous space; the driver tries each reading (see :mod:`ehakit.calibration.driver`).
+of the continuous space; the posterior calibration samples it (:mod:`ehakit.evidence.prior`).
 """
 
 from __future__ import annotations

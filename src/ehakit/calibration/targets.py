@@ -1,8 +1,10 @@
 """The paper's table cells and the role each plays in the calibration.
 
-Tables 2 (slow, 1 kg) and 4 (fast, 1 kg) of the model-free baselines are fitted; Table 3
-(slow, 21 kg) of the baselines is held out for validation; every ESMOBC cell is a
-prediction. The numbers come from the shipped scenario files (``[paper]`` tables).
+The posterior calibration (:mod:`ehakit.evidence`) fits all 27 baseline cells
+(:func:`baseline_cells`) and predicts ESMOBC's nine. The roles below are those of the
+superseded CMA-ES fit (``paper-rig``: Tables 2 and 4 fitted, Table 3 held out), kept
+because the ``paper-rig`` preset's provenance uses them. The numbers come from the shipped
+scenario files (``[paper]`` tables).
 """
 
 from __future__ import annotations
