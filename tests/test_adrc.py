@@ -86,7 +86,7 @@ def _window(run):
 
 @pytest.mark.parametrize(
     ("name", "rig", "me_bound"),
-    [("adrc", "default-rig", 0.5), ("adrc-model", "default-rig", 1.0),
+    [("adrc", "table1-low-leak", 0.5), ("adrc-model", "table1-low-leak", 1.0),
      ("adrc", "air-friction-rig", 2.0), ("adrc-model", "air-friction-rig", 0.5)],
 )  # fmt: skip
 def test_each_adrc_form_tracks_every_scenario(name, rig, me_bound):

@@ -9,6 +9,10 @@ import ehakit as ek
 from ehakit.analysis.loop import LoopMap, advance
 from ehakit.scenario import load_scenario
 
+#: The rig these checks were written on (the default until issue 19): an ideal motor and
+#: no delay, so the loop state has no pump speed.
+RIG = "table1-low-leak"
+
 
 @pytest.mark.parametrize(
     ("name", "overrides"),
@@ -22,7 +26,7 @@ def test_loop_map_reproduces_simulate_sample_for_sample(name, overrides):
     # Same compiled parts, same order: the angle and the command must agree exactly (bit
     # for bit; 1e-12 only guards against a different but equivalent float order).
     controller = ek.make_controller(name)
-    rig = ek.load_rig().with_overrides(overrides) if overrides else ek.load_rig()
+    rig = ek.load_rig(RIG).with_overrides(overrides) if overrides else ek.load_rig(RIG)
     scen = load_scenario("fast-light").with_overrides({"duration": 2.0, "eval_window": 1.0})
     run = ek.simulate(controller, scen, rig)
     loop = LoopMap.from_parts(controller, scen, rig, ideal_sensor=False)
@@ -42,7 +46,7 @@ def test_loop_map_reproduces_simulate_sample_for_sample(name, overrides):
 
 def test_pack_unpack_round_trip_and_names():
     loop = LoopMap.from_parts(
-        ek.make_controller("esmobc"), load_scenario("slow-light"), ek.load_rig()
+        ek.make_controller("esmobc"), load_scenario("slow-light"), ek.load_rig(RIG)
     )
     state = loop.run(loop.initial_state(), 50)
     z = loop.pack(state)

@@ -17,7 +17,8 @@ from ehakit.scenario import load_scenario
 @pytest.fixture(scope="module")
 def report():
     scen = load_scenario("fast-light").with_overrides({"duration": 4.0, "eval_window": 2.0})
-    return analyze(ek.make_controller("esmobc"), ek.load_rig(), [scen], n_points=2, sweep=False)
+    rig = ek.load_rig("table1-low-leak")  # the key numbers were measured there
+    return analyze(ek.make_controller("esmobc"), rig, [scen], n_points=2, sweep=False)
 
 
 def test_report_carries_the_key_numbers(report):

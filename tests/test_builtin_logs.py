@@ -5,7 +5,9 @@ float64 bytes) of the 4 controllers x 3 scenarios, and of 50 ``Controller.update
 commands, computed with the code before the step interface (the kernel dispatched on an
 integer ``kind``; ``code`` in the file names the commit), in two configurations: the
 rig and ESMO steps of that time (``air-friction-rig``, 10 Euler steps; these hashes were
-also recorded from 4401f26 before the refactor and agree) and today's defaults. Equal
+also recorded from 4401f26 before the refactor and agree) and today's default settings on
+``table1-low-leak`` (the default rig when they were recorded; the default is a posterior
+rig since issue 19, so the configuration names its rig). Equal
 hashes mean bit-identical logs. They depend on numba's and the C library's arithmetic: on
 another numba version the test is skipped with the reason.
 """

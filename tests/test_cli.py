@@ -100,7 +100,10 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
             for key, ref in entry["paper"].items():
                 assert entry["ratio"][key] == pytest.approx(entry[key] / ref, rel=1e-12)
     # Provenance: the rig's departures from Table 1, who wins, the time taken.
-    assert {d["key"] for d in doc["departures"]} == {"plant.Ct"}
+    table1, default = ek.load_rig("table1").to_dict(), ek.load_rig(DEFAULT_RIG).to_dict()
+    changed = {f"{s}.{k}" for s in ("plant", "sensor", "timing")
+               for k, v in default[s].items() if table1[s][k] != v}  # fmt: skip
+    assert {d["key"] for d in doc["departures"]} == changed
     assert set(doc["verdicts"]) == set(ek.scenario_names())
     assert doc["provenance"]["seconds"]["simulation"] > 0
 
@@ -320,7 +323,10 @@ def test_simulate_json_parses_and_applies_every_kind_of_override():
         {"reference.amplitude_deg": 15, "duration": 1.5, "eval_window": 0.5}
     )
     rig = ek.load_rig().with_overrides({"plant.Af": 11, "sensor.counts_per_rev": 40000})
-    direct = ek.simulate(ek.make_controller("pid", Kp=3000), scen, rig).metrics()
+    from ehakit.params.presets import load_readings
+
+    units = load_readings(DEFAULT_RIG).get("pid", "rad-rad/s")  # the rig's reading applies
+    direct = ek.simulate(ek.make_controller("pid", Kp=3000, gain_units=units), scen, rig).metrics()
     for key in INDEX_KEYS:
         assert doc["metrics"][key] == pytest.approx(direct[key], rel=1e-12)
     default = strict_json(

@@ -131,9 +131,9 @@ def test_breaking_the_plant_terminates_with_the_remaining_samples_charged():
 
 def test_vector_env_steps_like_single_envs_and_autoresets():
     envs = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
-                        scenario=SHORT, rig="default-rig")  # fmt: skip
+                        scenario=SHORT, rig="table1-low-leak")  # fmt: skip
     assert isinstance(envs, EHAVectorEnv)
-    single = EHAEnv(SHORT)
+    single = EHAEnv(SHORT, rig="table1-low-leak")  # a noise-free rig
     obs_v, _ = envs.reset(seed=5)
     obs_s, _ = single.reset(seed=5)
     assert np.array_equal(obs_v[1], obs_s)  # no randomisation, no noise: same start

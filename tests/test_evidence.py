@@ -259,9 +259,10 @@ def test_known_rig_is_recovered_small(tmp_path):
     parameters the data identify cover the known rig, and the predicted ESMOBC band
     covers the known rig's ESMOBC cells."""
     known = {"plant.Ct": 6e-13, "plant.Af": 14.0}
-    budget = Budget("test", walkers=8, steps=14, chunk=7, init_factor=2)
+    budget = Budget("test", walkers=8, steps=24, chunk=12, init_factor=8, ball=0.05)
     prior, post, outcome, scen = _recover(1, known, list(known), budget, tmp_path)
     got = _check_recovery(prior, post, known, outcome, scen)
+    print({k: interval(post, k) for k in known}, got)
     assert got["covered"], "the data identify no parameter: the test would be vacuous"
     assert all(got["covered"].values()), got
     assert all(got["esmobc_band"]), got
@@ -273,7 +274,7 @@ def test_known_rig_recovery_coverage_over_seeds(tmp_path):
     the identifiable parameters' 90 % intervals and of the ESMOBC cells, stated."""
     keys = ["plant.Ct", "plant.Af", "plant.Ba", "plant.driver_deadband"]
     prior = Prior.subset(keys)
-    budget = Budget("test", walkers=12, steps=40, chunk=10, init_factor=2)
+    budget = Budget("test", walkers=12, steps=60, chunk=20, init_factor=8, ball=0.05)
     hits = total = band_hits = band_total = 0
     for seed in range(11, 16):
         z = prior.draw(1, np.random.default_rng(seed))[0]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from pathlib import Path
 
 import pytest
 
@@ -240,10 +241,20 @@ def test_default_rig_alias_is_the_current_default_and_the_old_rig_kept():
     assert ek.load_rig("default-rig") == ek.load_rig(DEFAULT_RIG)
     assert ek.load_rig("default-rig").name == DEFAULT_RIG
     assert ek.load_rig("air-friction-rig").plant.air_fraction == 0.002
-    # The default rig departs from Table 1 (the table1 preset) in the leakage only.
+    # The default rig is the joint posterior's best sample (issue 19): it departs from
+    # Table 1 (the table1 preset) only in the prior's parameters, and records the gain
+    # readings and the evidence that produced it.
+    from ehakit.evidence.prior import PRIOR
+    from ehakit.params.presets import load_readings, read_toml
+
     default, table1 = ek.load_rig(DEFAULT_RIG), ek.load_rig("table1")
-    plant_diff = {
-        k for k, v in default.to_dict()["plant"].items() if table1.to_dict()["plant"][k] != v
-    }
-    assert plant_diff == {"Ct"}
-    assert default.sensor == table1.sensor and default.timing == table1.timing
+    changed = set()
+    for section in ("plant", "sensor", "timing"):
+        mine, theirs = default.to_dict()[section], table1.to_dict()[section]
+        changed |= {f"{section}.{k}" for k, v in mine.items() if theirs[k] != v}
+    assert changed and changed <= {p.key for p in PRIOR}
+    assert set(load_readings(DEFAULT_RIG)) == {"pid", "pidvff", "stw"}
+    assert load_readings("default-rig") == load_readings(DEFAULT_RIG)
+    preset = Path(ek.__file__).parent / "presets" / f"{DEFAULT_RIG}.toml"
+    assert read_toml(preset)["provenance"]["evidence"] == "both"
+    assert load_readings("table1") == {}

@@ -206,7 +206,7 @@ def test_truth_reaches_a_simulator_only_controller(short):
         simulator_only: ClassVar[bool] = True
         step = staticmethod(oracle_step)
 
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("table1-low-leak")  # measured there (the default until issue 19)
     run = ek.simulate(Oracle(), short, rig)
     assert run.metrics()["Me_deg"] < ek.simulate(CompiledPFF(), short, rig).metrics()["Me_deg"]
     # On a rig (Controller.update without truth) the truth is NaN.
@@ -466,7 +466,8 @@ def test_analysis_sweep_counts_a_period_that_breaks_the_plant_as_unstable(pdff):
 
     from ehakit.analysis.operating import radii_at, sample_time_sweep
 
-    rig, angle, rate = ek.load_rig(), math.radians(25.0), 1.0966
+    # 2.4 ms measured on table1-low-leak, the default rig until issue 19
+    rig, angle, rate = ek.load_rig("table1-low-leak"), math.radians(25.0), 1.0966
     assert radii_at(pdff, rig, angle, rate, 1.0, 0.02) == (math.inf, math.inf)
     grid = np.array([2e-4, 1e-3, 2e-2])
     sweep = sample_time_sweep(pdff, rig, angle, rate, 1.0, ts_grid=grid)

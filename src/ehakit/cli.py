@@ -315,7 +315,8 @@ def _simulate(
 
     from ehakit import __version__, report
     from ehakit.control import make_controller
-    from ehakit.params.presets import load_rig
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings, load_rig
     from ehakit.scenario import load_scenario
     from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError
@@ -323,17 +324,19 @@ def _simulate(
     from ehakit.tuning.gains import controller_from_gains
 
     base = controller_from_gains(controller, *gains) if gains else make_controller(controller)
+    the_rig = load_rig(rig_name or DEFAULT_RIG)
+    # A calibrated rig says how the baselines' gains are read on it; a gain file or
+    # --set controller.gain_units wins.
+    readings = {} if gains else load_readings(rig_name or DEFAULT_RIG)
     the_rig, ctrl, scen = apply_settings(
-        parsed,
-        load_rig(rig_name or DEFAULT_RIG),
-        base,
-        load_scenario(scenario),
+        parsed, the_rig, apply_readings(base, readings), load_scenario(scenario)
     )
     head = {
         "version": __version__,
         "controller": ctrl.name,
         "scenario": scen.name,
         "rig": the_rig.name,
+        "gain_units": getattr(ctrl, "gain_units", None),
         "seed": seed,
         "settings": {item.partition("=")[0]: item.partition("=")[2] for item in items or []},
     }

@@ -15,8 +15,12 @@ Moves, mixed at random each step:
   uniformly among the other readings (symmetric, so its Hastings factor is 1). The
   likelihood's run cache makes it cheap: only that baseline's three runs are new.
 
-The walkers start from the best of ``init_factor × walkers`` prior draws (the burn-in,
-discarded, removes that choice). The chain is written as it goes: every ``chunk`` steps
+The walkers start in a small ball around the best of ``init_factor × walkers`` prior
+draws (emcee's advice; from the prior itself, 50 steps left 26 of 28 walkers stuck 20+
+nats below the best one). So each posterior is the one around the best mode the prior
+screen found; the reading move and DE proposals can leave it, but a short chain explores
+other modes little (docs/evidence.md). Walkers still stuck after burn-in are dropped
+(:func:`live_walkers`). The chain is written as it goes: every ``chunk`` steps
 one Parquet file ``chunk-NNNNN.parquet`` (step, walker, cube coordinates, log posterior,
 every blob of :class:`~ehakit.evidence.likelihood.Likelihood`), then ``state.json`` with
 the walkers' last state *and the random state*, so ``--resume`` continues the very chain
@@ -52,16 +56,17 @@ class ResumeError(ValueError):
 
 @dataclass(frozen=True)
 class Budget:
-    """Sampler effort: ``walkers`` × ``steps`` (written every ``chunk`` steps), started
-    from the best of ``init_factor × walkers`` prior draws; the first ``burn`` share of
-    the steps is discarded."""
+    """Sampler effort: ``walkers`` × ``steps`` (written every ``chunk`` steps), started in
+    a ball of half-width ``ball`` (cube units) around the best of ``init_factor ×
+    walkers`` prior draws; the first ``burn`` share of the steps is discarded."""
 
     name: str
     walkers: int
     steps: int
     chunk: int = 5
-    init_factor: int = 2
+    init_factor: int = 4
     burn: float = 0.5
+    ball: float = 0.03
 
     def __post_init__(self) -> None:
         if self.walkers < 4 or self.walkers % 2:
@@ -70,19 +75,21 @@ class Budget:
             raise ValueError(f"budget {self.name}: steps, chunk and init_factor must be >= 1")
         if not 0 <= self.burn < 1:
             raise ValueError(f"budget {self.name}: burn must be in [0, 1)")
+        if not 0 < self.ball <= 0.5:
+            raise ValueError(f"budget {self.name}: ball must be in (0, 0.5]")
 
     @property
     def evaluations(self) -> int:
         """Rig evaluations the budget asks for (init draws plus one per walker per step;
         reading moves cost a third of one thanks to the cache, counted in full here)."""
-        return self.walkers * (self.init_factor + self.steps)
+        return self.walkers * (self.init_factor + 1 + self.steps)
 
 
 BUDGETS = {
     "smoke": Budget("smoke", walkers=28, steps=1, chunk=1, init_factor=1),
     "quick": Budget("quick", walkers=28, steps=6, chunk=2, init_factor=1),
-    "standard": Budget("standard", walkers=28, steps=50, chunk=5),
-    "full": Budget("full", walkers=56, steps=180, chunk=5),
+    "standard": Budget("standard", walkers=28, steps=36, chunk=4, init_factor=4),
+    "full": Budget("full", walkers=56, steps=180, chunk=5, init_factor=4),
 }
 
 
@@ -277,13 +284,21 @@ def sample(
         rng = np.random.default_rng(seed)
         draws = likelihood.prior.draw(budget.walkers * budget.init_factor, rng)
         rows = likelihood(draws)
-        order = np.argsort(-np.nan_to_num(rows[:, 0], nan=-np.inf), kind="stable")
-        best = order[: budget.walkers]
+        best = int(np.argmax(np.nan_to_num(rows[:, 0], nan=-np.inf)))
+        # emcee's advice: start the ensemble in a small ball around the best point found,
+        # here the best prior draw (kept as walker 0), reflected into the cube.
+        ball = draws[best] + rng.uniform(-budget.ball, budget.ball, (budget.walkers, d))
+        ball = np.abs(ball)
+        ball = np.where(ball >= 1.0, 2.0 - 1e-9 - ball, ball)
+        ball[0] = draws[best]
+        rows_ball = likelihood(ball[1:])
         start = np.random.RandomState(int(rng.integers(2**31)))
         current = State(
-            draws[best], log_prob=rows[best, 0], blobs=rows[best, 1:],
+            ball,
+            log_prob=np.concatenate([rows[best : best + 1, 0], rows_ball[:, 0]]),
+            blobs=np.vstack([rows[best : best + 1, 1:], rows_ball[:, 1:]]),
             random_state=start.get_state(),
-        )  # fmt: skip
+        )
         state = {
             **settings,
             "walkers": budget.walkers,
@@ -343,30 +358,56 @@ def _accepted_steps(sampler, before: np.ndarray) -> np.ndarray:
     return np.any(chain != previous, axis=-1)
 
 
-def diagnostics(chain: Chain, budget: Budget) -> dict:
-    """Acceptance, integrated autocorrelation time per coordinate (emcee's estimator, after
-    the burn-in) and the effective sample size it implies."""
+#: A walker whose typical log posterior after burn-in lies this far below the best
+#: walker's is stuck (emcee's known failure mode: left behind where no proposal is
+#: accepted) and its samples are not posterior samples.
+STUCK_NATS = 20.0
+
+
+def live_walkers(chain: Chain, budget: Budget) -> np.ndarray:
+    """Which walkers are not stuck (:data:`STUCK_NATS`), from their log posteriors after
+    the burn-in; a boolean per walker."""
+    burn = int(budget.burn * chain.steps)
+    lp = np.where(np.isfinite(chain.log_post[burn:]), chain.log_post[burn:], -1e300)
+    typical = np.median(lp, axis=0)
+    return typical >= typical.max() - STUCK_NATS
+
+
+def _autocorr(x: np.ndarray) -> float:
+    """emcee's integrated autocorrelation time of ``x`` (steps, walkers), over the walkers
+    that move (a walker that never moved has no autocorrelation function)."""
     import emcee
 
+    moving = np.ptp(x, axis=0) > 0
+    if moving.sum() < 1 or x.shape[0] < 2:
+        return math.nan
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):
+        warnings.simplefilter("ignore")  # short chains: emcee warns, the report says so
+        try:
+            return float(emcee.autocorr.integrated_time(x[:, moving], quiet=True, tol=0)[0])
+        except Exception:  # emcee raises on degenerate input
+            return math.nan
+
+
+def diagnostics(chain: Chain, budget: Budget) -> dict:
+    """Acceptance, stuck walkers, integrated autocorrelation time per coordinate (emcee's
+    estimator over the live walkers after the burn-in) and the effective sample size."""
     burn = int(budget.burn * chain.steps)
-    kept = chain.z[burn:]
+    live = live_walkers(chain, budget)
+    kept = chain.z[burn:][:, live]
     out: dict = {
         "sampler": "emcee EnsembleSampler (vectorize=True): stretch 0.5, DE 0.3, reading 0.2",
         "walkers": int(chain.z.shape[1]),
         "steps": int(chain.steps),
         "burn_in_steps": burn,
+        "stuck_walkers": int((~live).sum()),
         "acceptance": float(np.mean(chain.accepted[1:])) if chain.steps > 1 else math.nan,
+        "acceptance_live": (
+            float(np.mean(chain.accepted[burn:][:, live])) if chain.steps > burn else math.nan
+        ),
     }
-    tau = {}
-    if kept.shape[0] >= 2:
-        for d, key in enumerate(chain.keys):
-            try:
-                with warnings.catch_warnings(), np.errstate(invalid="ignore"):
-                    warnings.simplefilter("ignore")  # short chains: emcee warns, we report
-                    t = float(emcee.autocorr.integrated_time(kept[:, :, d], quiet=True, tol=0)[0])
-            except Exception:  # emcee raises on constant chains
-                t = math.nan
-            tau[key] = t
+    tau = {key: _autocorr(kept[:, :, d]) for d, key in enumerate(chain.keys)}
+    tau["log_post"] = _autocorr(chain.log_post[burn:][:, live])
     out["autocorr_steps"] = tau
     finite = [t for t in tau.values() if math.isfinite(t) and t > 0]
     samples = kept.shape[0] * kept.shape[1]
@@ -378,13 +419,15 @@ def diagnostics(chain: Chain, budget: Budget) -> dict:
 
 
 def posterior_samples(chain: Chain, budget: Budget) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(z, log_post, blobs)`` of every step after the burn-in, walkers flattened."""
+    """``(z, log_post, blobs)`` of every step after the burn-in of the live walkers
+    (:func:`live_walkers`), flattened."""
     burn = int(budget.burn * chain.steps)
+    live = live_walkers(chain, budget)
     d, b = chain.z.shape[-1], chain.blobs.shape[-1]
     return (
-        chain.z[burn:].reshape(-1, d),
-        chain.log_post[burn:].ravel(),
-        chain.blobs[burn:].reshape(-1, b),
+        chain.z[burn:][:, live].reshape(-1, d),
+        chain.log_post[burn:][:, live].ravel(),
+        chain.blobs[burn:][:, live].reshape(-1, b),
     )
 
 
@@ -394,6 +437,7 @@ __all__ = [
     "Chain",
     "ResumeError",
     "diagnostics",
+    "live_walkers",
     "load_chain",
     "posterior_samples",
     "reading_move",

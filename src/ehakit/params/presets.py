@@ -8,7 +8,7 @@ from pathlib import Path
 from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError, read_toml
 
-DEFAULT_RIG = "table1-low-leak"
+DEFAULT_RIG = "paper-evidence"
 #: Names that stand for another preset. ``default-rig`` always means the current default;
 #: the rig it named until issue 15 (Table 1 + air + friction) is now ``air-friction-rig``.
 ALIASES = {"default-rig": DEFAULT_RIG}
@@ -42,6 +42,26 @@ def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
     raise ParameterError(
         f"unknown rig {text!r}: not a preset ({', '.join(preset_names())}) and not a file"
     )
+
+
+def load_readings(name_or_path: str | Path = DEFAULT_RIG) -> dict[str, str]:
+    """The ``[readings]`` of a preset or rig file: ``{controller: gain_units}`` that go with
+    the rig (a calibrated preset records how the paper's baseline gains were read on it;
+    ``ehakit.evidence``). A rig without one, or a file that inherits one from its ``base``
+    preset, gives the nearest table found; ``{}`` if none."""
+    from ehakit.evidence.ensemble import readings_of
+
+    text = str(name_or_path)
+    if text in ALIASES and not Path(text).exists():
+        text = ALIASES[text]
+    candidate = _preset_dir() / f"{text}.toml"
+    path = candidate if candidate.is_file() else Path(text)
+    data = read_toml(path, "rig preset" if candidate.is_file() else "rig file")
+    found = readings_of(data, str(path))
+    base = data.get("base")
+    if not found and isinstance(base, str) and base != text and base in (*preset_names(), *ALIASES):
+        return load_readings(base)
+    return found
 
 
 def load_rig_file(path: str | Path) -> Rig:
