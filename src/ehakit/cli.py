@@ -176,7 +176,14 @@ def _reproduce(
             raise CliError(f"--controllers: {ctrl.name!r} is listed twice")
         chosen[ctrl.name] = ctrl
     tuned = load_gains(*gains) if gains else {}  # after the plug-ins are registered
-    chosen = {name: tuned.get(name) or ctrl for name, ctrl in chosen.items()}
+    # The rig's [readings]: how the baselines' gains are read on it (a gain file wins).
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings
+
+    readings = load_readings(rig_name or DEFAULT_RIG)
+    chosen = {
+        name: tuned.get(name) or apply_readings(ctrl, readings) for name, ctrl in chosen.items()
+    }
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
