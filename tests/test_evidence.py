@@ -347,3 +347,27 @@ def test_an_interrupted_chain_resumes_to_the_same_chain(tmp_path):
     with pytest.raises(ResumeError, match="other settings"):
         sample(tmp_path / "part", Likelihood(prior, "tables", scenarios=scen), budget, seed=5,
                resume=True)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_calibrate_command_smoke_runs_end_to_end(tmp_path):
+    """``ehakit calibrate`` through the CLI on the real scenarios, one parameter, the smoke
+    budget: every planned output appears, and --resume of the finished run rewrites the
+    same summary sentences."""
+    from typer.testing import CliRunner
+
+    from ehakit.cli import app
+
+    out = tmp_path / "cal"
+    args = ["calibrate", "--out", str(out), "--budget", "smoke", "--params", "plant.Ct"]
+    first = CliRunner().invoke(app, args)
+    assert first.exit_code == 0, first.output
+    for name in ("summary.json", "report.md", "corner.png"):
+        assert (out / name).is_file()
+    for name in ("paper-evidence", "paper-tables", "paper-text"):
+        assert (out / "ensembles" / f"{name}.parquet").is_file()
+    again = CliRunner().invoke(app, [*args, "--resume"])
+    assert again.exit_code == 0, again.output
+    assert [ln for ln in first.output.splitlines() if ln.startswith("- ")] == [
+        ln for ln in again.output.splitlines() if ln.startswith("- ")
+    ]

@@ -371,7 +371,7 @@ def test_the_resume_command_keeps_the_users_options():
 
 
 def test_memory_guard_refuses_before_allocating():
-    rig = load_rig("default-rig")
+    rig = load_rig("table1-low-leak")  # 19.x GiB measured there (noise-free: no noise array)
     scen = load_scenario("slow-light").with_overrides({"duration": 100000.0})
     tracemalloc.start()
     with pytest.raises(PreflightError, match=r"19\.\d GiB"):
@@ -396,7 +396,8 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
     # A run that opens a relief valve is checked there, on its log: a valve part-way open
     # is the plant's stiffest mode. At beta = 1e10 ESMOBC's saturated command reaches it
     # and 10 substeps are unstable there (Me was 0.51 deg against 0.19-0.25 at 20-80).
-    stiff_default = load_rig("default-rig").with_overrides({"plant.beta": 1e10})
+    # Measured on table1-low-leak, the default rig until issue 19.
+    stiff_default = load_rig("table1-low-leak").with_overrides({"plant.beta": 1e10})
     with pytest.raises(PreflightError, match=r"relief valve.*timing\.substeps >= (\d+)") as info:
         ek.simulate(ek.make_controller("esmobc"), "slow-light", stiff_default)
     need = int(re.search(r"substeps >= (\d+)", str(info.value)).group(1))
@@ -406,12 +407,13 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
         load_scenario("slow-light").with_overrides({"duration": 2.0, "eval_window": 1.0}),
         stiff_default.with_overrides({"timing.substeps": need}),
     )
-    assert rk4_bound(load_rig("default-rig"), scen).min_substeps <= 10  # the presets pass
+    for preset in ("default-rig", "table1-low-leak"):  # the presets pass
+        assert rk4_bound(load_rig(preset), scen).min_substeps <= 10
 
     # What the refusal prevents: the unchecked engine at 1 substep gives an answer 25x off
-    # (ESMOBC, default rig); at the bound it is within 10 % of the fine step (measured:
+    # (ESMOBC, table1-low-leak); at the bound it is within 10 % of the fine step (measured:
     # the bound is necessary, not sufficient, docs/reliability.md).
-    rig = load_rig("default-rig")
+    rig = load_rig("table1-low-leak")
     short = scen.with_overrides({"duration": 12.0, "eval_window": 5.0})
     ctrl = ek.make_controller("esmobc")
     with pytest.raises(PreflightError):

@@ -92,11 +92,6 @@ def _weighted_quantiles(v: np.ndarray, w: np.ndarray, qs: Sequence[float]) -> li
     return [float(np.interp(q, c, v)) for q in qs]
 
 
-def baseline_runs_ok(ensemble: Ensemble) -> bool:
-    """Whether every member carries a reading for every baseline (used by reproduce)."""
-    return all(set(m.readings) >= {"pid", "pidvff", "stw"} for m in ensemble.members)
-
-
 def calibrate(
     out: str | Path,
     *,

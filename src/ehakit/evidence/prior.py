@@ -3,7 +3,8 @@
 The prior is uniform on a unit cube ``z in [0, 1)^d``, one coordinate per parameter:
 
 - a continuous parameter is a :class:`ehakit.calibration.space.Parameter` (log or linear
-  map of its coordinate onto ``[lo, hi]``, each range argued in its ``reason``);
+  map of its coordinate onto ``[lo, hi]``, each range argued in its ``reason``); leakage
+  and friction are the calibration catalogue's own (``CATALOGUE``);
 - a discrete one (:class:`Choice`) reads its coordinate by floor into one of its values
   (``floor(z n)``): the computation delay in whole samples, and the unit reading of each
   baseline's gains (``reading.pid``: the paper does not state the units).
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ehakit.calibration.space import CC_PER_REV, Parameter
+from ehakit.calibration.space import CATALOGUE, Parameter
 from ehakit.control.base import GAIN_UNITS
 from ehakit.evidence.ensemble import READING
 
@@ -64,45 +65,19 @@ def _reading(controller: str, why: str) -> Choice:
 
 #: Every uncertain value of the paper's rig, in sampler order.
 PRIOR: tuple[Parameter | Choice, ...] = (
-    Parameter(
-        "plant.Ct",
-        1e-14,
-        1e-11,
-        "m³/(s·Pa)",
-        "total leakage, log over three decades: from a well-sealed vane actuator (1e-14) to "
-        "2.3x Table 1's identified 4.267e-12, which may include the pump's case drain",
-        4.267e-12,
-        log=True,
-    ),
+    CATALOGUE["plant.Ct"],
     Parameter(
         "plant.Dp",
         0.5 * TABLE1_DP,
         2.0 * TABLE1_DP,
         "m³/rad",
-        "pump displacement, log within a factor 2 of Table 1's identified 0.097 cm³/rev "
-        f"({TABLE1_DP / CC_PER_REV:.3f}): volumetric efficiency and the identification's error",
+        "pump displacement, log within a factor 2 of Table 1's identified 0.097 cm³/rev: "
+        "volumetric efficiency and the identification's error",
         TABLE1_DP,
         log=True,
     ),
-    Parameter(
-        "plant.Ba",
-        1.0,
-        50.0,
-        "N·m·s/rad",
-        "viscous friction of seals and bearings, log over 0.1x-5x Table 1's 10",
-        10.0,
-        log=True,
-    ),
-    Parameter(
-        "plant.Af",
-        2.0,
-        30.0,
-        "N·m",
-        "Coulomb friction of the vane seals, log: 0.34-5.1 MPa of friction pressure over Da "
-        "(Table 1: 10 N·m)",
-        10.0,
-        log=True,
-    ),
+    CATALOGUE["plant.Ba"],
+    CATALOGUE["plant.Af"],
     Parameter(
         "plant.driver_deadband",
         0.0,

@@ -253,27 +253,28 @@ def ensemble_of(
     members: int = MEMBERS,
     base: str = BASE,
 ) -> Ensemble:
-    """``members`` rigs spread evenly over the posterior samples (walkers and steps), each
-    of weight 1, with the posterior's best sample first (named ``best``)."""
-    n = len(post)
-    picks = [post.best()]
-    picks += [int(i) for i in np.linspace(0, n - 1, min(members, n)).round()]
-    seen, chosen = set(), []
-    for i in picks:
-        key = tuple(np.round(post.z[i], 12))
-        if key not in seen:
-            seen.add(key)
-            chosen.append(i)
-    chosen = chosen[:members] if len(chosen) > members else chosen
+    """The posterior's distinct samples as an ensemble, each weighted by how often the
+    chain holds it (a walker that rejects a move repeats its sample); at most ``members``
+    of them, spread evenly in chain order, the best sample first (named ``best``)."""
+    keys = np.round(post.z, 12)
+    _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    order = np.argsort(first)
+    first, counts = first[order], counts[order]
+    best = post.best()
+    best_row = int(np.flatnonzero(np.all(keys[first] == keys[best], axis=1))[0])
+    others = [j for j in range(len(first)) if j != best_row]
+    if len(others) > members - 1:
+        others = [others[int(k)] for k in np.linspace(0, len(others) - 1, members - 1).round()]
     rows = []
-    for k, i in enumerate(chosen):
+    for k, j in enumerate([best_row, *others]):
+        i = int(first[j])
         overrides, readings = post.prior.decode(post.z[i])
         rows.append(
             Member(
                 name="best" if k == 0 else f"m{k:03d}",
                 overrides={key: float(v) for key, v in overrides.items()},
                 readings=readings,
-                weight=1.0,
+                weight=float(counts[j]),
                 log_posterior=float(post.log_post[i]),
             )
         )

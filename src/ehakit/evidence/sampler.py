@@ -65,7 +65,7 @@ class Budget:
     steps: int
     chunk: int = 5
     init_factor: int = 4
-    burn: float = 0.5
+    burn: float = 1 / 3
     ball: float = 0.03
 
     def __post_init__(self) -> None:
@@ -227,7 +227,8 @@ def settings_of(likelihood: Likelihood, budget: Budget, seed: int) -> dict:
         "blob_names": list(likelihood.blob_names),
         "cells": [(c.scenario, c.controller, c.index, c.paper) for c in likelihood.cells],
         "terms": [t.name for t in likelihood.terms],
-        "budget": asdict(budget),
+        # the burn-in only selects samples afterwards: not a property of the chain
+        "budget": {k: v for k, v in asdict(budget).items() if k != "burn"},
         "seed": int(seed),
     }
 
@@ -265,6 +266,8 @@ def sample(
     if resume and (folder / STATE).is_file():
         state = _read_state(folder)
         mine = {k: state.get(k) for k in settings}
+        if isinstance(mine.get("budget"), dict):  # chains written before burn left it
+            mine["budget"] = {k: v for k, v in mine["budget"].items() if k != "burn"}
         if json.loads(json.dumps(mine)) != json.loads(json.dumps(settings)):
             diff = [k for k in settings if json.dumps(mine[k]) != json.dumps(settings[k])]
             raise ResumeError(
