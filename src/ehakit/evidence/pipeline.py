@@ -30,7 +30,14 @@ from ehakit import jsonio
 from ehakit.evidence.ensemble import Ensemble, save_ensemble
 from ehakit.evidence.likelihood import EVIDENCE, Likelihood
 from ehakit.evidence.prior import Prior
-from ehakit.evidence.report import Posterior, analyse, corner_plot, ensemble_of, preset_toml
+from ehakit.evidence.report import (
+    WORDS,
+    Posterior,
+    analyse,
+    corner_plot,
+    ensemble_of,
+    preset_toml,
+)
 from ehakit.evidence.sampler import BUDGETS, Budget, load_chain, sample
 from ehakit.scenario import Scenario, load_scenario
 
@@ -178,8 +185,8 @@ def calibrate(
             preset = preset_toml(
                 best,
                 NAMES.get(name, name),
-                f"The sample of highest posterior under {name} evidence (ehakit calibrate; "
-                "docs/evidence.md).",
+                f"The sample of highest log posterior under {WORDS[name]} (ehakit "
+                f"calibrate --budget {the_budget.name} --seed {seed}); docs/evidence.md.",
                 {
                     "evidence": name,
                     "rule": "the sample of highest log posterior",
