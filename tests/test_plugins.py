@@ -56,7 +56,9 @@ def test_the_tutorial_has_a_controller_and_a_study():
 
 
 def test_user_controller_runs_alike_in_simulate_batch_and_the_real_time_dry_run(pdff, short):
-    rig = ek.load_rig("default-rig").with_overrides({"sensor.noise_std": 0.0})
+    # table1-low-leak (the default until issue 19): SimulatedHardware has no delay line, so
+    # a rig with sensor.delay_samples > 0 (the default's 2) runs differently in the dry run.
+    rig = ek.load_rig("table1-low-leak").with_overrides({"sensor.noise_std": 0.0})
     run = ek.simulate(pdff, short, rig)
     assert run.controller.name == "pdff"
     batch = simulate_batch([RunSpec(pdff, short, rig)], keep_logs=True, workers=1)
