@@ -85,9 +85,14 @@ def test_distribution_reaching_outside_the_field_range_is_rejected(tmp_path):
 
 
 def test_untruncated_normal_on_a_positive_parameter_is_rejected(tmp_path):
-    # mean 10 (the default rig's Af), std 6: the default 4-sigma truncation reaches -14 N·m.
+    # mean: the default rig's Af, std 6: the default 4-sigma truncation reaches Af - 24 N·m
+    # (-14 on table1-low-leak, -3.8 on paper-evidence): below 0.
+    import ehakit as ek
+
+    low = ek.load_rig().plant.Af - 4 * 6.0
+    assert low < 0
     text = HEAD + '"plant.Af" = { dist = "normal", std = 6.0 }\n'
-    rejects(tmp_path, text, "reaches -14", "out of range")
+    rejects(tmp_path, text, f"reaches {low:g}", "out of range")
     ok = HEAD + '"plant.Af" = { dist = "normal", std = 6.0, low = 0.0 }\n'
     load_study(write(tmp_path, ok))
 
