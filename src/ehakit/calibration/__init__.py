@@ -12,21 +12,23 @@ allows; the CMA-ES point fit that produced the ``paper-rig`` preset was supersed
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ehakit._lazy import lazy_exports
 
-_EXPORTS = {
-    "PENALTY_RATIO": "objective",
-    "log_ratio": "objective",
-    "score": "objective",
-    "CATALOGUE": "space",
-    "DEFAULT_FIT": "space",
-    "FIXED": "space",
-    "Parameter": "space",
-    "ParameterSpace": "space",
-    "Cell": "targets",
-    "baseline_cells": "targets",
-    "fit_cells": "targets",
-    "paper_cells": "targets",
-}
+if TYPE_CHECKING:
+    from ehakit.calibration.objective import PENALTY_RATIO as PENALTY_RATIO
+    from ehakit.calibration.objective import log_ratio as log_ratio
+    from ehakit.calibration.objective import score as score
+    from ehakit.calibration.space import CATALOGUE as CATALOGUE
+    from ehakit.calibration.space import DEFAULT_FIT as DEFAULT_FIT
+    from ehakit.calibration.space import FIXED as FIXED
+    from ehakit.calibration.space import Parameter as Parameter
+    from ehakit.calibration.space import ParameterSpace as ParameterSpace
+    from ehakit.calibration.targets import Cell as Cell
+    from ehakit.calibration.targets import baseline_cells as baseline_cells
+    from ehakit.calibration.targets import fit_cells as fit_cells
+    from ehakit.calibration.targets import paper_cells as paper_cells
 
-__getattr__, __dir__, __all__ = lazy_exports(__name__, _EXPORTS)
+if not TYPE_CHECKING:  # type checkers see the imports above, not a fallback
+    __getattr__, __dir__, __all__ = lazy_exports(__name__, __file__)

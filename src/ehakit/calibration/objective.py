@@ -17,6 +17,7 @@ from ehakit.calibration.targets import Cell
 
 # A diverged run (or an invalid candidate) scores as if each of its indexes were 100x off.
 PENALTY_RATIO = 100.0
+"""The ratio a diverged run (or an invalid candidate) scores for each of its indexes [-]."""
 CellKey = tuple[str, str, str]
 
 

@@ -17,15 +17,14 @@ from __future__ import annotations
 try:
     import gymnasium as gym
 except ImportError as exc:  # pragma: no cover - depends on the install
-    raise ImportError(
-        "ehakit.envs needs gymnasium: pip install 'ehakit[rl]'"
-    ) from exc
+    raise ImportError("ehakit.envs needs gymnasium: pip install 'ehakit[rl]'") from exc
 
 from ehakit.envs.eha import EHAEnv
 from ehakit.envs.policy import ControllerPolicy
 from ehakit.envs.vector import EHAVectorEnv
 
 ENV_ID = "ehakit/EHA-v0"
+"""The Gymnasium id that importing :mod:`ehakit.envs` registers."""
 
 if ENV_ID not in gym.registry:
     gym.register(
