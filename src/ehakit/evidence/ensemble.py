@@ -33,6 +33,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from ehakit.params.presets import readings_of
 from ehakit.params.spec import ParameterError
 
 #: Schema-metadata key of the ensemble's description.
@@ -123,19 +124,6 @@ def apply_readings(controller, readings: Mapping[str, str]):
     if unit is None or not hasattr(controller, "gain_units"):
         return controller
     return replace_checked(controller, "controller.", gain_units=unit)
-
-
-def readings_of(data: Mapping[str, Any], source: str = "") -> dict[str, str]:
-    """The ``[readings]`` table of a rig file's data: ``{controller: gain_units}``.
-
-    Rig presets written from a calibration record the gain reading that goes with the rig
-    (``[readings] pid = "deg-rpm"``); a rig without one gives ``{}``.
-    """
-    table = data.get("readings", {})
-    if not isinstance(table, Mapping) or not all(isinstance(v, str) for v in table.values()):
-        where = f"{source}: " if source else ""
-        raise ParameterError(f"{where}[readings] must map controller names to gain_units strings")
-    return dict(table)
 
 
 def save_ensemble(ensemble: Ensemble, path: str | Path) -> Path:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from ehakit.params.rig import Rig
 from ehakit.params.spec import ParameterError, read_toml
@@ -45,13 +47,24 @@ def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
     )
 
 
+def readings_of(data: Mapping[str, Any], source: str = "") -> dict[str, str]:
+    """The ``[readings]`` table of a rig file's data: ``{controller: gain_units}``.
+
+    Rig presets written from a calibration record the gain reading that goes with the rig
+    (``[readings] pid = "deg-rpm"``); a rig without one gives ``{}``.
+    """
+    table = data.get("readings", {})
+    if not isinstance(table, Mapping) or not all(isinstance(v, str) for v in table.values()):
+        where = f"{source}: " if source else ""
+        raise ParameterError(f"{where}[readings] must map controller names to gain_units strings")
+    return dict(table)
+
+
 def load_readings(name_or_path: str | Path = DEFAULT_RIG) -> dict[str, str]:
     """The ``[readings]`` of a preset or rig file: ``{controller: gain_units}`` that go with
     the rig (a calibrated preset records how the paper's baseline gains were read on it;
     ``ehakit.evidence``). A rig without one, or a file that inherits one from its ``base``
     preset, gives the nearest table found; ``{}`` if none."""
-    from ehakit.evidence.ensemble import readings_of
-
     text = str(name_or_path)
     if text in ALIASES and not Path(text).exists():
         text = ALIASES[text]

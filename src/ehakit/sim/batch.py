@@ -48,7 +48,7 @@ class RunSpec:
     >>> run = ek.RunSpec(ek.make_controller("pid"), ek.load_scenario("fast-light"),
     ...                  ek.load_rig(), seed=1)
     >>> run.controller.name, run.scenario.name, run.rig.name
-    ('pid', 'fast-light', 'table1-low-leak')
+    ('pid', 'fast-light', 'paper-evidence')
     """
 
     controller: Controller
