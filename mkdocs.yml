@@ -76,7 +76,8 @@ nav:
   - The paper and the model:
       - The model: model.md
       - Stability analysis: analysis.md
-      - A twin of the paper's rig: calibration.md
+      - The rigs the paper's evidence allows: evidence.md
+      - Calibration and the twin of the paper's rig: calibration.md
   - The main job:
       - Reproducing the paper: reproduce.md
       - Reading the report: reading-the-report.md
