@@ -232,6 +232,11 @@ def test_readme_examples_run(tmp_path, monkeypatch):
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert len(blocks) >= 2
     namespace: dict = {}
+    # Snapshot the registry with the installed plug-ins in it: the README's code loads them,
+    # and a snapshot taken before would drop them for every later test.
+    from ehakit.control.registry import load_entry_points
+
+    load_entry_points()
     before = dict(ehakit.CONTROLLERS)
     try:
         with warnings.catch_warnings():
