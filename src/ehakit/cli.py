@@ -174,7 +174,14 @@ def _reproduce(
             raise CliError(f"--controllers: {ctrl.name!r} is listed twice")
         chosen[ctrl.name] = ctrl
     tuned = load_gains(*gains) if gains else {}  # after the plug-ins are registered
-    chosen = {name: tuned.get(name) or ctrl for name, ctrl in chosen.items()}
+    # The rig's [readings]: how the baselines' gains are read on it (a gain file wins).
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings
+
+    readings = load_readings(rig_name or DEFAULT_RIG)
+    chosen = {
+        name: tuned.get(name) or apply_readings(ctrl, readings) for name, ctrl in chosen.items()
+    }
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
@@ -313,7 +320,8 @@ def _simulate(
 
     from ehakit import __version__, report
     from ehakit.control import make_controller
-    from ehakit.params.presets import load_rig
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings, load_rig
     from ehakit.scenario import load_scenario
     from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError
@@ -325,17 +333,19 @@ def _simulate(
         base = controller_from_gains(controller, *gains)
     else:
         base = make_controller(controller)
+    the_rig = load_rig(rig_name or DEFAULT_RIG)
+    # A calibrated rig says how the baselines' gains are read on it; a gain file or
+    # --set controller.gain_units wins.
+    readings = {} if gains else load_readings(rig_name or DEFAULT_RIG)
     the_rig, ctrl, scen = apply_settings(
-        parsed,
-        load_rig(rig_name or DEFAULT_RIG),
-        base,
-        load_scenario(scenario),
+        parsed, the_rig, apply_readings(base, readings), load_scenario(scenario)
     )
     head = {
         "version": __version__,
         "controller": ctrl.name,
         "scenario": scen.name,
         "rig": the_rig.name,
+        "gain_units": getattr(ctrl, "gain_units", None),
         "seed": seed,
         "settings": {item.partition("=")[0]: item.partition("=")[2] for item in items or []},
     }
@@ -521,7 +531,7 @@ def _print_params(con) -> None:
 def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
-    from ehakit.calibration.cli import calibrate_command
+    from ehakit.evidence.cli import calibrate_command
     from ehakit.ident.cli import excite_command, identify_command
     from ehakit.runtime.cli import rig_app, run_command
     from ehakit.study.cli import montecarlo_command, sweep_command
