@@ -1,7 +1,7 @@
 """Speed of the posterior calibration (``ehakit calibrate``): rig evaluations per second.
 
-    python benchmarks/evidence.py            # 256 prior rigs + a 40-walker chain (~3 min)
-    python benchmarks/evidence.py --quick    # 64 rigs, a short chain (~1 min)
+    python benchmarks/evidence.py            # 256 prior rigs + a 40-particle SMC (~4 min)
+    python benchmarks/evidence.py --quick    # 64 rigs, a 2-stage SMC (~1 min)
 
 The target (issue 19): a posterior over >= 8 parameters from >= 10^4 rig evaluations (the
 nine baseline runs of a rig plus ESMOBC's fast-light run with its log) in <= 30 min on the
@@ -18,8 +18,8 @@ Rows:
   empty (every run simulated): seconds per rig evaluation;
 * ``engine``: the same runs through plain ``simulate_batch`` without reductions or logs,
   so ``cold / engine`` is the likelihood's own overhead;
-* ``chain``: a short emcee chain (stretch, DE and cached reading moves): seconds per
-  evaluation as the sampler sees them.
+* ``smc``: a short tempered SMC run (40 particles, Metropolis steps, evaluation cache):
+  seconds per evaluation as the sampler sees them.
 """
 
 from __future__ import annotations
@@ -96,19 +96,19 @@ def main() -> None:
     eng = engine_only(lk, z) / n
     print(f"engine: same runs, plain simulate_batch {eng * 1e3:.0f} ms per rig; "
           f"likelihood / engine = {cold / eng:.2f} ({load()})")  # fmt: skip
-    steps = 2 if args.quick else 6
-    budget = Budget("bench", walkers=40, steps=steps, chunk=steps, init_factor=1)
+    stages = 2 if args.quick else 4
+    budget = Budget("bench", particles=40, mcmc_steps=1, max_stages=stages)
     lk = Likelihood(prior, "both")
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
-        sample(Path(tmp) / "chain", lk, budget, seed=1)
+        sample(Path(tmp) / "smc", lk, budget, seed=1)
         wall = time.perf_counter() - t
     per = wall / lk.evaluations
     print(
-        f"chain: {budget.walkers} walkers x {steps} steps, {lk.evaluations} evaluations, "
+        f"smc: {budget.particles} particles x {stages} stages, {lk.evaluations} evaluations, "
         f"{lk.runs_simulated} runs simulated, {per * 1e3:.0f} ms per evaluation ({load()})"
     )
-    for what, sec in (("cold rigs", cold), ("chain", per)):
+    for what, sec in (("cold rigs", cold), ("smc", per)):
         minutes = TARGET_EVALUATIONS * sec / 60
         idle = minutes * scale
         print(f"projection ({what}): {TARGET_EVALUATIONS} evaluations {minutes:.1f} min now, "

@@ -2,10 +2,12 @@
 
 - each qualitative term on waveforms built to pass and to fail it;
 - the tables likelihood against numerical integration over the scale;
-- the prior's maps, the reading move, the batch reduction;
+- the prior's maps, the batch reduction;
+- the SMC sampler on toy posteriors with known mode weights and log evidence, and the
+  consistency statistic log R on a constructed conflict and a constructed agreement;
 - known-rig recovery (small here, several seeds in the slow test);
 - a conflict built on purpose (tables of one rig, statements true of another) is reported;
-- an interrupted chain resumes to the very chain an uninterrupted run draws.
+- an interrupted run resumes to the very run an uninterrupted one draws.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from ehakit.evidence.likelihood import (
 from ehakit.evidence.pipeline import calibrate, predict_esmobc
 from ehakit.evidence.prior import PRIOR, Choice, Prior
 from ehakit.evidence.report import Posterior, ensemble_of, interval
-from ehakit.evidence.sampler import Budget, load_chain, reading_move, sample
+from ehakit.evidence.sampler import Budget, load_run, sample
 from ehakit.params.presets import load_rig
 from ehakit.scenario import load_scenario
 from ehakit.sim.batch import RunSpec, simulate_batch
@@ -172,22 +174,6 @@ def test_prior_maps_its_cube_and_reads_choices_by_floor():
     assert prior.log_prior(np.vstack([z, z + 0.01])).tolist() == [0.0, -np.inf]
 
 
-def test_the_reading_move_redraws_one_reading_to_another_value():
-    prior = Prior()
-    move = reading_move(prior)
-    rng = np.random.RandomState(3)
-    coords = prior.draw(200, np.random.default_rng(0))
-    new, factors = move.get_proposal(coords, rng)
-    changed = np.flatnonzero(np.any(new != coords, axis=0))
-    readings = [i for i, k in enumerate(prior.keys) if k.startswith("reading.")]
-    assert set(changed) <= set(readings) and factors.tolist() == [0.0] * 200
-    per_walker = (new != coords).sum(axis=1)
-    assert per_walker.tolist() == [1] * 200
-    for w in range(200):
-        i = int(np.flatnonzero(new[w] != coords[w])[0])
-        assert math.floor(new[w, i] * 4) != math.floor(coords[w, i] * 4)
-
-
 def test_batch_reduction_sees_each_runs_window_and_marks_diverged_runs():
     scen = short_scenarios()["fast-light"]
     good = load_rig("table1")
@@ -226,8 +212,8 @@ def _recover(seed: int, known: dict, keys: list[str], budget: Budget, tmp_path):
     cells, outcome = _known_cells(probe, z0)
     terms = tuple(t for t in T.TERMS if t.passes(outcome.terms[t.name]))
     lk = Likelihood(prior, "both", cells=cells, scenarios=scen, terms=terms)
-    sample(tmp_path / f"chain{seed}", lk, budget, seed=seed)
-    post = Posterior.from_chain("both", prior, load_chain(tmp_path / f"chain{seed}"), budget)
+    sample(tmp_path / f"run{seed}", lk, budget, seed=seed)
+    post = Posterior.from_run("both", prior, load_run(tmp_path / f"run{seed}"))
     return prior, post, outcome, scen
 
 
@@ -259,7 +245,7 @@ def test_known_rig_is_recovered_small(tmp_path):
     parameters the data identify cover the known rig, and the predicted ESMOBC band
     covers the known rig's ESMOBC cells."""
     known = {"plant.Ct": 6e-13, "plant.Af": 14.0}
-    budget = Budget("test", walkers=8, steps=24, chunk=12, init_factor=8, ball=0.05)
+    budget = Budget("test", particles=32, mcmc_steps=2, max_stages=8)
     prior, post, outcome, scen = _recover(1, known, list(known), budget, tmp_path)
     got = _check_recovery(prior, post, known, outcome, scen)
     print({k: interval(post, k) for k in known}, got)
@@ -274,7 +260,7 @@ def test_known_rig_recovery_coverage_over_seeds(tmp_path):
     the identifiable parameters' 90 % intervals and of the ESMOBC cells, stated."""
     keys = ["plant.Ct", "plant.Af", "plant.Ba", "plant.driver_deadband"]
     prior = Prior.subset(keys)
-    budget = Budget("test", walkers=12, steps=60, chunk=20, init_factor=8, ball=0.05)
+    budget = Budget("test", particles=64, mcmc_steps=2, max_stages=12)
     hits = total = band_hits = band_total = 0
     for seed in range(11, 16):
         z = prior.draw(1, np.random.default_rng(seed))[0]
@@ -305,7 +291,7 @@ def test_a_conflict_built_on_purpose_is_reported(tmp_path):
     assert any(t.name == "fig11-off-the-limit" for t in statements)
     lks = {e: Likelihood(prior, e, cells=cells, scenarios=scen, terms=statements)
            for e in ("tables", "text", "both")}  # fmt: skip
-    budget = Budget("test", walkers=6, steps=8, chunk=8, init_factor=2)
+    budget = Budget("test", particles=16, mcmc_steps=1, max_stages=6)
     doc = calibrate(tmp_path / "out", budget=budget, likelihoods=lks, scenarios=scen,
                     params=["plant.Ct"])  # fmt: skip
     a = doc["analysis"]
@@ -320,33 +306,128 @@ def test_a_conflict_built_on_purpose_is_reported(tmp_path):
     assert (tmp_path / "out" / "corner.png").is_file()
 
 
-def test_an_interrupted_chain_resumes_to_the_same_chain(tmp_path):
+def test_an_interrupted_run_resumes_bit_identical(tmp_path):
+    """Ctrl-C in the middle of the SMC: --resume replays it from the seed, takes every
+    stored evaluation from disk, and ends with the very particles, log-likelihoods,
+    blobs and log Z of an uninterrupted run."""
     scen = short_scenarios()
     prior = Prior.subset(["plant.Ct", "reading.pid"])
-    budget = Budget("test", walkers=6, steps=4, chunk=2, init_factor=1)
+    budget = Budget("test", particles=6, mcmc_steps=1, max_stages=3)
     whole = Likelihood(prior, "both", scenarios=scen)
     sample(tmp_path / "whole", whole, budget, seed=5)
 
     class Interrupt(Exception):
         pass
 
-    def stop_after_first_chunk(info):
-        raise Interrupt
+    calls = []
+
+    def stop_at_the_third_batch(info):
+        calls.append(info)
+        if len(calls) == 3:
+            raise Interrupt
 
     part = Likelihood(prior, "both", scenarios=scen)
     with pytest.raises(Interrupt):
-        sample(tmp_path / "part", part, budget, seed=5, progress=stop_after_first_chunk)
-    assert load_chain(tmp_path / "part").steps == 2
-    sample(tmp_path / "part", Likelihood(prior, "both", scenarios=scen), budget, seed=5,
-           resume=True)  # fmt: skip
-    a, b = load_chain(tmp_path / "whole"), load_chain(tmp_path / "part")
-    assert np.array_equal(a.z, b.z) and np.array_equal(a.log_post, b.log_post)
+        sample(tmp_path / "part", part, budget, seed=5, progress=stop_at_the_third_batch)
+    assert not (tmp_path / "part" / "state.json").exists()
+    done = part.evaluations
+    again = Likelihood(prior, "both", scenarios=scen)
+    state = sample(tmp_path / "part", again, budget, seed=5, resume=True)
+    assert state["evaluations_replayed"] == done > 0
+    assert again.evaluations == whole.evaluations - done  # nothing evaluated twice
+    a, b = load_run(tmp_path / "whole"), load_run(tmp_path / "part")
+    assert np.array_equal(a.z, b.z) and np.array_equal(a.log_like, b.log_like)
     assert np.array_equal(a.blobs, b.blobs, equal_nan=True)
+    assert a.log_evidence == b.log_evidence and a.stages == b.stages
     from ehakit.evidence.sampler import ResumeError
 
     with pytest.raises(ResumeError, match="other settings"):
         sample(tmp_path / "part", Likelihood(prior, "tables", scenarios=scen), budget, seed=5,
                resume=True)  # fmt: skip
+    with pytest.raises(ResumeError, match="earlier run"):
+        sample(tmp_path / "part", Likelihood(prior, "both", scenarios=scen), budget, seed=5)
+
+
+# --------------------------------------------------------------------- the sampler on toys
+
+
+class ToyLikelihood:
+    """A mixture of Gaussians on the unit square (no simulation): ``centres`` (k, 2),
+    mode ``weights`` summing to ``mass``, width ``sd``; the blob is the mode index."""
+
+    blob_names = ("mode",)
+
+    def __init__(self, centres, weights, sd=0.03, evidence="toy"):
+        from types import SimpleNamespace
+
+        self.c, self.w, self.sd, self.evidence = np.array(centres), np.array(weights), sd, evidence
+        self.prior = SimpleNamespace(keys=("a", "b"))
+
+    def log_like(self, z: np.ndarray) -> np.ndarray:
+        from scipy.special import logsumexp
+
+        norm = np.log(2 * np.pi * self.sd**2)
+        parts = [np.log(w) - 0.5 * np.sum((z - c) ** 2, axis=1) / self.sd**2 - norm
+                 for c, w in zip(self.c, self.w, strict=True)]  # fmt: skip
+        return logsumexp(np.array(parts), axis=0)
+
+    def __call__(self, z):
+        z = np.atleast_2d(z)
+        mode = np.argmin([np.sum((z - c) ** 2, axis=1) for c in self.c], axis=0)
+        return np.column_stack([self.log_like(z), mode.astype(float)])
+
+
+def test_smc_recovers_two_modes_with_their_weights_and_log_evidence(tmp_path):
+    """Modes of weight 0.3 and 0.7 far apart (no path between them at the posterior's
+    width): the final cloud holds both in proportion, and log Z = log 1 = 0 (the mixture
+    integrates to one inside the square), over two seeds."""
+    toy = ToyLikelihood([[0.25, 0.3], [0.7, 0.75]], [0.3, 0.7])
+    budget = Budget("toy", particles=400, mcmc_steps=5, max_stages=40)
+    for seed in (1, 2):
+        sample(tmp_path / f"s{seed}", toy, budget, seed=seed)
+        run = load_run(tmp_path / f"s{seed}")
+        share = float(np.mean(run.blob("mode") == 1))
+        assert share == pytest.approx(0.7, abs=0.1), share
+        assert run.log_evidence == pytest.approx(0.0, abs=0.35), run.log_evidence
+        assert all(s["ess"] >= 0.45 for s in run.stages[:-1])
+        assert run.stages[-1]["phi"] == 1.0
+
+
+def _log_R(tmp_path, tables, text) -> float:
+    from ehakit.evidence.sampler import Run
+
+    class Joint(ToyLikelihood):
+        def __call__(self, z):
+            z = np.atleast_2d(z)
+            ll = tables.log_like(z) + text.log_like(z)
+            return np.column_stack([ll, np.zeros(len(z))])
+
+    budget = Budget("toy", particles=300, mcmc_steps=4, max_stages=40)
+    joint = Joint([[0.5, 0.5]], [1.0])
+    z = {}
+    for name, lk in (("tables", tables), ("text", text), ("both", joint)):
+        sample(tmp_path / name, lk, budget, seed=3)
+        run: Run = load_run(tmp_path / name)
+        z[name] = run.log_evidence
+    return z["both"] - z["tables"] - z["text"]
+
+
+def test_log_R_reports_a_constructed_conflict_and_not_a_constructed_agreement(tmp_path):
+    """Two Gaussian evidences of width 0.05 on the square: centred 0.5 apart (conflict),
+    log R = log N(0.5; 0, 2 sd²) in 2-d ≈ -47; at the same centre (agreement), log R =
+    -log(4π sd²) ≈ +3.5 (each evidence alone is less specific than both)."""
+    sd = 0.05
+    conflict = _log_R(tmp_path / "c", ToyLikelihood([[0.25, 0.5]], [1.0], sd),
+                      ToyLikelihood([[0.75, 0.5]], [1.0], sd))  # fmt: skip
+    agree = _log_R(tmp_path / "a", ToyLikelihood([[0.5, 0.5]], [1.0], sd),
+                   ToyLikelihood([[0.5, 0.5]], [1.0], sd))  # fmt: skip
+    expect_agree = -math.log(4 * math.pi * sd * sd)
+    expect_conflict = expect_agree - 0.25 / (4 * sd * sd)
+    assert agree == pytest.approx(expect_agree, abs=0.5)
+    assert conflict == pytest.approx(expect_conflict, abs=2.0)
+    from ehakit.evidence.report import LOG_R_CONFLICT
+
+    assert conflict < -LOG_R_CONFLICT < agree
 
 
 @pytest.mark.slow
@@ -371,3 +452,35 @@ def test_calibrate_command_smoke_runs_end_to_end(tmp_path):
     assert [ln for ln in first.output.splitlines() if ln.startswith("- ")] == [
         ln for ln in again.output.splitlines() if ln.startswith("- ")
     ]
+
+
+def test_calibrate_interrupted_prints_the_resume_command_and_resumes(tmp_path, monkeypatch):
+    """Ctrl-C while the second batch of evaluations is written: the command names its
+    --resume line and keeps the first batch; the resumed command finishes from it."""
+    from typer.testing import CliRunner
+
+    from ehakit.cli import app
+    from ehakit.evidence import sampler
+
+    out = tmp_path / "cal"
+    args = ["calibrate", "--out", str(out), "--budget", "smoke", "--params", "plant.Ct",
+            "--evidence", "tables"]  # fmt: skip
+    real_add, calls = sampler.EvaluationStore.add, []
+
+    def add_then_interrupt(self, z, values):
+        calls.append(len(z))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real_add(self, z, values)
+
+    monkeypatch.setattr(sampler.EvaluationStore, "add", add_then_interrupt)
+    first = CliRunner().invoke(app, args)
+    assert first.exit_code != 0
+    assert "--resume" in first.output and "ehakit calibrate" in first.output, first.output
+    assert len(list((out / "chains" / "tables" / "evaluations").glob("chunk-*"))) == 1
+    monkeypatch.setattr(sampler.EvaluationStore, "add", real_add)
+    again = CliRunner().invoke(app, [*args, "--resume"])
+    assert again.exit_code == 0, again.output
+    state = sampler.load_run(out / "chains" / "tables")
+    assert len(state.z) == sampler.BUDGETS["smoke"].particles
+    assert (out / "ensembles" / "paper-tables.parquet").is_file()

@@ -5,7 +5,7 @@ One concept a module (docs/evidence.md):
 - :mod:`~ehakit.evidence.prior`: the uncertain rig values and their argued ranges;
 - :mod:`~ehakit.evidence.terms`: the paper's statements as soft likelihood terms;
 - :mod:`~ehakit.evidence.likelihood`: the baseline cells and the terms on the batch engine;
-- :mod:`~ehakit.evidence.sampler`: emcee, resumable chains, diagnostics;
+- :mod:`~ehakit.evidence.sampler`: tempered SMC (SMCPy), the evaluation cache, diagnostics;
 - :mod:`~ehakit.evidence.report`: the posteriors compared, ensembles, presets;
 - :mod:`~ehakit.evidence.pipeline`: ``calibrate`` end to end; ``cli``: the command;
 - :mod:`~ehakit.evidence.ensemble`: stores and loads ensembles of posterior rigs (the

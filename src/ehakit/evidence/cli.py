@@ -15,8 +15,9 @@ import typer
 from ehakit.cli_common import MAX_SEED, CliError, guarded, resume_command, set_interrupt_hint
 
 BUDGET_HELP = (
-    "Sampler effort: smoke (plumbing), quick (minutes), standard (the shipped ensembles) or "
-    "full (10^4 evaluations per posterior)."
+    "Sampler effort (particles x Metropolis steps per stage, stage cap): smoke (plumbing), "
+    "quick (minutes), standard (64 x 4, at most 12 stages: the shipped ensembles) or full "
+    "(160 x 4, at most 16 stages; up to 10^4 evaluations per posterior)."
 )
 
 
@@ -28,7 +29,7 @@ def calibrate_command(
     ] = Path("calibration"),
     budget: Annotated[str, typer.Option(help=BUDGET_HELP)] = "standard",
     seed: Annotated[
-        int, typer.Option(min=0, max=MAX_SEED, help="Seed of the sampler (same seed, same chain).")
+        int, typer.Option(min=0, max=MAX_SEED, help="Seed of the sampler (same seed, same run).")
     ] = 1,
     evidence: Annotated[
         str,
@@ -47,7 +48,12 @@ def calibrate_command(
         ),
     ] = None,
     resume: Annotated[
-        bool, typer.Option("--resume", help="Continue the chains written in OUT.")
+        bool,
+        typer.Option(
+            "--resume",
+            help="Replay the runs in OUT from their seed, reusing every stored evaluation, "
+            "and continue.",
+        ),
     ] = False,
     force: Annotated[
         bool, typer.Option("--force", help="Replace what ehakit wrote in OUT and start over.")
@@ -56,7 +62,7 @@ def calibrate_command(
         int | None, typer.Option(min=1, help="Simulation threads (default: all cores).")
     ] = None,
 ) -> None:
-    """Sample the rigs the paper's evidence allows (emcee on the batch engine).
+    """Sample the rigs the paper's evidence allows (tempered SMC on the batch engine).
 
     Three posteriors over the prior of docs/evidence.md: from the 27 baseline cells of
     Tables 2-4, from the paper's qualitative statements, and from both. ESMOBC's cells are
@@ -96,7 +102,8 @@ def calibrate_command(
     )
     set_interrupt_hint(
         lambda: (
-            "finished chunks are kept; continue with: " + resume_command(fallback)
+            "every finished evaluation is kept; continue with: "
+            + resume_command(fallback + " --resume")
             if (out / "chains").is_dir()
             else None
         )
@@ -119,10 +126,10 @@ def calibrate_command(
             bar.update(
                 task,
                 total=info["total"],
-                completed=info["done"],
+                completed=info["stage"],
                 description=(
-                    f"{info['evidence']}: step {info['done']}, best log posterior "
-                    f"{info['best']:.1f}, {info['evaluations']} rigs"
+                    f"{info['evidence']}: stage {info['stage']}, phi {info['phi']:.3g}, "
+                    f"{info['evaluations']} rigs"
                 ),
             )
 

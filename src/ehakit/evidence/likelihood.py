@@ -303,7 +303,7 @@ class Likelihood:
         )
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
-        """emcee's vectorised log-probability: rows ``[log posterior, *blobs]``."""
+        """The sampler's vectorised log-likelihood: rows ``[log likelihood, *blobs]``."""
         outcomes = self.evaluate(z)
         rows = []
         for o in outcomes:

@@ -6,8 +6,9 @@
 
 Writes into OUT (the output-folder rule of :mod:`ehakit.outdir`):
 
-- ``chains/EVIDENCE/`` for ``tables``, ``text`` and ``both``: the chain as Parquet chunks
-  and ``state.json`` (:mod:`ehakit.evidence.sampler`; ``--resume`` continues them);
+- ``chains/EVIDENCE/`` for ``tables``, ``text`` and ``both``: the SMC run's evaluation
+  cache (Parquet chunks, written as it goes), ``settings.json`` and, once finished,
+  ``state.json`` (:mod:`ehakit.evidence.sampler`; ``--resume`` replays and continues);
 - ``summary.json``: prior, terms, diagnostics, the comparison of the posteriors
   (:func:`ehakit.evidence.report.analyse`) and ESMOBC's held-out prediction;
 - ``report.md`` and ``corner.png``;
@@ -38,7 +39,7 @@ from ehakit.evidence.report import (
     ensemble_of,
     preset_toml,
 )
-from ehakit.evidence.sampler import BUDGETS, Budget, load_chain, sample
+from ehakit.evidence.sampler import BUDGETS, Budget, load_run, sample
 from ehakit.scenario import Scenario, load_scenario
 
 #: What ``ehakit calibrate`` writes into OUT.
@@ -137,14 +138,15 @@ def calibrate(
             folder.path(f"chains/{name}/{'.keep'}")
             states[name] = sample(out / "chains" / name, lk, the_budget, seed=seed,
                                   resume=resume, progress=progress)  # fmt: skip
-            chain = load_chain(out / "chains" / name)
-            posteriors[name] = Posterior.from_chain(name, lk.prior, chain, the_budget)
+            run = load_run(out / "chains" / name)
+            posteriors[name] = Posterior.from_run(name, lk.prior, run)
             lk_terms = lk.terms
         result = analyse(posteriors, lk_terms)
         diagnostics = {
             name: {
                 **posteriors[name].diagnostics,
                 "evaluations": int(states[name]["evaluations"]),
+                "evaluations_replayed": int(states[name]["evaluations_replayed"]),
                 "runs_simulated": int(states[name]["runs"]),
                 "wall_time_s": round(float(states[name]["wall_time_s"]), 1),
                 "load_average": _load_range(states[name].get("load", [])),
@@ -225,19 +227,33 @@ def report_markdown(doc: Mapping) -> str:
         "",
         "## Diagnostics",
         "",
-        "| evidence | evaluations | runs | wall | load | acceptance | tau max [steps] | ESS min |",
-        "|---|---:|---:|---:|---|---:|---:|---:|",
+        "| evidence | log Z | particles | stages | evaluations | runs | wall | load | "
+        "ESS min | moved min | distinct |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
     ]
     for name, d in doc["diagnostics"].items():
         lines.append(
-            f"| {name} | {d['evaluations']} | {d['runs_simulated']} | {d['wall_time_s']:.0f} s "
-            f"| {d['load_average']} | {d['acceptance']:.2f} | {d['tau_max']:.1f} | "
-            f"{d['ess_min']:.0f} |"
+            f"| {name} | {d['log_evidence']:.2f} | {d['particles']} | {d['stages']} | "
+            f"{d['evaluations']} | {d['runs_simulated']} | {d['wall_time_s']:.0f} s | "
+            f"{d['load_average']} | {d['ess_min']:.2f} | {d['moved_min']:.2f} | "
+            f"{d['distinct_final']} |"
         )
+    if "log_R" in a:
+        lines += ["", f"log R = log Z_both - log Z_tables - log Z_text = {a['log_R']:.2f} nats."]
     lines += [
         "",
-        "Autocorrelation times are emcee's estimates over the chain after burn-in; a chain "
-        "shorter than 50 of them (all of these) gives only a rough estimate.",
+        "Tempering schedule (exponent φ per stage; ESS of the reweighted cloud as a share "
+        "of the particles; share of particles the Metropolis steps moved):",
+        "",
+    ]
+    for name, d in doc["diagnostics"].items():
+        lines.append(
+            f"- {name}: " + ", ".join(
+                f"φ {p:.3g} (ESS {e:.2f}, moved {m:.2f})"
+                for p, e, m in zip(d["phi"], d["ess"], d["moved"], strict=True)
+            )
+        )  # fmt: skip
+    lines += [
         "",
         "## Each qualitative term: share of each posterior that passes it",
         "",

@@ -22,15 +22,18 @@ import numpy as np
 
 from ehakit.evidence.ensemble import READING, Ensemble, Member
 from ehakit.evidence.prior import BASE, Choice, Prior
-from ehakit.evidence.sampler import Budget, Chain, diagnostics, posterior_samples
+from ehakit.evidence.sampler import Run, diagnostics
 from ehakit.evidence.terms import TERMS, Term
 
 #: Marginal overlap below which a parameter carries the conflict.
 CONFLICT_OVERLAP = 0.3
 #: Quantile of the tables posterior's J that still "satisfies the tables".
 TABLES_QUANTILE = 0.95
+#: log R below minus this many nats (a Bayes factor of e^3 ≈ 20 against one rig for
+#: both: "strong" on Jeffreys' scale) reads as a tension between the two evidences.
+LOG_R_CONFLICT = 3.0
 #: Members of a shipped ensemble.
-MEMBERS = 48
+MEMBERS = 64
 #: The evidence names as sentences.
 WORDS = {"tables": "the baseline cells alone", "text": "the qualitative terms alone",
          "both": "the cells and the terms together"}  # fmt: skip
@@ -38,7 +41,9 @@ WORDS = {"tables": "the baseline cells alone", "text": "the qualitative terms al
 
 @dataclass(frozen=True)
 class Posterior:
-    """The samples after burn-in of one chain, with their blobs (column-named)."""
+    """The final particles of one SMC run (equally weighted, duplicates included), with
+    their blobs (column-named) and the run's log evidence. ``log_post`` is the
+    log-likelihood under the evidence (the prior is uniform on the cube)."""
 
     evidence: str
     prior: Prior
@@ -47,11 +52,12 @@ class Posterior:
     blobs: np.ndarray
     blob_names: tuple[str, ...]
     diagnostics: dict
+    log_evidence: float = math.nan
 
     @classmethod
-    def from_chain(cls, evidence: str, prior: Prior, chain: Chain, budget: Budget) -> Posterior:
-        z, lp, blobs = posterior_samples(chain, budget)
-        return cls(evidence, prior, z, lp, blobs, chain.blob_names, diagnostics(chain, budget))
+    def from_run(cls, evidence: str, prior: Prior, run: Run) -> Posterior:
+        return cls(evidence, prior, run.z, run.log_like, run.blobs, run.blob_names,
+                   diagnostics(run), run.log_evidence)  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.log_post)
@@ -152,8 +158,17 @@ def analyse(posteriors: Mapping[str, Posterior], terms: Sequence[Term] = TERMS) 
                 "J": float(post.column("J")[best]),
                 "satisfies_text": bool(text_ok[best]),
             },
+            "log_evidence": post.log_evidence,
             "diagnostics": post.diagnostics,
         }
+    if all(n in posteriors for n in ("tables", "text", "both")):
+        # Marshall et al. 2006, Handley & Lemos 2019: R = Z_both / (Z_tables Z_text) is
+        # the Bayes factor of "one rig explains both" against "each has its own rig".
+        out["log_R"] = float(
+            posteriors["both"].log_evidence
+            - posteriors["tables"].log_evidence
+            - posteriors["text"].log_evidence
+        )
     pooled = [
         (name, i)
         for name, post in posteriors.items()
@@ -221,6 +236,19 @@ def summary_sentences(result: dict, posteriors: Mapping[str, Posterior]) -> list
             "satisfies both the tables and every qualitative term: within this prior the "
             "paper's evidence conflicts."
         )
+    if math.isfinite(result.get("log_R", math.nan)):
+        r = result["log_R"]
+        z = {k: posts[k]["log_evidence"] for k in ("both", "tables", "text")}
+        verdict = (
+            "the two kinds of evidence are consistent (one rig explains both as well as "
+            "a rig each)" if r > -LOG_R_CONFLICT else
+            "the two kinds of evidence are in tension: they prefer different rigs"
+        )  # fmt: skip
+        s.append(
+            f"Consistency: log R = log Z_both - log Z_tables - log Z_text = {z['both']:.1f} - "
+            f"({z['tables']:.1f}) - ({z['text']:.1f}) = {r:.1f} nats; {verdict} "
+            f"(threshold -{LOG_R_CONFLICT:.0f} nats)."
+        )
     over = result["overlap_tables_text"]
     if over:
         carriers = result["conflict_parameters"]
@@ -253,9 +281,10 @@ def ensemble_of(
     members: int = MEMBERS,
     base: str = BASE,
 ) -> Ensemble:
-    """The posterior's distinct samples as an ensemble, each weighted by how often the
-    chain holds it (a walker that rejects a move repeats its sample); at most ``members``
-    of them, spread evenly in chain order, the best sample first (named ``best``)."""
+    """The posterior's distinct particles as an ensemble, each weighted by how often the
+    final cloud holds it (resampling repeats a particle by its weight); at most
+    ``members`` of them, spread evenly in cloud order, the best particle (highest
+    log-likelihood under the evidence) first (named ``best``)."""
     keys = np.round(post.z, 12)
     _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
     order = np.argsort(first)
@@ -369,6 +398,7 @@ def corner_plot(posteriors: Mapping[str, Posterior], path, keys: Sequence[str] |
 
 __all__ = [
     "CONFLICT_OVERLAP",
+    "LOG_R_CONFLICT",
     "MEMBERS",
     "Posterior",
     "analyse",

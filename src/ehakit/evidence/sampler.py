@@ -1,35 +1,42 @@
-"""The posterior sampler: ``emcee``'s ensemble sampler on the batch engine, resumable.
+"""The posterior sampler: adaptive-tempered SMC (SMCPy) on the batch engine, resumable.
 
-Why emcee: the likelihood is a deterministic simulation with a stated error model, so an
-ordinary likelihood exists and MCMC needs no ABC tolerance; emcee's affine-invariant
-ensemble moves need no tuning, and with ``vectorize=True`` it hands all the walkers of a
-half-step to one call, which is one :func:`~ehakit.sim.simulate_batch` per engine (lanes
-full). Nested sampling (dynesty) would give the evidence too, but costs several times the
-evaluations for a 13-parameter posterior; ABC-SMC (pyabc) discards the likelihood we have.
+Why sequential Monte Carlo: the posterior is multimodal (several joint modes of equal
+height were found by the first, emcee-based round, whose walkers stuck in whichever mode
+they started near) over a 13-dimensional cube with discrete coordinates (delay, gain
+readings) read by floor. Adaptive tempering starts from the prior, so it cannot miss a
+mode the prior gives mass to; it moves the particle cloud through ``prior × L^φ`` with
+``φ`` from 0 to 1, each step chosen so that the effective sample size of the reweighted
+cloud is ``target_ess`` of the particles, resamples, and rejuvenates each particle by
+Metropolis random-walk steps whose covariance is the cloud's own (scaled by the observed
+acceptance). Modes keep their weights through the resampling, and the product of the
+stages' mean incremental weights estimates the **log evidence** ``log Z`` of the
+posterior, which the conflict statistic needs (:mod:`ehakit.evidence.report`).
 
-Moves, mixed at random each step:
+Why SMCPy (NASA's ``smcpy``, ``AdaptiveSampler``/``MaxStepSampler`` with a
+``VectorMCMCKernel``): its log-likelihood receives *all* particles of a Metropolis step at
+once, which is one :func:`~ehakit.sim.simulate_batch` call per step (lanes full). The
+issue named Chopin's ``particles``; its current release (0.4) requires ``numpy < 2``,
+which would downgrade the whole project (the bench extra's ``bdsim`` needs numpy 2), so it
+is not used. ``MaxStepSampler`` caps the number of tempering stages (``Budget.max_stages``):
+after 80 % of them the exponent is pushed towards 1 geometrically, so a run always ends;
+the stages' ESS in the diagnostics says whether the cap cost accuracy.
 
-- ``StretchMove`` (Goodman & Weare) and ``DEMove`` (differential evolution) on the whole
-  cube: the discrete coordinates (delay, readings) move with them and are read by floor;
-- :func:`reading_move`: a Metropolis move that redraws one baseline's gain reading
-  uniformly among the other readings (symmetric, so its Hastings factor is 1). The
-  likelihood's run cache makes it cheap: only that baseline's three runs are new.
+The sampler's coordinates are ``x = Φ⁻¹(z)`` (standard normal a priori; :func:`to_cube`):
+the prior stays the prior's uniform cube, but no random-walk proposal falls outside it (on
+the cube itself most proposals of a 13-dimensional cloud left it and were wasted).
 
-The walkers start in a small ball around the best of ``init_factor × walkers`` prior
-draws (emcee's advice; from the prior itself, 50 steps left 26 of 28 walkers stuck 20+
-nats below the best one). So each posterior is the one around the best mode the prior
-screen found; the reading move and DE proposals can leave it, but a short chain explores
-other modes little (docs/evidence.md). Walkers still stuck after burn-in are dropped
-(:func:`live_walkers`). The chain is written as it goes: every ``chunk`` steps
-one Parquet file ``chunk-NNNNN.parquet`` (step, walker, cube coordinates, log posterior,
-every blob of :class:`~ehakit.evidence.likelihood.Likelihood`), then ``state.json`` with
-the walkers' last state *and the random state*, so ``--resume`` continues the very chain
-an uninterrupted run would have drawn (tested) and a Ctrl-C loses at most one chunk.
+Resumable, nothing lost: every batch of evaluations is appended to a persistent cache
+(``evaluations/chunk-NNNNN.parquet``: sampler coordinates, log-likelihood, every blob of
+:class:`~ehakit.evidence.likelihood.Likelihood`), written as it goes. The SMC run is a
+deterministic function of its seed and of the log-likelihood values, so ``--resume``
+replays it from the seed and takes every evaluation already done from disk: the resumed
+run is bit-identical to an uninterrupted one (tested), and a Ctrl-C loses at most the
+batch in flight. When the run ends, ``state.json`` holds the settings, the final
+particles, the stages and ``log Z``.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -41,408 +48,359 @@ from pathlib import Path
 import numpy as np
 
 from ehakit import jsonio
-from ehakit.evidence.ensemble import READING
-from ehakit.evidence.likelihood import Likelihood
 
 STATE = "state.json"
-CHUNK = "chunk-{:05d}.parquet"
-Z_PREFIX = "z:"
+SETTINGS = "settings.json"
+CHUNK = "evaluations/chunk-{:05d}.parquet"
+Z_PREFIX = "x:"
+LOG_LIKE = "log_like"
+#: A log-likelihood of -inf (a rig outside the cube, a diverged run) enters the SMC as
+#: this floor: its weight ``exp(φ·floor)`` is zero for any φ > 0, but ``0 · floor`` stays
+#: finite at φ = 0 (SMCPy's tempered density multiplies before it adds).
+LOG_LIKE_FLOOR = -1e30
 ProgressFn = Callable[[dict], None]
 
 
 class ResumeError(ValueError):
-    """A chain cannot be resumed as asked (other settings, damaged state)."""
+    """A run cannot be resumed as asked (other settings, damaged state)."""
 
 
 @dataclass(frozen=True)
 class Budget:
-    """Sampler effort: ``walkers`` × ``steps`` (written every ``chunk`` steps), started in
-    a ball of half-width ``ball`` (cube units) around the best of ``init_factor ×
-    walkers`` prior draws; the first ``burn`` share of the steps is discarded."""
+    """Sampler effort: ``particles`` in the cloud, ``mcmc_steps`` Metropolis steps per
+    particle per tempering stage, the next exponent chosen for an ESS of ``target_ess``
+    × particles, at most ``max_stages`` stages (then the exponent is forced to 1)."""
 
     name: str
-    walkers: int
-    steps: int
-    chunk: int = 5
-    init_factor: int = 4
-    burn: float = 1 / 3
-    ball: float = 0.03
+    particles: int
+    mcmc_steps: int
+    target_ess: float = 0.5
+    max_stages: int = 30
 
     def __post_init__(self) -> None:
-        if self.walkers < 4 or self.walkers % 2:
-            raise ValueError(f"budget {self.name}: walkers must be even and >= 4")
-        if self.steps < 1 or self.chunk < 1 or self.init_factor < 1:
-            raise ValueError(f"budget {self.name}: steps, chunk and init_factor must be >= 1")
-        if not 0 <= self.burn < 1:
-            raise ValueError(f"budget {self.name}: burn must be in [0, 1)")
-        if not 0 < self.ball <= 0.5:
-            raise ValueError(f"budget {self.name}: ball must be in (0, 0.5]")
+        if self.particles < 4:
+            raise ValueError(f"budget {self.name}: particles must be >= 4")
+        if self.mcmc_steps < 1 or self.max_stages < 2:
+            raise ValueError(f"budget {self.name}: mcmc_steps >= 1 and max_stages >= 2")
+        if not 0 < self.target_ess < 1:
+            raise ValueError(f"budget {self.name}: target_ess must be in (0, 1)")
 
     @property
     def evaluations(self) -> int:
-        """Rig evaluations the budget asks for (init draws plus one per walker per step;
-        reading moves cost a third of one thanks to the cache, counted in full here)."""
-        return self.walkers * (self.init_factor + 1 + self.steps)
+        """Rig evaluations at most (the prior draw plus every stage's Metropolis steps)."""
+        return self.particles * (1 + self.mcmc_steps * self.max_stages)
 
 
 BUDGETS = {
-    "smoke": Budget("smoke", walkers=28, steps=1, chunk=1, init_factor=1),
-    "quick": Budget("quick", walkers=28, steps=6, chunk=2, init_factor=1),
-    "standard": Budget("standard", walkers=28, steps=36, chunk=4, init_factor=4),
-    "full": Budget("full", walkers=56, steps=180, chunk=5, init_factor=4),
+    "smoke": Budget("smoke", particles=8, mcmc_steps=1, max_stages=2),
+    "quick": Budget("quick", particles=24, mcmc_steps=1, max_stages=8),
+    "standard": Budget("standard", particles=64, mcmc_steps=4, max_stages=12),
+    "full": Budget("full", particles=160, mcmc_steps=4, max_stages=16),
 }
 
 
 @dataclass(frozen=True)
-class Chain:
-    """A sampled chain: ``z`` (steps, walkers, d) cube coordinates, ``log_post`` and
-    ``blobs`` (steps, walkers, B) named by ``blob_names``; ``keys`` name the coordinates."""
+class Run:
+    """A finished SMC run: the final particles ``z`` (n, d) in cube coordinates (equally
+    weighted after the last resampling, duplicates included), their ``log_like`` and
+    ``blobs`` (n, B) named by ``blob_names``, ``log_evidence`` and the ``stages``."""
 
     keys: tuple[str, ...]
     blob_names: tuple[str, ...]
     z: np.ndarray
-    log_post: np.ndarray
+    log_like: np.ndarray
     blobs: np.ndarray
-    accepted: np.ndarray
-
-    @property
-    def steps(self) -> int:
-        return self.z.shape[0]
+    log_evidence: float
+    stages: tuple[dict, ...]
 
     def blob(self, name: str) -> np.ndarray:
-        """One blob, shape (steps, walkers)."""
-        return self.blobs[..., self.blob_names.index(name)]
+        return self.blobs[:, self.blob_names.index(name)]
 
 
-def reading_move(prior, weight_indices: list[int] | None = None):
-    """An emcee ``MHMove`` that redraws one baseline's reading per walker (symmetric)."""
-    import emcee
+class EvaluationStore:
+    """Every evaluation of one run, ``x`` row → ``[log_like, *blobs]``, persisted as
+    Parquet chunks in ``folder/evaluations`` (one per batch, atomic)."""
 
-    idx = weight_indices
-    if idx is None:
-        idx = [i for i, k in enumerate(prior.keys) if k.startswith(READING)]
-    sizes = {i: len(prior.parameters[i].values) for i in idx}
+    def __init__(self, folder: Path, keys: tuple[str, ...], names: tuple[str, ...]):
+        import pyarrow.parquet as pq
 
-    def propose(coords, random):
-        new = coords.copy()
-        for w in range(new.shape[0]):
-            i = idx[random.randint(len(idx))]
-            n = sizes[i]
-            old = min(math.floor(new[w, i] * n), n - 1)
-            pick = random.randint(n - 1)
-            pick += pick >= old
-            new[w, i] = (pick + random.rand()) / n
-        return new, np.zeros(new.shape[0])
+        self.folder, self.keys, self.names = Path(folder), keys, names
+        self.rows: dict[bytes, np.ndarray] = {}
+        self.chunks = 0
+        while (self.folder / CHUNK.format(self.chunks)).is_file():
+            table = pq.read_table(self.folder / CHUNK.format(self.chunks))
+            z = np.column_stack([table[Z_PREFIX + k].to_numpy() for k in keys])
+            v = np.column_stack([table[n].to_numpy() for n in (LOG_LIKE, *names)])
+            for zi, vi in zip(z, v, strict=True):
+                self.rows[np.ascontiguousarray(zi, dtype=float).tobytes()] = vi
+            self.chunks += 1
 
-    return emcee.moves.MHMove(propose)
+    def __contains__(self, key: bytes) -> bool:
+        return key in self.rows
 
+    def __getitem__(self, key: bytes) -> np.ndarray:
+        return self.rows[key]
 
-def _moves(prior):
-    import emcee
+    def add(self, z: np.ndarray, values: np.ndarray) -> None:
+        """Remember ``values`` (rows ``[log_like, *blobs]``) of ``z`` and write a chunk."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
 
-    moves = [(emcee.moves.StretchMove(), 0.5), (emcee.moves.DEMove(), 0.3)]
-    if any(k.startswith(READING) for k in prior.keys):
-        moves.append((reading_move(prior), 0.2))
-    return moves
+        from ehakit.outdir import atomic_path
 
-
-def _jsonable_state(random_state) -> list:
-    name, keys, pos, has_gauss, gauss = random_state
-    return [name, np.asarray(keys).tolist(), int(pos), int(has_gauss), float(gauss)]
-
-
-def _random_state(data: list):
-    name, keys, pos, has_gauss, gauss = data
-    return (name, np.array(keys, dtype=np.uint32), pos, has_gauss, gauss)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    from ehakit.outdir import write_text
-
-    write_text(path, text)  # atomic; recorded by the output folder (ehakit.outdir)
+        cols = {Z_PREFIX + k: z[:, i] for i, k in enumerate(self.keys)}
+        cols.update({n: values[:, j] for j, n in enumerate((LOG_LIKE, *self.names))})
+        path = self.folder / CHUNK.format(self.chunks)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
+            pq.write_table(pa.table(cols), tmp)
+        self.chunks += 1
+        for zi, vi in zip(z, values, strict=True):
+            self.rows[zi.tobytes()] = vi
 
 
-def _write_chunk(folder: Path, index: int, first_step: int, chain: Chain) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+def to_cube(x: np.ndarray) -> np.ndarray:
+    """The prior's cube coordinates of sampler coordinates ``x`` (standard normal a
+    priori): ``z = Φ(x)``, kept below 1."""
+    from scipy.special import ndtr
 
-    steps, walkers, _ = chain.z.shape
-    cols: dict[str, np.ndarray] = {
-        "step": np.repeat(np.arange(first_step, first_step + steps), walkers),
-        "walker": np.tile(np.arange(walkers), steps),
-        "log_post": chain.log_post.ravel(),
-        "accepted": chain.accepted.ravel(),
-    }
-    for d, key in enumerate(chain.keys):
-        cols[Z_PREFIX + key] = chain.z[..., d].ravel()
-    for b, name in enumerate(chain.blob_names):
-        cols[name] = chain.blobs[..., b].ravel()
-    from ehakit.outdir import atomic_path
-
-    with atomic_path(folder / CHUNK.format(index)) as tmp:  # recorded, then renamed
-        pq.write_table(pa.table(cols), tmp)
+    return np.minimum(ndtr(np.asarray(x, dtype=float)), np.nextafter(1.0, 0.0))
 
 
-def load_chain(folder: str | Path) -> Chain:
-    """Every chunk of the chain in ``folder`` that ``state.json`` vouches for, in order."""
-    import pyarrow.parquet as pq
+class _StoredLogLike:
+    """SMCPy's log-likelihood of sampler coordinates ``x``: looks each particle up in the
+    store, evaluates the rest in one call of ``likelihood`` (at ``z = Φ(x)``; rows
+    ``[log_like, *blobs]``) and stores them."""
 
-    folder = Path(folder)
-    state = _read_state(folder)
-    keys, names = tuple(state["keys"]), tuple(state["blob_names"])
-    steps, walkers = int(state["steps_done"]), int(state["walkers"])
-    parts = []
-    for i in range(int(state["chunks"])):
-        parts.append(pq.read_table(folder / CHUNK.format(i)).to_pandas())
-    if not parts:
-        raise ResumeError(f"{folder}: the chain has no finished chunk yet")
-    import pandas as pd
+    def __init__(self, likelihood, store: EvaluationStore, tracker: dict):
+        self.likelihood, self.store, self.tracker = likelihood, store, tracker
 
-    df = pd.concat(parts, ignore_index=True).sort_values(["step", "walker"])
-    df = df[df["step"] < steps]
-
-    def grid(column: str) -> np.ndarray:
-        return df[column].to_numpy(dtype=float).reshape(steps, walkers)
-
-    z = np.stack([grid(Z_PREFIX + k) for k in keys], axis=-1)
-    blobs = np.stack([grid(n) for n in names], axis=-1)
-    return Chain(keys, names, z, grid("log_post"), blobs, grid("accepted").astype(bool))
-
-
-def _read_state(folder: Path) -> dict:
-    path = folder / STATE
-    if not path.is_file():
-        raise ResumeError(f"{folder}: no {STATE}; nothing to resume")
-    try:
-        return jsonio.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ResumeError(f"{path} is damaged ({exc}); start over with --force") from None
+    def __call__(self, inputs: np.ndarray) -> np.ndarray:
+        z = np.ascontiguousarray(np.asarray(inputs, dtype=float))
+        keys = [row.tobytes() for row in z]
+        todo = list(dict.fromkeys(k for k in keys if k not in self.store))
+        if todo:
+            x = np.array([np.frombuffer(k) for k in todo])
+            rows = np.atleast_2d(self.likelihood(to_cube(x)))
+            self.store.add(x, rows)
+        self.tracker["evaluations"] += len(todo)
+        self.tracker["replayed"] += len(keys) - len(todo)
+        self.tracker["calls"] += 1
+        if self.tracker.get("progress") is not None:
+            self.tracker["progress"](dict(self.tracker["info"](), evaluated=len(todo)))
+        ll = np.array([self.store[k][0] for k in keys], dtype=float)
+        return np.where(np.isfinite(ll), ll, LOG_LIKE_FLOOR)
 
 
-def settings_of(likelihood: Likelihood, budget: Budget, seed: int) -> dict:
-    """What a resumed chain must share with the one in its folder."""
-    return {
-        "evidence": likelihood.evidence,
+def _priors(d: int) -> list:
+    from scipy.stats import norm
+
+    return [norm(0.0, 1.0) for _ in range(d)]
+
+
+def settings_of(likelihood, budget: Budget, seed: int) -> dict:
+    """What a resumed run must share with the one in its folder."""
+    out = {
+        "evidence": getattr(likelihood, "evidence", ""),
         "keys": list(likelihood.prior.keys),
         "blob_names": list(likelihood.blob_names),
-        "cells": [(c.scenario, c.controller, c.index, c.paper) for c in likelihood.cells],
-        "terms": [t.name for t in likelihood.terms],
-        # the burn-in only selects samples afterwards: not a property of the chain
-        "budget": {k: v for k, v in asdict(budget).items() if k != "burn"},
+        "budget": asdict(budget),
         "seed": int(seed),
     }
+    if hasattr(likelihood, "cells"):
+        out["cells"] = [(c.scenario, c.controller, c.index, c.paper) for c in likelihood.cells]
+        out["terms"] = [t.name for t in likelihood.terms]
+    return out
+
+
+def _check_settings(folder: Path, settings: dict) -> None:
+    path = folder / SETTINGS
+    try:
+        mine = jsonio.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ResumeError(f"{path} is damaged ({exc}); start over with --force") from None
+    theirs = jsonio.loads(jsonio.dumps(settings))
+    if mine != theirs:
+        diff = [k for k in theirs if jsonio.dumps(mine.get(k)) != jsonio.dumps(theirs[k])]
+        raise ResumeError(
+            f"{folder} holds a run with other settings ({', '.join(diff)}); "
+            "use the same options, or --force to start over"
+        )
 
 
 def sample(
     folder: str | Path,
-    likelihood: Likelihood,
+    likelihood,
     budget: Budget,
     *,
     seed: int = 1,
     resume: bool = False,
     progress: ProgressFn | None = None,
 ) -> dict:
-    """Run (or continue) the chain of ``likelihood`` into ``folder``; return its state.
+    """Run (or replay and continue) the SMC of ``likelihood`` into ``folder``; return the
+    state written to ``state.json``.
 
-    The state (``state.json``) holds the settings, the steps done, the walkers' last
-    coordinates, log posteriors and blobs, emcee's random state, evaluations, runs and
-    wall time so far.
+    ``likelihood`` is called with cube coordinates (n, d) and returns rows
+    ``[log_like, *blobs]`` (:class:`~ehakit.evidence.likelihood.Likelihood`, or any object
+    with ``prior.keys``, ``blob_names`` and that call: the tests' toy posteriors).
     """
-    import emcee
-    from emcee.state import State
+    from ehakit.outdir import write_text
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     settings = settings_of(likelihood, budget, seed)
-    d = len(likelihood.prior)
-    if budget.walkers < 2 * d + 2:
-        raise ValueError(
-            f"budget {budget.name}: {budget.walkers} walkers for {d} parameters; emcee's "
-            f"ensemble moves need at least {2 * d + 2}"
-        )
-    sampler = emcee.EnsembleSampler(
-        budget.walkers, d, likelihood, vectorize=True, moves=_moves(likelihood.prior)
-    )
-    if resume and (folder / STATE).is_file():
-        state = _read_state(folder)
-        mine = {k: state.get(k) for k in settings}
-        if isinstance(mine.get("budget"), dict):  # chains written before burn left it
-            mine["budget"] = {k: v for k, v in mine["budget"].items() if k != "burn"}
-        if json.loads(json.dumps(mine)) != json.loads(json.dumps(settings)):
-            diff = [k for k in settings if json.dumps(mine[k]) != json.dumps(settings[k])]
-            raise ResumeError(
-                f"{folder} holds a chain with other settings ({', '.join(diff)}); "
-                "use the same options, or --force to start over"
-            )
-        current = State(
-            np.array(state["coords"]),
-            log_prob=np.array(state["log_prob"], dtype=float),
-            blobs=np.array(state["blobs"], dtype=float),
-            random_state=_random_state(state["random_state"]),
-        )
-        likelihood.evaluations = int(state["evaluations"])
-        likelihood.runs_simulated = int(state["runs"])
+    if resume and (folder / SETTINGS).is_file():
+        _check_settings(folder, settings)
+    elif any((folder / "evaluations").glob("chunk-*.parquet")):
+        raise ResumeError(f"{folder} holds evaluations of an earlier run; use --resume or --force")
     else:
-        started = time.perf_counter()
-        rng = np.random.default_rng(seed)
-        draws = likelihood.prior.draw(budget.walkers * budget.init_factor, rng)
-        rows = likelihood(draws)
-        best = int(np.argmax(np.nan_to_num(rows[:, 0], nan=-np.inf)))
-        # emcee's advice: start the ensemble in a small ball around the best point found,
-        # here the best prior draw (kept as walker 0), reflected into the cube.
-        ball = draws[best] + rng.uniform(-budget.ball, budget.ball, (budget.walkers, d))
-        ball = np.abs(ball)
-        ball = np.where(ball >= 1.0, 2.0 - 1e-9 - ball, ball)
-        ball[0] = draws[best]
-        rows_ball = likelihood(ball[1:])
-        start = np.random.RandomState(int(rng.integers(2**31)))
-        current = State(
-            ball,
-            log_prob=np.concatenate([rows[best : best + 1, 0], rows_ball[:, 0]]),
-            blobs=np.vstack([rows[best : best + 1, 1:], rows_ball[:, 1:]]),
-            random_state=start.get_state(),
-        )
-        state = {
-            **settings,
-            "walkers": budget.walkers,
-            "steps_done": 0,
-            "chunks": 0,
-            "wall_time_s": time.perf_counter() - started,
-            "load": [],
-        }
-    while state["steps_done"] < budget.steps:
-        started = time.perf_counter()
-        n = min(budget.chunk, budget.steps - state["steps_done"])
-        sampler.reset()
-        before = np.array(current.coords)
-        current = sampler.run_mcmc(current, n, store=True)
-        prev = np.array(state.get("accepted_total", np.zeros(budget.walkers)), dtype=float)
-        chain = Chain(
-            likelihood.prior.keys,
-            likelihood.blob_names,
-            sampler.get_chain(),
-            sampler.get_log_prob(),
-            np.asarray(sampler.get_blobs(), dtype=float),
-            _accepted_steps(sampler, before),
-        )
-        _write_chunk(folder, state["chunks"], state["steps_done"], chain)
-        state.update(
-            steps_done=state["steps_done"] + n,
-            chunks=state["chunks"] + 1,
-            coords=current.coords.tolist(),
-            log_prob=[float(v) for v in current.log_prob],
-            blobs=np.asarray(current.blobs, dtype=float).tolist(),
-            random_state=_jsonable_state(current.random_state),
-            evaluations=likelihood.evaluations,
-            runs=likelihood.runs_simulated,
-            wall_time_s=state["wall_time_s"] + time.perf_counter() - started,
-            accepted_total=(prev + sampler.backend.accepted).tolist(),
-            load=[*state.get("load", []), round(os.getloadavg()[0], 2)],
-        )
-        _write_atomic(folder / STATE, jsonio.dumps(state, indent=None))
-        if progress is not None:
-            progress(
-                {
-                    "evidence": likelihood.evidence,
-                    "done": state["steps_done"],
-                    "total": budget.steps,
-                    "best": float(np.max(current.log_prob)),
-                    "evaluations": likelihood.evaluations,
-                }
-            )
+        write_text(folder / SETTINGS, jsonio.dumps(settings, indent=1))
+    keys, names = tuple(likelihood.prior.keys), tuple(likelihood.blob_names)
+    store = EvaluationStore(folder, keys, names)
+    started, replayable = time.perf_counter(), len(store.rows)
+    state = _run_smc(likelihood, store, budget, seed, progress)
+    previous = _previous_state(folder)
+    spent = time.perf_counter() - started
+    state.update(
+        settings=settings,
+        evaluations=len(store.rows),
+        evaluations_replayed=replayable,
+        runs=int(getattr(likelihood, "runs_simulated", 0)) + int(previous.get("runs", 0)),
+        wall_time_s=spent + float(previous.get("wall_time_s", 0.0)),
+        load=[*previous.get("load", []), round(os.getloadavg()[0], 2)],
+    )
+    write_text(folder / STATE, jsonio.dumps(state, indent=None))
     return state
 
 
-def _accepted_steps(sampler, before: np.ndarray) -> np.ndarray:
-    """Per step and walker, whether its position changed (accepted a move); ``before``
-    holds the walkers' coordinates before the first step."""
-    chain = sampler.get_chain()
-    previous = np.concatenate([before[None], chain[:-1]], axis=0)
-    return np.any(chain != previous, axis=-1)
+def _previous_state(folder: Path) -> dict:
+    try:
+        return jsonio.loads((folder / STATE).read_text())
+    except (OSError, ValueError):
+        return {}
 
 
-#: A walker whose typical log posterior after burn-in lies this far below the best
-#: walker's is stuck (emcee's known failure mode: left behind where no proposal is
-#: accepted) and its samples are not posterior samples.
-STUCK_NATS = 20.0
+def _run_smc(likelihood, store: EvaluationStore, budget: Budget, seed: int, progress) -> dict:
+    from smcpy import VectorMCMC, VectorMCMCKernel
+    from smcpy.smc.samplers import MaxStepSampler
+    from smcpy.utils.storage import InMemoryStorage
 
-
-def live_walkers(chain: Chain, budget: Budget) -> np.ndarray:
-    """Which walkers are not stuck (:data:`STUCK_NATS`), from their log posteriors after
-    the burn-in; a boolean per walker."""
-    burn = int(budget.burn * chain.steps)
-    lp = np.where(np.isfinite(chain.log_post[burn:]), chain.log_post[burn:], -1e300)
-    typical = np.median(lp, axis=0)
-    return typical >= typical.max() - STUCK_NATS
-
-
-def _autocorr(x: np.ndarray) -> float:
-    """emcee's integrated autocorrelation time of ``x`` (steps, walkers), over the walkers
-    that move (a walker that never moved has no autocorrelation function)."""
-    import emcee
-
-    moving = np.ptp(x, axis=0) > 0
-    if moving.sum() < 1 or x.shape[0] < 2:
-        return math.nan
-    with warnings.catch_warnings(), np.errstate(invalid="ignore"):
-        warnings.simplefilter("ignore")  # short chains: emcee warns, the report says so
-        try:
-            return float(emcee.autocorr.integrated_time(x[:, moving], quiet=True, tol=0)[0])
-        except Exception:  # emcee raises on degenerate input
-            return math.nan
-
-
-def diagnostics(chain: Chain, budget: Budget) -> dict:
-    """Acceptance, stuck walkers, integrated autocorrelation time per coordinate (emcee's
-    estimator over the live walkers after the burn-in) and the effective sample size."""
-    burn = int(budget.burn * chain.steps)
-    live = live_walkers(chain, budget)
-    kept = chain.z[burn:][:, live]
-    out: dict = {
-        "sampler": "emcee EnsembleSampler (vectorize=True): stretch 0.5, DE 0.3, reading 0.2",
-        "walkers": int(chain.z.shape[1]),
-        "steps": int(chain.steps),
-        "burn_in_steps": burn,
-        "stuck_walkers": int((~live).sum()),
-        "acceptance": float(np.mean(chain.accepted[1:])) if chain.steps > 1 else math.nan,
-        "acceptance_live": (
-            float(np.mean(chain.accepted[burn:][:, live])) if chain.steps > burn else math.nan
-        ),
+    d = len(likelihood.prior.keys)
+    tracker: dict = {"evaluations": 0, "replayed": 0, "calls": 0, "progress": progress}
+    loglike = _StoredLogLike(likelihood, store, tracker)
+    mcmc = VectorMCMC(
+        lambda x: x, None, _priors(d), log_like_func=lambda *_: loglike
+    )  # the model is the identity: the log-likelihood does the simulation
+    order = [f"z{i}" for i in range(d)]
+    kernel = VectorMCMCKernel(mcmc, param_order=order, rng=np.random.default_rng(seed))
+    smc = MaxStepSampler(kernel, max_steps=budget.max_stages, show_progress_bar=False)
+    smc._result = InMemoryStorage()  # never a storage context left open elsewhere
+    tracker["info"] = lambda: {
+        "evidence": getattr(likelihood, "evidence", ""),
+        "phi": float(kernel.path.phi),
+        "stage": len(smc._phi_sequence),
+        "total": budget.max_stages,
+        "evaluations": len(store.rows),
     }
-    tau = {key: _autocorr(kept[:, :, d]) for d, key in enumerate(chain.keys)}
-    tau["log_post"] = _autocorr(chain.log_post[burn:][:, live])
-    out["autocorr_steps"] = tau
-    finite = [t for t in tau.values() if math.isfinite(t) and t > 0]
-    samples = kept.shape[0] * kept.shape[1]
-    out["tau_max"] = max(finite) if finite else math.nan
-    out["ess_min"] = samples / max(finite) if finite else math.nan
-    out["samples_after_burn_in"] = int(samples)
-    out["tau_reliable"] = bool(finite) and kept.shape[0] >= 50 * max(finite)
+    with warnings.catch_warnings():
+        # a resampled cloud with repeated particles has a singular covariance; SMCPy
+        # repairs it (nearest positive semi-definite matrix) and says so every time
+        warnings.filterwarnings("ignore", message="Covariance matrix is not positive")
+        steps, mll = smc.sample(
+            num_particles=budget.particles,
+            num_mcmc_samples=budget.mcmc_steps,
+            target_ess=budget.target_ess,
+        )
+    stages = _stages(list(steps), budget)
+    final = steps[-1]
+    x = np.ascontiguousarray(np.asarray(final.params, dtype=float))
+    rows = np.array([store[row.tobytes()] for row in x])
+    return {
+        "z": to_cube(x).tolist(),
+        "log_like": rows[:, 0].tolist(),
+        "blobs": rows[:, 1:].tolist(),
+        "log_evidence": float(mll[-1]),
+        "stages": stages,
+        "smc_calls": tracker["calls"],
+    }
+
+
+def _stages(steps: list, budget: Budget) -> list[dict]:
+    """Per tempering stage: exponent, ESS of the reweighted cloud before resampling (share
+    of the particles), share of particles the Metropolis steps moved, distinct particles,
+    the stage's log incremental weight."""
+    out = []
+    for t in range(1, len(steps)):
+        prev, cur = steps[t - 1], steps[t]
+        dphi = float(cur.attrs["phi"]) - float(prev.attrs["phi"])
+        lw = np.log(np.ravel(prev.weights)) + dphi * np.asarray(prev.log_likes, dtype=float).ravel()
+        lw = lw[np.isfinite(lw)]
+        ess = math.exp(2 * _logsumexp(lw) - _logsumexp(2 * lw)) if lw.size else 0.0
+        out.append(
+            {
+                "stage": t,
+                "phi": float(cur.attrs["phi"]),
+                "ess": ess / budget.particles,
+                "moved": float(cur.attrs["mutation_ratio"]),
+                "distinct": len(np.unique(np.asarray(cur.params, dtype=float), axis=0)),
+                "log_increment": float(cur.attrs["total_unnorm_log_weight"]),
+            }
+        )
     return out
 
 
-def posterior_samples(chain: Chain, budget: Budget) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(z, log_post, blobs)`` of every step after the burn-in of the live walkers
-    (:func:`live_walkers`), flattened."""
-    burn = int(budget.burn * chain.steps)
-    live = live_walkers(chain, budget)
-    d, b = chain.z.shape[-1], chain.blobs.shape[-1]
-    return (
-        chain.z[burn:][:, live].reshape(-1, d),
-        chain.log_post[burn:][:, live].ravel(),
-        chain.blobs[burn:][:, live].reshape(-1, b),
-    )
+def _logsumexp(x: np.ndarray) -> float:
+    from scipy.special import logsumexp
+
+    return float(logsumexp(x))
+
+
+def load_run(folder: str | Path) -> Run:
+    """The finished run in ``folder`` (``state.json``)."""
+    folder = Path(folder)
+    path = folder / STATE
+    if not path.is_file():
+        raise ResumeError(f"{folder}: no {STATE}; the run has not finished (use --resume)")
+    try:
+        s = jsonio.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ResumeError(f"{path} is damaged ({exc}); start over with --force") from None
+    keys = tuple(s["settings"]["keys"])
+    names = tuple(s["settings"]["blob_names"])
+    z = np.array(s["z"], dtype=float).reshape(-1, len(keys))
+    blobs = np.array(s["blobs"], dtype=float).reshape(len(z), len(names))
+    return Run(keys, names, z, np.array(s["log_like"], dtype=float), blobs,
+               float(s["log_evidence"]), tuple(s["stages"]))  # fmt: skip
+
+
+def diagnostics(run: Run) -> dict:
+    """Whether to believe the run: log Z, the tempering schedule, ESS and moved share per
+    stage, distinct particles at the end, and whether the stage cap forced the end."""
+    st = run.stages
+    ess = [s["ess"] for s in st]
+    return {
+        "sampler": "SMCPy MaxStepSampler: adaptive tempering, Metropolis random walk on the "
+        "cloud's covariance (docs/evidence.md)",
+        "particles": len(run.z),
+        "stages": len(st),
+        "log_evidence": run.log_evidence,
+        "phi": [round(s["phi"], 6) for s in st],
+        "ess": [round(e, 3) for e in ess],
+        "moved": [round(s["moved"], 3) for s in st],
+        "distinct_final": len(np.unique(run.z, axis=0)),
+        "ess_min": float(min(ess)) if ess else math.nan,
+        "moved_min": float(min(s["moved"] for s in st)) if st else math.nan,
+    }
 
 
 __all__ = [
     "BUDGETS",
     "Budget",
-    "Chain",
+    "EvaluationStore",
     "ResumeError",
+    "Run",
     "diagnostics",
-    "live_walkers",
-    "load_chain",
-    "posterior_samples",
-    "reading_move",
+    "load_run",
     "sample",
+    "to_cube",
 ]
