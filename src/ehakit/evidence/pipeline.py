@@ -186,11 +186,13 @@ def calibrate(
             preset = preset_toml(
                 best,
                 NAMES.get(name, name),
-                f"The sample of highest log posterior under {WORDS[name]} (ehakit "
-                f"calibrate --budget {the_budget.name} --seed {seed}); docs/evidence.md.",
+                f"The particle of highest posterior density under {WORDS[name]} in the "
+                f"final SMC cloud (ehakit calibrate --budget {the_budget.name} --seed "
+                f"{seed}); docs/evidence.md.",
                 {
                     "evidence": name,
-                    "rule": "the sample of highest log posterior",
+                    "rule": "the particle of highest posterior density (log-likelihood; "
+                    "the prior is uniform) in the final SMC cloud",
                     "log_posterior": best.log_posterior,
                     "ensemble": f"{NAMES.get(name, name)}.parquet",
                     "command": command,

@@ -85,7 +85,8 @@ class Posterior:
         return np.array([p.from_unit(v) for v in self.z[:, d]])
 
     def best(self) -> int:
-        """Index of the sample of highest log posterior."""
+        """Index of the particle of highest log posterior (log-likelihood: the prior is
+        uniform on the cube)."""
         return int(np.argmax(self.log_post))
 
 
