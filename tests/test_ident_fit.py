@@ -20,10 +20,10 @@ from ehakit.cli import app
 from ehakit.ident.fit import build_problem, fit_percent, states_only
 from ehakit.ident.logs import Log, read_log
 from ehakit.ident.pipeline import identify
-from ehakit.ident.replay import replay_segments
+from ehakit.ident.replay import Replayer
 from ehakit.ident.space import parse_params
 from ehakit.ident.uncertainty import Z95
-from ehakit.plant import pack_plant
+from ehakit.plant import initial_state, pack_plant
 from ehakit.reference import Sine
 from ehakit.scenario import load_scenario
 
@@ -66,27 +66,52 @@ def record(scen, rig, seed, pressures=True, res=None) -> Log:
 
 
 def test_replay_is_the_simulator_bit_for_bit(default_rig):
+    """One segment over the whole run, replayed in lanes (with other jobs beside it),
+    equals the simulator's log; so does the split step at zero actuation delay."""
     res = ek.simulate(ek.make_controller("pid"), "fast-light", default_rig)
     p = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0))
     x0 = np.array([[res[c][0] for c in ("theta", "omega", "p1", "p2", "pump_speed")]])
     n = len(res["t"])
-    out = np.zeros((n, 3))
-    status = np.zeros(1, dtype=np.int64)
-    x_end = np.zeros((1, 5))
-    replay_segments(
-        p, res["u"][:-1].copy(), np.array([0]), np.array([n - 1]), x0, 1e-3, 10, out, status,
-        x_end,
-    )  # fmt: skip
-    assert status[0] == 0
+    u = res["u"][:-1].copy()
+    r = Replayer(u, np.r_[0.0, u[:-1]], np.zeros(n - 1), np.array([0]), np.array([n - 1]),
+                 1e-3, 10, workers=2)  # fmt: skip
+    other = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0, Ba=12.0))
+    rep = r.run(np.stack([p, other, p]), x0, d_job=np.array([0.0, 0.0, 1e-9]))
+    assert rep.ok.all()
     # The state after the last replayed sample is the simulator's next row (the ideal
     # motor's pump speed is set from the next command, so it is left out).
-    assert np.array_equal(x_end[0, :4], [res[c][-1] for c in ("theta", "omega", "p1", "p2")])
-    out = np.zeros((n, 3))
-    replay_segments(
-        p, res["u"].copy(), np.array([0]), np.array([n]), x0, 1e-3, 10, out, status, x_end
+    assert np.array_equal(rep.x_end[0, 0, :4], [res[c][-1] for c in ("theta", "omega", "p1", "p2")])
+    assert np.array_equal(rep.out[0, :, 0], res["theta"][:-1])
+    assert np.array_equal(rep.out[0, :, 2], res["p2"][:-1])
+    assert not np.array_equal(rep.out[1, :, 0], rep.out[0, :, 0])  # its own plant
+    # A delay of 1 ns (the split step: one step of 1 ns, then ten of h) moves the angle by
+    # about the command's change times 1 ns, far below anything measured.
+    assert np.max(np.abs(rep.out[2, :, 0] - res["theta"][:-1])) < 1e-8
+
+
+def test_actuation_delay_applies_the_command_late(default_rig):
+    """With a delay d every sample starts on the previous command: a step of u at sample
+    k reaches the pump d later; the replay with d equals a replay at 10x the sample rate
+    whose command switches at the right sub-sample."""
+    p = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0))
+    n = 400
+    u = np.where(np.arange(n) >= 100, 400.0, 100.0)
+    x0 = initial_state(default_rig.plant, 0.6)[None]
+    d = 3e-4
+    coarse = Replayer(u, np.r_[u[0], u[:-1]], np.zeros(n), np.array([0]), np.array([n]),
+                      1e-3, 10).run(p[None], x0, d_job=np.array([d]))  # fmt: skip
+    fine_u = np.repeat(u, 10)
+    shift = 3  # 0.3 ms in 0.1-ms samples: each command starts 3 fine samples late
+    fine_u = np.r_[np.full(shift, u[0]), fine_u[:-shift]]
+    fine = Replayer(fine_u, np.r_[u[0], fine_u[:-1]], np.zeros(10 * n), np.array([0]),
+                    np.array([10 * n]), 1e-4, 1).run(p[None], x0)  # fmt: skip
+    np.testing.assert_allclose(coarse.out[0, :, 0], fine.out[0, ::10, 0], rtol=0, atol=1e-9)
+    undelayed = Replayer(u, u, np.zeros(n), np.array([0]), np.array([n]), 1e-3, 10).run(
+        p[None], x0
     )
-    assert status[0] == 0
-    assert np.array_equal(out[:, 0], res["theta"]) and np.array_equal(out[:, 2], res["p2"])
+    # ... and differs from the replay without delay (2.2e-6 rad here: the shaft is slow
+    # to follow the step, so the 0.3 ms shift is a small share of its motion).
+    assert np.max(np.abs(undelayed.out[0, :, 0] - coarse.out[0, :, 0])) > 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -166,10 +191,17 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "identification.json").read_text())
-    assert set(doc) == {"parameters", "fit", "holdout", "correlations"}
+    assert set(doc) == {
+        "parameters", "fit", "holdout", "correlations", "adequacy", "combinations",
+        "trustworthy",
+    }  # fmt: skip
     assert set(doc["parameters"]) == {"Dp", "Ct"}
     for entry in doc["parameters"].values():
-        assert set(entry) == {"value", "ci95", "identifiable", "unit"}
+        assert set(entry) == {
+            "value", "ci95", "ci95_robust", "identifiable", "unit", "estimate", "base",
+            "reason", "of",
+        }  # fmt: skip
+    assert doc["adequacy"]["adequate"] is True and doc["trustworthy"] is True
     assert set(doc["fit"]) == {"rmse_deg", "fit_percent"} and doc["holdout"] is None
     assert np.array(doc["correlations"]).shape == (2, 2)
     twin = ek.load_rig(out / "identified.toml")

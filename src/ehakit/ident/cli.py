@@ -48,6 +48,9 @@ def identify_command(
     segment: Annotated[
         float, typer.Option("--segment", help="Multiple-shooting segment length [s].")
     ] = 0.2,
+    time_unit: Annotated[
+        str | None, typer.Option("--time-unit", help="s, ms or us (columns without a unit).")
+    ] = None,
     angle_unit: Annotated[
         str | None, typer.Option("--angle-unit", help="rad or deg (columns without a unit).")
     ] = None,
@@ -59,8 +62,15 @@ def identify_command(
         typer.Option("--pressure-unit", help="Pa, kPa, bar or MPa (absolute; 'bar g': gauge)."),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Threads for the Jacobian's replays.")
+        int | None, typer.Option("--workers", help="Threads for the replays (default: all cores).")
     ] = None,
+    search: Annotated[
+        bool,
+        typer.Option(
+            "--search/--no-search",
+            help="Global stage before the local search (off: start at the base rig).",
+        ),
+    ] = True,
     force: Annotated[
         bool, typer.Option("--force", help="Replace the files an earlier identify wrote in OUT.")
     ] = False,
@@ -69,37 +79,29 @@ def identify_command(
 
     Writes OUT/identified.toml (a rig file for --rig), OUT/identification.json,
     OUT/report.md and figures. Parameters the logs cannot determine are flagged and keep
-    the base rig's values.
+    the base rig's values; a model that does not explain the logs is warned about.
     """
     with error_exit():
         _identify(
-            logs,
-            out,
-            holdout or [],
-            params,
-            base,
-            load_mass,
-            segment,
-            angle_unit,
-            command_unit,
-            pressure_unit,
-            workers,
-            force,
-        )
+            logs, out, holdout or [], params, base, load_mass, segment, time_unit,
+            angle_unit, command_unit, pressure_unit, workers, search, force,
+        )  # fmt: skip
 
 
 def _identify(
-    logs, out, holdout, params, base, load_mass, segment, angle_unit, command_unit,
-    pressure_unit, workers, force,
+    logs, out, holdout, params, base, load_mass, segment, time_unit, angle_unit, command_unit,
+    pressure_unit, workers, search, force,
 ) -> None:  # fmt: skip
     from ehakit.ident import report
-    from ehakit.ident.logs import ANGLE_UNITS, COMMAND_UNITS, Units, check_plausible, read_log
+    from ehakit.ident.logs import ANGLE_UNITS, COMMAND_UNITS, TIME_UNITS, Units, read_log
     from ehakit.ident.pipeline import identify
     from ehakit.ident.space import parse_params
     from ehakit.outdir import check_output, output_folder
     from ehakit.params.presets import load_rig
     from ehakit.params.spec import ParameterError
 
+    if time_unit is not None and time_unit not in TIME_UNITS:
+        raise ParameterError(f"--time-unit {time_unit!r}: use s, ms or us")
     if angle_unit is not None and angle_unit not in ANGLE_UNITS:
         raise ParameterError(f"--angle-unit {angle_unit!r}: use {', '.join(ANGLE_UNITS)}")
     if command_unit is not None and command_unit not in COMMAND_UNITS:
@@ -112,17 +114,17 @@ def _identify(
         raise ParameterError("--workers must be >= 1")
     chosen = parse_params(params)
     rig = load_rig(base or DEFAULT_RIG)
-    units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit)
+    units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit, time=time_unit)
     fit_logs = [read_log(p, units) for p in logs]
     hold_logs = [read_log(p, units) for p in holdout]
-    for log in fit_logs + hold_logs:
-        check_plausible(log, rig)
     check_output(out, "identify", force=force, planned=report.FILES)
 
     def say(text: str) -> None:
         print(text, file=sys.stderr)
 
-    ident = identify(fit_logs, rig, chosen, hold_logs, segment, load_mass, workers, say)
+    ident = identify(
+        fit_logs, rig, chosen, hold_logs, segment, load_mass, workers, say, search=search
+    )
     with output_folder(out, "identify", force=force, planned=report.FILES):
         report.write_all(ident, out)
     _print_summary(ident, out)
@@ -132,26 +134,39 @@ def _print_summary(ident, out: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    con = Console(highlight=False, width=None if sys.stdout.isatty() else 100)
+    from ehakit.ident.report import combination_text
+
+    con = Console(highlight=False, width=None if sys.stdout.isatty() else 110)
     table = Table(title=f"identified parameters ({ident.seconds:.1f} s)")
-    for col in ("parameter", "value", "95 % interval", "identifiable", "unit"):
+    for col in ("parameter", "value", "95 % (noise)", "95 % (robust)", "identifiable", "unit"):
         table.add_column(col)
     for r in ident.params:
         table.add_row(
-            r.name,
+            r.name + (" (of the log)" if r.where != "plant" else ""),
             f"{r.value:.4g}",
             f"[{r.ci95[0]:.3g}, {r.ci95[1]:.3g}]",
+            f"[{r.ci95_robust[0]:.3g}, {r.ci95_robust[1]:.3g}]",
             "yes" if r.identifiable else "NO (base value kept)",
             r.unit,
         )
     con.print(table)
+    for c in ident.combinations:
+        con.print(
+            f"determined although its factors are not: {combination_text(c)} = "
+            f"{c['value']:.4g} (base rig: {c['base']:.4g})"
+        )
     fit = ident.fit
     con.print(f"fit: angle RMSE {fit['rmse_deg']:.4f} deg, fit {fit['fit_percent']:.2f} %")
     if ident.holdout:
         h = ident.holdout
         con.print(f"hold-out: angle RMSE {h['rmse_deg']:.4f} deg, fit {h['fit_percent']:.2f} %")
+    if not ident.adequacy.adequate:
+        con.print(f"warning: {ident.adequacy.message()}")
     con.print(f"wrote {out}/identified.toml, identification.json, report.md and figures")
-    con.print(f"next: ehakit reproduce --rig {out}/identified.toml --out twin")
+    if ident.trustworthy:
+        con.print(f"next: ehakit reproduce --rig {out}/identified.toml --out twin")
+    elif not any(r.identifiable for r in ident.params):
+        con.print("the logs determine none of the parameters: identified.toml is the base rig")
 
 
 def excite_command(

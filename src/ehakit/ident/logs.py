@@ -5,9 +5,11 @@ Three formats, one :class:`Log`:
 * ehakit's own CSV (``ehakit simulate --csv``, ``reproduce``'s ``logs/``): a header
   ``t [s],ref [rad],...,y [rad],u [rad/s],...,p1 [Pa abs],p2 [Pa abs],...``;
 * the rig runtime's ``log.parquet`` (one file or a directory of chunk files), SI units,
-  columns ``t, y, u`` and optionally ``p1, p2, ref, state``; a log of ``ehakit run``
-  (integer ``state`` and tick ``k`` columns) keeps its armed ticks, and the ticks the
-  loop skipped are filled in (:func:`_fill_skipped_ticks`);
+  columns ``t, y, u`` and optionally ``p1, p2, ref, state, send_ms``; a log of ``ehakit
+  run`` (integer ``state`` and tick ``k`` columns) keeps its armed ticks, and the ticks the
+  loop skipped are filled in (:func:`_fill_skipped_ticks`); ``send_ms`` (when each
+  command was handed to the hardware, after the tick's deadline) becomes the replay's
+  actuation delay;
 * any other CSV following the convention of docs/identification.md: a header row naming
   at least ``t`` [s], ``u`` (the command sent to the driver) and ``y`` (the measured angle),
   optionally ``p1``, ``p2`` (chamber pressures). A unit may follow a name in brackets
@@ -28,9 +30,13 @@ from pathlib import Path
 import numpy as np
 
 REQUIRED = ("t", "u", "y")
-OPTIONAL = ("p1", "p2", "ref")
+OPTIONAL = ("p1", "p2", "ref", "send_ms")
 P_ATM = 101325.0
 
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6}
+# Sample steps a log may have [s]: faster than 100 kHz or slower than 50 Hz is a wrong time
+# unit (a time column in ms reads as 1 s steps) or a log too coarse for the plant.
+SAMPLE_TIME_RANGE = (1e-5, 0.05)
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 COMMAND_UNITS = {
     "rad/s": 1.0,
@@ -68,6 +74,12 @@ class Log:
         Measured chamber pressures [Pa abs], if the log has them.
     ref : ndarray or None
         The reference [rad], if logged (shown in the report only).
+    send : ndarray or None
+        When each sample's command was handed to the hardware, after the sample's
+        deadline [s] (``send_ms`` of ``ehakit run``); None if the log does not say.
+    u_before : float or None
+        The command in force before the first sample [rad/s] (a runtime log: the last
+        command before arming); None: the first sample's.
     """
 
     source: str
@@ -77,6 +89,8 @@ class Log:
     p1: np.ndarray | None = None
     p2: np.ndarray | None = None
     ref: np.ndarray | None = None
+    send: np.ndarray | None = None
+    u_before: float | None = None
 
     @property
     def n(self) -> int:
@@ -111,6 +125,7 @@ class Units:
     angle: str | None = None
     command: str | None = None
     pressure: str | None = None
+    time: str | None = None
 
 
 _HEADER = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:\[([^\]]*)\])?\s*$")
@@ -123,6 +138,8 @@ def _scale(kind: str, unit: str, source: str, column: str) -> tuple[float, float
         table = ANGLE_UNITS
     elif kind == "command":
         table = COMMAND_UNITS
+    elif kind == "time":
+        table = TIME_UNITS
     else:
         low = text.lower().replace(" ", "")
         gauge = low.endswith(("g", "gauge")) and low not in PRESSURE_UNITS
@@ -142,17 +159,20 @@ def _scale(kind: str, unit: str, source: str, column: str) -> tuple[float, float
 
 
 def _kind(column: str) -> str:
-    return {"y": "angle", "ref": "angle", "u": "command", "p1": "pressure", "p2": "pressure"}[
-        column
-    ]
+    return {
+        "t": "time", "y": "angle", "ref": "angle", "u": "command", "p1": "pressure",
+        "p2": "pressure",
+    }[column]  # fmt: skip
 
 
 def _unit_for(column: str, header_unit: str | None, units: Units, source: str) -> str:
     """The unit of a column: its header's, else the option's, else SI. A conflict is an error."""
-    option = {"angle": units.angle, "command": units.command, "pressure": units.pressure}[
-        _kind(column)
-    ]
-    si = {"angle": "rad", "command": "rad/s", "pressure": "Pa"}[_kind(column)]
+    kind = _kind(column)
+    option = {
+        "time": units.time, "angle": units.angle, "command": units.command,
+        "pressure": units.pressure,
+    }[kind]  # fmt: skip
+    si = {"time": "s", "angle": "rad", "command": "rad/s", "pressure": "Pa"}[kind]
     if header_unit is None:
         return option or si
     if option is not None and _canon(header_unit) != _canon(option):
@@ -185,9 +205,12 @@ def _read_csv(path: Path) -> tuple[list[str], list[str | None], np.ndarray, list
         text = path.read_text()
     except UnicodeDecodeError:
         raise LogError(f"{path}: not a text CSV file") from None
-    rows, lines = [], []
+    rows, lines, sizes = [], [], []
     header: list[str] | None = None
-    for number, line in enumerate(text.splitlines(), start=1):
+    all_lines = text.splitlines()
+    # A file cut while it was written or copied ends inside a row, without a line end.
+    unterminated = bool(text) and not text.endswith(("\n", "\r"))
+    for number, line in enumerate(all_lines, start=1):
         stripped = line.strip()
         if not stripped or stripped.startswith("#"):
             continue
@@ -195,13 +218,23 @@ def _read_csv(path: Path) -> tuple[list[str], list[str | None], np.ndarray, list
         if header is None:
             header = cells
             continue
+        last = unterminated and number == len(all_lines)
         if len(cells) != len(header):
+            cut = ": the file ends inside this row (truncated?)" if last else ""
             raise LogError(
                 f"{path}: row {len(rows) + 1} (line {number}) has {len(cells)} fields, the "
-                f"header has {len(header)}"
+                f"header has {len(header)}{cut}"
+            )
+        if last and sizes and len(stripped) < 0.7 * float(np.median(sizes)):
+            raise LogError(
+                f"{path}: row {len(rows) + 1} (line {number}), column {header[-1]}: the "
+                f"file ends inside this row ({len(stripped)} characters where rows have "
+                f"{np.median(sizes):.0f}, no line end): truncated? Remove the row or "
+                "copy the file again"
             )
         rows.append(cells)
         lines.append(number)
+        sizes.append(len(stripped))
     if header is None:
         raise LogError(f"{path}: empty file (no header row)")
     names, units = [], []
@@ -221,8 +254,9 @@ def _read_csv(path: Path) -> tuple[list[str], list[str | None], np.ndarray, list
     return names, units, data, lines
 
 
-def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, None]:
-    """Columns of a parquet file or a directory of chunk files, in file order."""
+def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, None, float | None]:
+    """Columns of a parquet file or a directory of chunk files, in file order, and the
+    command before the first row kept (None if the log does not say)."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.dataset as ds
@@ -238,14 +272,21 @@ def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, 
             running = pc.equal(pc.utf8_lower(state), "running")
             if pc.any(running).as_py():
                 table = table.filter(running)
-    runtime = "k" in names and "state" in names and pa.types.is_integer(
-        table.column(table.column_names[names.index("state")]).type
+    runtime = (
+        "k" in names
+        and "state" in names
+        and pa.types.is_integer(table.column(table.column_names[names.index("state")]).type)
     )
+    u_before = None
     if runtime:  # ehakit run's log: keep the ticks the controller was armed
         state = table.column(table.column_names[names.index("state")])
-        table = table.filter(pc.equal(state, RUNTIME_ARMED))
-        if table.num_rows == 0:
+        armed = pc.equal(state, RUNTIME_ARMED)
+        first = pc.index(armed, True).as_py()
+        if first is None or first < 0:
             raise LogError(f"{path}: no armed ticks (state = 1): nothing was commanded")
+        if first > 0 and "u" in names:  # the neutral the supervisor held before arming
+            u_before = table.column(table.column_names[names.index("u")])[first - 1].as_py()
+        table = table.filter(armed)
     wanted = [n for n in (*REQUIRED, *OPTIONAL) if n in names]
     cols = []
     for n in wanted:
@@ -258,7 +299,7 @@ def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, 
     if runtime and "t" in wanted:
         k = table.column(table.column_names[names.index("k")]).to_numpy().astype(np.int64)
         data = _fill_skipped_ticks(path, k, wanted, data)
-    return wanted, [None] * len(wanted), data, None
+    return wanted, [None] * len(wanted), data, None, u_before
 
 
 def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.ndarray):
@@ -271,7 +312,7 @@ def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.nd
     if k.size < 2 or np.any(np.diff(k) <= 0):
         return data  # _check_time names the offending row
     grid = np.arange(k[0], k[-1] + 1)
-    measured = [j for j, n in enumerate(names) if n not in ("t", "u", "ref")]
+    measured = [j for j, n in enumerate(names) if n not in ("t", "u", "ref", "send_ms")]
     unread = np.zeros(k.size, bool)
     for j in measured:
         unread |= ~np.isfinite(data[:, j])
@@ -293,7 +334,7 @@ def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.nd
     for j, name in enumerate(names):
         if name == "t":
             out[:, j] = data[0, it] + (grid - k[0]) * ts
-        elif name == "u":
+        elif name in ("u", "send_ms"):  # no command on a skipped tick: the last one held
             out[:, j] = data[held, j]
         else:
             ok = good & np.isfinite(data[:, j])
@@ -315,7 +356,10 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
     if not p.exists():
         raise LogError(f"{p}: no such file or directory")
     is_parquet = p.is_dir() or p.suffix.lower() in (".parquet", ".pq")
-    names, header_units, data, lines = _read_parquet(p) if is_parquet else _read_csv(p)
+    if is_parquet:
+        names, header_units, data, lines, u_before = _read_parquet(p)
+    else:
+        (names, header_units, data, lines), u_before = _read_csv(p), None
     source = str(p)
     missing = [c for c in REQUIRED if c not in names]
     if missing:
@@ -329,15 +373,12 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
         raise LogError(f"{source}: column {have} without its partner; give both p1 and p2")
     if len(data) < min_samples:
         raise LogError(f"{source}: {len(data)} rows; a log needs at least {min_samples}")
-    keep = [names.index(c) for c in (*REQUIRED, *OPTIONAL) if c in names]
+    keep = [names.index(c) for c in (*REQUIRED, *OPTIONAL) if c in names and c != "send_ms"]
     used = [names[i] for i in keep]
     _check_values(source, used, data[:, keep], lines)
     columns: dict[str, np.ndarray] = {}
     for i in keep:
         name = names[i]
-        if name == "t":
-            columns[name] = data[:, i].copy()
-            continue
         unit = _unit_for(name, header_units[i], units, source)
         factor, offset = _scale(_kind(name), unit, source, name)
         columns[name] = data[:, i] * factor + offset
@@ -350,7 +391,16 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
         p1=columns.get("p1"),
         p2=columns.get("p2"),
         ref=columns.get("ref"),
+        send=_send_delay(data[:, names.index("send_ms")]) if "send_ms" in names else None,
+        u_before=u_before,
     )
+
+
+def _send_delay(send_ms: np.ndarray) -> np.ndarray:
+    """``send_ms`` [ms] -> [s], at least 0; a tick without a value gets the median."""
+    ok = np.isfinite(send_ms)
+    fill = float(np.median(send_ms[ok])) if ok.any() else 0.0
+    return np.maximum(np.where(ok, send_ms, fill), 0.0) * 1e-3
 
 
 def _check_time(source: str, t: np.ndarray, lines: list[int] | None) -> None:
@@ -368,6 +418,17 @@ def _check_time(source: str, t: np.ndarray, lines: list[int] | None) -> None:
             f"{t[i - 1]:.9g} s)"
         )
     step = float(np.median(dt))
+    lo, hi = SAMPLE_TIME_RANGE
+    if not lo <= step <= hi:
+        hint = (
+            " (a time column in ms or µs? give t in seconds, or its unit: t [ms] in the "
+            "header or --time-unit ms)" if step > hi else
+            " (a time column in minutes or hours? give t in seconds)"
+        )  # fmt: skip
+        raise LogError(
+            f"{source}: column t, rows 1-{len(t)}: the time step is {step:.6g} s, outside "
+            f"the {lo:g}-{hi:g} s a log of this plant can have{hint}"
+        )
     off = np.flatnonzero(np.abs(dt - step) > DT_TOLERANCE * step)
     if off.size:
         i = int(off[0]) + 1
@@ -407,3 +468,65 @@ def check_plausible(log: Log, rig, margin: float = 3.0) -> None:
             f"top speed {speed:.3g} rad/s plus 2 encoder counts); check --angle-unit and "
             "the encoder wiring"
         )
+
+
+# A log must move the actuator by at least this many encoder counts to say anything.
+MIN_SPAN_COUNTS = 20
+# The command and the angle's rate correlate positively on an EHA (pump flow moves the
+# shaft); below this the command's sign is taken to be reversed.
+SIGN_CORRELATION = -0.3
+
+
+def check_excitation(log: Log, rig) -> None:
+    """Refuse a log that cannot inform any parameter, naming the column and the reason:
+    a constant command, an angle that hardly moves, or a command whose sign is reversed
+    against the angle (the angle falls while the pump pushes it up)."""
+    n = log.n
+    if float(np.ptp(log.u)) == 0.0:
+        raise LogError(
+            f"{log.source}: column u, rows 1-{n}: the command is constant "
+            f"({log.u[0]:.6g} rad/s) over the whole log: nothing excites the plant, so the "
+            "log cannot tell its parameters (no excitation). Record an experiment "
+            "(ehakit excite) under your controller"
+        )
+    counts = rig.sensor.counts_per_rev
+    quantum = 2 * math.pi / counts if counts > 0 else 1e-6
+    span = float(np.ptp(log.y))
+    if span < MIN_SPAN_COUNTS * quantum:
+        raise LogError(
+            f"{log.source}: column y, rows 1-{n}: the angle spans {span / quantum:.3g} "
+            f"encoder counts ({span:.3g} rad) over the whole log, fewer than "
+            f"{MIN_SPAN_COUNTS}: the actuator hardly moved, so the log cannot tell the "
+            "plant's parameters (no excitation). Record an experiment (ehakit excite)"
+        )
+    rho = command_rate_correlation(log)
+    if rho < SIGN_CORRELATION:
+        raise LogError(
+            f"{log.source}: column u, rows 1-{n}: the command and the angle's rate are "
+            f"anti-correlated (correlation {rho:.2f} over 0.2-s windows): on an EHA a "
+            "positive command drives "
+            "the angle up, so u's sign (or the encoder's direction) is reversed; negate "
+            "the column u (or y)"
+        )
+
+
+def command_rate_correlation(log: Log, window_s: float = 0.2) -> float:
+    """Correlation of the command's mean with the angle's mean rate over consecutive
+    windows of ``window_s`` (0 for a log shorter than 10 windows).
+
+    Over 0.2 s the pump's flow decides where the shaft goes, whatever the controller:
+    measured on 36 closed-loop logs (PID, ESMOBC, STW; four rigs; slow, fast and multisine
+    references) it was -0.01 (ESMOBC on the fitted twin, in a limit cycle at the pump
+    limit) to 1.0, and -0.84 for a reversed command; sample by sample a relay command
+    (ESMOBC) can anti-correlate (-0.7) with a rising shaft.
+    """
+    w = max(1, round(window_s / log.sample_time))
+    m = (log.n - 1) // w
+    if m < 10:
+        return 0.0
+    y = log.y[: m * w + 1]
+    rate = y[w::w] - y[:-1:w]
+    u = log.u[: m * w].reshape(m, w).mean(axis=1)
+    a, b = u - u.mean(), rate - rate.mean()
+    den = math.sqrt(float(np.dot(a, a)) * float(np.dot(b, b)))
+    return float(np.dot(a, b)) / den if den > 0 else 0.0

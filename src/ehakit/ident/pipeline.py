@@ -1,11 +1,17 @@
-"""``identify``: logs + base rig -> identified rig, intervals, fit and hold-out scores.
+"""``identify``: logs + base rig -> identified rig, intervals, fit, adequacy and hold-out.
 
-Two stages. Stage 1 fits every requested parameter (then once more with the channel
-weights re-estimated from its residuals) and analyses the information: a parameter whose
-95 % interval is wider than ±20 % or that ends at a bound is *not identifiable* from these
-logs. Stage 2 holds those at the base rig's values and re-fits the others, so an
-undetermined value never leaks into the identified rig. Hold-out logs are then predicted
-with the identified rig: segment states fitted on the hold-out, parameters held.
+1. **Global stage** (:mod:`ehakit.ident.search`): a scan of the declared ranges and a
+   multi-start local search on a subset of the segments find the basin; a start from
+   which the replay breaks is a bad start, never an error (only all starts breaking is).
+2. **Stage 1** fits every requested parameter on the whole log (then once more with the
+   channel weights re-estimated from its residuals) and analyses the information: a
+   parameter whose 95 % interval (the wider of noise-only and robust) is wider than
+   ±20 % or that ends at a bound is *not identifiable* from these logs.
+3. **Stage 2** holds those at the base rig's values and re-fits the others, so an
+   undetermined value never reaches the identified rig, whatever the optimiser reached.
+4. The **adequacy check** (:mod:`ehakit.ident.adequacy`) and the hold-out logs (segment
+   states fitted on the hold-out, parameters held) say whether the model explains the
+   logs at all.
 """
 
 from __future__ import annotations
@@ -17,7 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ehakit.ident import adequacy as adequacy_check
 from ehakit.ident.fit import (
+    BadStart,
     FitState,
     Fitter,
     Problem,
@@ -27,10 +35,15 @@ from ehakit.ident.fit import (
     reweight,
     states_only,
 )
-from ehakit.ident.logs import Log
-from ehakit.ident.space import IdentParam
-from ehakit.ident.uncertainty import Uncertainty, analyse
+from ehakit.ident.logs import Log, LogError, check_excitation, check_plausible
+from ehakit.ident.search import global_start
+from ehakit.ident.space import LOG, IdentParam
+from ehakit.ident.uncertainty import LN_TOL, Z95, Uncertainty, analyse
 from ehakit.params.rig import Rig
+
+
+class IdentError(LogError):
+    """The logs cannot be identified with this rig's model; the message says why."""
 
 
 @dataclass
@@ -41,10 +54,12 @@ class ParamResult:
     value: float
     estimate: float  # stage 1's estimate (shown, never used when not identifiable)
     base: float
-    ci95: tuple[float, float]
+    ci95: tuple[float, float]  # noise-only
+    ci95_robust: tuple[float, float]  # sandwich (see ehakit.ident.uncertainty)
     identifiable: bool
     unit: str
     reason: str
+    where: str = "plant"
 
 
 @dataclass
@@ -58,12 +73,19 @@ class Identification:
     holdout: dict | None
     problem: Problem
     state: FitState
+    adequacy: adequacy_check.Adequacy
+    combinations: list[dict] = field(default_factory=list)
     holdout_problem: Problem | None = None
     holdout_state: FitState | None = None
     seconds: float = 0.0
     iterations: int = 0
     evaluations: int = 0
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def trustworthy(self) -> bool:
+        """The model explains the logs and at least one parameter was determined."""
+        return self.adequacy.adequate and any(r.identifiable for r in self.params)
 
 
 def scores(prob: Problem, st: FitState) -> dict:
@@ -85,6 +107,24 @@ def pressure_scores(prob: Problem, st: FitState) -> dict:
     return out
 
 
+def _local_fit(prob: Problem, ln_start: np.ndarray, say, fallback: np.ndarray | None = None):
+    """Levenberg-Marquardt on the whole problem from ``ln_start`` (then ``fallback`` if
+    the replay breaks from the first); :class:`IdentError` if both break."""
+    for ln in (ln_start, fallback):
+        if ln is None:
+            continue
+        fitter = Fitter(prob, progress=say)
+        try:
+            return fitter, fitter.run(ln, initial_states(prob, ln[None])[0])
+        except BadStart as exc:
+            say(f"  bad start ({exc}); trying the next")
+    raise IdentError(
+        f"{', '.join(log.source for log in prob.logs)}: the replay of the log breaks from "
+        "every start (the plant's model cannot follow this log: check the units, the "
+        "load mass and the base rig)"
+    )
+
+
 def identify(
     logs: list[Log],
     base: Rig,
@@ -94,21 +134,34 @@ def identify(
     load_mass: float | None = None,
     workers: int | None = None,
     progress=None,
+    search: bool = True,
 ) -> Identification:
     """Identify ``params`` of ``base`` from ``logs``; predict ``holdout`` with the result.
 
     ``load_mass`` [kg] is the hanging load during the logs (default: the base rig's).
-    ``progress(text)`` is called between stages.
+    ``search`` runs the global stage first (off: start the local search at the base rig).
+    ``progress(text)`` is called between stages. Raises :class:`LogError` for a log that
+    cannot inform any parameter (see :func:`ehakit.ident.logs.check_excitation`) and
+    :class:`IdentError` when the replay breaks from every start.
     """
     say = progress or (lambda _text: None)
     started = time.perf_counter()
     mass = base.plant.mass if load_mass is None else load_mass
     rig = base.with_overrides({"plant.mass": mass})
+    for log in [*logs, *(holdout or [])]:
+        check_plausible(log, rig)
+        check_excitation(log, rig)
     prob = build_problem(logs, rig, params, segment_s, workers)
-    ln0 = np.log([p.start(rig) for p in params])
+    params = prob.params
+    ln0 = np.log([p.start(rig, prob.delay_default) for p in params])
+    ln_start = ln0
+    if search and params:
+        try:
+            ln_start, _ = global_start(prob, ln0, progress=say)
+        except BadStart as exc:
+            raise IdentError(f"{', '.join(log.source for log in logs)}: {exc}") from None
     say(f"stage 1: {len(params)} parameters, {prob.n_segments} segments")
-    fitter = Fitter(prob, progress=say)
-    r1 = fitter.run(ln0, initial_states(prob, prob.plant_vector(ln0)))
+    fitter, r1 = _local_fit(prob, ln_start, say, fallback=ln0 if search else None)
     iterations, evaluations = r1.iterations, fitter.evaluations
     say(f"  {r1.iterations} iterations; re-weighting the channels by their residuals")
     prob.sigma = reweight(prob, r1.state)
@@ -119,6 +172,7 @@ def identify(
     unc1 = analyse(fitter, r1)
     lo_b, hi_b = fitter.lo, fitter.hi
     ci1 = unc1.ci95(r1.state.ln, lo_b, hi_b)
+    ci1_rob = unc1.ci95(r1.state.ln, lo_b, hi_b, robust=True)
     keep = [p for p, ok in zip(params, unc1.identifiable, strict=True) if ok]
     final_state, final_prob, unc_final, final_fitter = r1.state, prob, unc1, fitter
     estimates = dict(zip([p.name for p in params], np.exp(r1.state.ln), strict=True))
@@ -126,11 +180,16 @@ def identify(
         say(f"stage 2: {len(keep)} identifiable parameters, the others held at the base rig")
         prob2 = build_problem(logs, rig, keep, segment_s, workers)
         prob2.sigma = prob.sigma
-        fitter2 = Fitter(prob2)
-        ln_keep = np.log([estimates[p.name] for p in keep])
-        x0 = r1.state.x0
         if keep:
-            r2 = fitter2.run(ln_keep, x0, max_iter=15, refine=3)
+            fitter2 = Fitter(prob2)
+            ln_keep = np.log([estimates[p.name] for p in keep])
+            try:
+                r2 = fitter2.run(ln_keep, r1.state.x0, max_iter=15, refine=3)
+            except BadStart as exc:
+                raise IdentError(
+                    f"{', '.join(log.source for log in logs)}: with the undetermined "
+                    f"parameters at the base rig's values {exc}"
+                ) from None
             final_state, unc_final, final_fitter = r2.state, analyse(fitter2, r2), fitter2
             iterations += r2.iterations
             evaluations += fitter2.evaluations
@@ -143,20 +202,21 @@ def identify(
     final_names = [p.name for p in final_prob.params]
     if unc_final is not None:
         ci_final = unc_final.ci95(final_state.ln, final_fitter.lo, final_fitter.hi)
+        ci_final_rob = unc_final.ci95(final_state.ln, final_fitter.lo, final_fitter.hi, True)
     for i, p in enumerate(params):
-        base_value = float(getattr(rig.plant, p.name))
+        base_value = p.base(rig, prob.delay_default)
         if p.name in final_names and unc_final is not None:
             j = final_names.index(p.name)
             ok = bool(unc_final.identifiable[j])
-            ci = ci_final[j]
+            ci, ci_rob = ci_final[j], ci_final_rob[j]
             value = float(math.exp(final_state.ln[j]))
             reason = "determined by the log" if ok else _reason(unc_final, j)
         else:
-            ok, ci, value = False, ci1[i], base_value
+            ok, ci, ci_rob = False, ci1[i], ci1_rob[i]
             reason = _reason(unc1, i)
-        if ok:
+        if ok and p.where != LOG:
             overrides[f"plant.{p.name}"] = value
-        else:
+        if not ok:
             value = base_value
         results.append(
             ParamResult(
@@ -165,11 +225,19 @@ def identify(
                 estimate=float(estimates[p.name]),
                 base=base_value,
                 ci95=(float(ci[0]), float(ci[1])),
+                ci95_robust=(float(ci_rob[0]), float(ci_rob[1])),
                 identifiable=ok,
                 unit=p.unit,
                 reason=reason,
+                where=p.where,
             )
         )
+    undetermined = [r.name for r in results if not r.identifiable]
+    combos = unc1.combinations(undetermined)
+    bases = {r.name: _positive(r, prob) for r in results}
+    for c in combos:
+        c["value"] = math.exp(sum(w * math.log(estimates[n]) for n, w in c["weights"].items()))
+        c["base"] = math.exp(sum(w * math.log(bases[n]) for n, w in c["weights"].items()))
     # The twin runs at the logs' sample time, with the base rig's integration step.
     overrides["timing.sample_time"] = prob.sample_time
     overrides["timing.substeps"] = prob.substeps
@@ -180,7 +248,11 @@ def identify(
         description=(
             f"identified by ehakit identify from {', '.join(log.source for log in logs)}; "
             f"base rig {base.name}; "
-            + ", ".join(f"{r.name} {'fitted' if r.identifiable else 'kept'}" for r in results)
+            + ", ".join(
+                f"{r.name} {'fitted' if r.identifiable else 'kept'}"
+                for r in results
+                if r.where != LOG
+            )
         ),
     )
     fit = scores(final_prob, final_state)
@@ -188,10 +260,19 @@ def identify(
     hold_prob = hold_state = None
     if holdout:
         say(f"hold-out: {len(holdout)} log(s)")
+        delay = {r.name: r.value for r in results if r.where == LOG and r.identifiable}
         hold_prob = build_problem(holdout, identified, [], segment_s, workers)
         hold_prob.sigma = prob.sigma
-        hold_state = states_only(hold_prob, np.zeros(0), {})
+        hold_state = states_only(hold_prob, np.zeros(0), delay)
         held = scores(hold_prob, hold_state)
+    check = adequacy_check.check(
+        final_prob,
+        final_state,
+        prob.noise,
+        (hold_prob, hold_state) if hold_prob is not None else None,
+    )
+    if not check.adequate:
+        say("warning: " + check.message())
     return Identification(
         params=results,
         rig=identified,
@@ -200,12 +281,22 @@ def identify(
         holdout=held,
         problem=final_prob,
         state=final_state,
+        adequacy=check,
+        combinations=combos,
         holdout_problem=hold_prob,
         holdout_state=hold_state,
         seconds=time.perf_counter() - started,
         iterations=iterations,
         evaluations=evaluations,
     )
+
+
+def _positive(r: ParamResult, prob: Problem) -> float:
+    """A parameter's base value for a log-scale combination (a zero: its search start)."""
+    if r.base > 0:
+        return r.base
+    p = next(p for p in prob.params if p.name == r.name)
+    return p.start_if_zero
 
 
 def _reason(unc: Uncertainty, i: int) -> str:
@@ -216,6 +307,6 @@ def _reason(unc: Uncertainty, i: int) -> str:
         for j in np.argsort(-np.abs(unc.correlations[i]))
         if j != i and abs(unc.correlations[i, j]) >= 0.9
     ]
-    width = math.exp(1.959963984540054 * unc.sigma_ln[i])
-    text = f"95 % interval spans ×/÷{width:.3g}"
+    width = math.exp(Z95 * float(unc.sigma_used[i]))
+    text = f"95 % interval spans ×/÷{width:.3g} (at most ×/÷{math.exp(LN_TOL):.2g})"
     return text + (f"; correlated with {', '.join(partners)}" if partners else "")

@@ -47,6 +47,8 @@ def rig_toml(ident: Identification) -> str:
         "description = " + json.dumps(rig.description),
         'provenance = "ehakit identify"',
     ]
+    if not ident.adequacy.adequate:
+        lines.insert(2, "# WARNING: " + ident.adequacy.message())
     for section in SECTIONS:
         lines += ["", f"[{section}]"]
         for f in dataclasses.fields(getattr(rig, section)):
@@ -57,10 +59,19 @@ def rig_toml(ident: Identification) -> str:
             if section == "plant" and f.name in fitted:
                 r = fitted[f.name]
                 if r.identifiable:
-                    note = f"  # identified, 95 % CI [{r.ci95[0]:.4g}, {r.ci95[1]:.4g}] {r.unit}"
+                    note = (
+                        f"  # identified, 95 % CI [{r.ci95[0]:.4g}, {r.ci95[1]:.4g}], robust "
+                        f"[{r.ci95_robust[0]:.4g}, {r.ci95_robust[1]:.4g}] {r.unit}"
+                    )
                 else:
                     note = f"  # NOT identifiable from the log ({r.reason}): base value kept"
             lines.append(f"{f.name} = {_toml_number(value)}{note}")
+    for r in ident.params:
+        if r.where != "plant":
+            lines.append(
+                f"# {r.name} of the log (not a rig value): {r.value:.4g} {r.unit}"
+                + ("" if r.identifiable else " (not identifiable: the log's default)")
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -69,13 +80,20 @@ def _finite(x: float) -> float | None:
 
 
 def identification_json(ident: Identification) -> dict:
-    """The issue's schema: parameters, fit, holdout, correlations (stage 1, all parameters)."""
+    """parameters (value used, noise-only and robust 95 % intervals, identifiable, why),
+    fit, holdout, correlations (stage 1, all parameters), the adequacy check, the
+    determined combinations of undetermined parameters, and whether to trust it."""
     params = {
         r.name: {
             "value": r.value,
             "ci95": [_finite(r.ci95[0]), _finite(r.ci95[1])],
+            "ci95_robust": [_finite(r.ci95_robust[0]), _finite(r.ci95_robust[1])],
             "identifiable": r.identifiable,
             "unit": r.unit,
+            "estimate": _finite(r.estimate),
+            "base": r.base,
+            "reason": r.reason,
+            "of": "log" if r.where != "plant" else "rig",
         }
         for r in ident.params
     }
@@ -87,7 +105,24 @@ def identification_json(ident: Identification) -> dict:
         "correlations": [
             [round(float(c), 6) for c in row] for row in ident.uncertainty.correlations
         ],
+        "adequacy": ident.adequacy.to_json(),
+        "combinations": [_combination(c) for c in ident.combinations],
+        "trustworthy": ident.trustworthy,
     }
+
+
+def _combination(c: dict) -> dict:
+    return {
+        "exponents": c["weights"],
+        "value": c["value"],
+        "base": c["base"],
+        "ci95_factor": math.exp(1.959963984540054 * c["sigma_ln"]),
+    }
+
+
+def combination_text(c: dict) -> str:
+    """``Ct^1 · Dp^-0.98`` for a combination's exponents."""
+    return " · ".join(f"{n}^{w:g}" for n, w in c["weights"].items())
 
 
 def write_all(ident: Identification, out: Path) -> list[Path]:
@@ -201,12 +236,16 @@ def markdown(ident: Identification, figures: list[str]) -> str:
         f"{prob.segment_samples * prob.sample_time:g} s; {ident.iterations} iterations, "
         f"{ident.evaluations} replays, {ident.seconds:.1f} s.",
         "",
-        "| parameter | value used | 95 % interval | identifiable | estimate | base | unit |",
-        "|---|---:|---|---|---:|---:|---|",
+        "| parameter | value used | 95 % interval (noise) | 95 % interval (robust) | "
+        "identifiable | estimate | base | unit |",
+        "|---|---:|---|---|---|---:|---:|---|",
     ]
+    if not ident.adequacy.adequate:
+        lines[1:1] = ["", f"**Warning: {ident.adequacy.message()}.**"]
     for r in ident.params:
         lines.append(
             f"| {r.name} | {r.value:.5g} | [{r.ci95[0]:.5g}, {r.ci95[1]:.5g}] | "
+            f"[{r.ci95_robust[0]:.5g}, {r.ci95_robust[1]:.5g}] | "
             f"{'yes' if r.identifiable else '**no**'} | {r.estimate:.4g} | {r.base:.4g} | "
             f"{r.unit} |"
         )
@@ -243,17 +282,47 @@ def markdown(ident: Identification, figures: list[str]) -> str:
             f"- **{r.name}**: {r.reason}. The identified rig keeps the base value "
             f"{r.base:.4g} {r.unit}; stage 1 ended at {r.estimate:.4g}."
         )
+    if ident.combinations:
+        lines += ["", "Combinations of those the log does determine (95 %):", ""]
+        for c in ident.combinations:
+            lines.append(
+                f"- {combination_text(c)} = {c['value']:.4g} ×/÷ "
+                f"{math.exp(1.959963984540054 * c['sigma_ln']):.3g} (the base rig's: "
+                f"{c['base']:.4g}); fix all but one of them from data sheets to determine it"
+            )
     if unc.flat_directions:
         lines += ["", "Flat directions of the information (combinations of ln values the "
                   "log hardly constrains):", ""]  # fmt: skip
         for d in unc.flat_directions[:6]:
             combo = " ".join(f"{w:+.2f}·ln {n}" for n, w in d["weights"].items())
             lines.append(f"- {combo} (σ ≈ {d['sigma_ln']:.3g} in ln units)")
+    adq = ident.adequacy
     lines += [
         "",
-        f"Intervals: Gauss-Newton covariance with the segment states eliminated, residual "
-        f"variance factor {unc.s2:.3g}, multiplied by the residuals' autocorrelation time "
-        f"{unc.tau:.3g} samples.",
+        "## Does the model explain the log?",
+        "",
+        adq.message()[0].upper() + adq.message()[1:] + ".",
+        "",
+        "| channel | residual RMS / sensor noise | 10-sample mean / white noise's | samples |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, c in adq.channels.items():
+        smooth = "n/a (quantised)" if c["smooth"] is None else f"{c['smooth']:.3g}"
+        lines.append(f"| {name} | {c['level']:.3g} | {smooth} | {c['samples']} |")
+    if adq.signature:
+        lines += [
+            "",
+            "Correlation of the angle residual with: "
+            + ", ".join(f"{n} {rho:+.2f}" for n, rho in adq.signature)
+            + f"; correlated over {adq.correlation_ms:.3g} ms.",
+        ]
+    lines += [
+        "",
+        f"Intervals: noise-only, the Gauss-Newton covariance with the segment states "
+        f"eliminated, residual variance factor {unc.s2:.3g}, times the residuals' "
+        f"autocorrelation time {unc.tau:.3g} samples; robust, the sandwich covariance "
+        "from the segments' scores (what each segment pulls). A parameter is identifiable "
+        "when the wider is within ×/÷1.2.",
         "",
         "## Figures",
         "",

@@ -1,18 +1,27 @@
 """Confidence intervals, correlations and identifiability of a multiple-shooting fit.
 
-The parameters' covariance is the inverse of the Fisher information with the segment
-states eliminated (the Schur complement of the Gauss-Newton matrix), times the residual
-variance. Two corrections keep it honest:
+Two covariances of the ln-parameters, both from the Gauss-Newton information with the
+segment states eliminated (the Schur complement ``H`` of the normal equations):
 
-* the residuals of a dynamic fit are not white (quantisation and model error are
-  correlated over many samples); the variance is multiplied by the residual's integrated
-  autocorrelation time ``tau = 1 + 2 Σ rho_k`` (the number of samples that carry one
-  independent sample's information), computed per channel, the largest used;
-* flat directions of the information (small eigenvalues of its correlation-scaled form)
-  give huge variances, not a pseudo-inverse's finite nonsense.
+* **noise-only**: ``s² τ H⁻¹``, the residual variance times the residuals' integrated
+  autocorrelation time ``τ = 1 + 2 Σ ρ_k`` (the samples that carry one independent
+  sample's information). Right when the model explains the log and only the sensors'
+  noise is left;
+* **robust** (sandwich, clustered by segment): ``H⁻¹ (Σ_s g_s g_sᵀ) H⁻¹ · S/(S - n)``
+  with ``g_s`` segment s's score (its residual's gradient with respect to the
+  ln-parameters, its own states eliminated). It asks the data how much each segment
+  pulls the parameters, whatever the cause: correlated noise, or an effect the model
+  lacks that pulls different stretches of the log differently (Huber-White; Liang-Zeger
+  for clusters). Segments are the natural clusters: each starts from its own fitted
+  state, so the residuals of two segments share no state error.
 
-A parameter is *identifiable* when its 95 % interval is within ``×/÷ (1 + REL_TOL)`` of
-its value and it does not sit at a bound of its search range.
+Neither covers a model error that pulls every segment the same way: that is what the
+model-adequacy check (:mod:`ehakit.ident.adequacy`) is for.
+
+Flat directions of the information (small eigenvalues of its correlation-scaled form) get
+huge variances, not a pseudo-inverse's finite nonsense. A parameter is *identifiable*
+when the wider of its two 95 % intervals is within ``×/÷ (1 + REL_TOL)`` of its value
+and it does not end at a bound of its search range.
 """
 
 from __future__ import annotations
@@ -28,28 +37,39 @@ Z95 = 1.959963984540054
 REL_TOL = 0.2
 BOUND_TOL = 1e-3  # in ln units
 FLAT_EIG = 1e-12  # eigenvalues below this share of the largest count as flat
+LN_TOL = math.log1p(REL_TOL)
 
 
 @dataclass(frozen=True)
 class Uncertainty:
-    """Covariance of the ln-parameters and what follows from it."""
+    """Covariances of the ln-parameters and what follows from them."""
 
     names: list[str]
-    cov: np.ndarray  # (n, n) of ln-values
-    sigma_ln: np.ndarray
-    correlations: np.ndarray
-    tau: float  # autocorrelation inflation applied
+    cov: np.ndarray  # (n, n) noise-only, of ln-values
+    sigma_ln: np.ndarray  # noise-only
+    cov_robust: np.ndarray  # (n, n) sandwich
+    sigma_robust: np.ndarray
+    correlations: np.ndarray  # of the wider covariance
+    tau: float  # autocorrelation inflation applied to the noise-only covariance
     s2: float  # residual variance factor (≈ 1 after reweighting)
     at_bound: np.ndarray  # bool per parameter
     identifiable: np.ndarray  # bool per parameter
     flat_directions: list[dict]  # {"sigma_ln": .., "weights": {name: w}}
     singular_values: np.ndarray  # of the scaled information, descending
 
-    def ci95(self, ln_values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    @property
+    def sigma_used(self) -> np.ndarray:
+        """The wider of the two σ per parameter (what identifiability is judged on)."""
+        return np.maximum(self.sigma_ln, self.sigma_robust)
+
+    def ci95(
+        self, ln_values: np.ndarray, lo: np.ndarray, hi: np.ndarray, robust: bool = False
+    ) -> np.ndarray:
         """(n, 2) 95 % intervals in physical units, clipped to the search bounds.
 
         ``ln_values``, ``lo``, ``hi`` are full vectors, one entry per parameter in
         :attr:`names` order (a slice would silently pair one value with every sigma).
+        ``robust`` selects the sandwich intervals.
         """
         n = len(self.names)
         if not (len(ln_values) == len(lo) == len(hi) == n):
@@ -57,10 +77,46 @@ class Uncertainty:
                 f"ci95 needs all {n} parameters, got {len(ln_values)} values and "
                 f"{len(lo)}/{len(hi)} bounds"
             )
-        half = Z95 * self.sigma_ln
+        half = Z95 * (self.sigma_robust if robust else self.sigma_ln)
         low = np.maximum(ln_values - half, lo)
         high = np.minimum(ln_values + half, hi)
         return np.exp(np.column_stack([low, high]))
+
+    def combinations(self, among: list[str]) -> list[dict]:
+        """Combinations of the parameters ``among`` (ln-linear: ∏ p_i^w_i) that the
+        information determines to within ×/÷ (1 + REL_TOL) at 95 % although some of them
+        are not determined one by one: eigen-directions of their block of the wider
+        covariance, weights scaled so the largest is 1."""
+        idx = [self.names.index(n) for n in among if n in self.names]
+        if len(idx) < 2:
+            return []
+        scale = np.where(self.sigma_ln > 0, self.sigma_used / np.maximum(self.sigma_ln, 1e-300), 1)
+        cov = self.cov * np.outer(scale, scale)
+        block = cov[np.ix_(idx, idx)]
+        if not np.all(np.isfinite(block)):
+            return []
+        lam, vec = np.linalg.eigh(0.5 * (block + block.T))
+        found = []
+        for j in np.argsort(lam):
+            v = vec[:, j]
+            top = float(np.max(np.abs(v)))
+            weights = v / top
+            if np.count_nonzero(np.abs(weights) >= 0.1) < 2:
+                continue
+            sigma = math.sqrt(max(lam[j], 0.0)) / top
+            if Z95 * sigma > LN_TOL:
+                continue
+            found.append(
+                {
+                    "weights": {
+                        self.names[idx[i]]: round(float(weights[i]), 3)
+                        for i in np.argsort(-np.abs(weights))
+                        if abs(weights[i]) >= 0.1
+                    },
+                    "sigma_ln": sigma,
+                }
+            )
+        return found
 
 
 def autocorrelation_time(res: np.ndarray, starts: np.ndarray, max_lag: int = 500) -> float:
@@ -88,13 +144,23 @@ def autocorrelation_time(res: np.ndarray, starts: np.ndarray, max_lag: int = 500
     return tau
 
 
+def segment_scores(fitter: Fitter, result: FitResult, Dplus: np.ndarray, B: np.ndarray):
+    """Each segment's score (S, n): d(segment cost)/d ln-parameters with its own states
+    eliminated (g_s = Ja_sᵀ r_s - B_s D_s⁺ Jb_sᵀ r_s)."""
+    prob = fitter.prob
+    st = result.state
+    ga = np.add.reduceat(np.einsum("ikc,kc->ki", result.ja, st.res), prob.starts, axis=0)
+    _, gb = fitter.state_blocks(result.jb, st)
+    return ga - np.einsum("sim,smk,sk->si", B, Dplus, gb)
+
+
 def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
     """Intervals, correlations and identifiability at the end of a fit."""
     prob = fitter.prob
     st = result.state
     names = [p.name for p in prob.params]
     n = len(names)
-    A, B, D, _, _ = fitter.blocks(result.ja, result.jb, st.res)
+    A, B, D, _, _ = fitter.blocks(result.ja, result.jb, st)
     # Eliminate the segment states with a pseudo-inverse of each small block.
     w, v = np.linalg.eigh(D)
     big = w > FLAT_EIG * np.maximum(w.max(axis=1, keepdims=True), 1e-300)
@@ -114,19 +180,28 @@ def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
     d = np.sqrt(np.maximum(np.diag(info), 1e-300))
     scaled = info / np.outer(d, d)
     lam, vec = np.linalg.eigh(scaled)
-    lam_floor = FLAT_EIG * max(lam.max(), 1e-300)
+    lam_floor = FLAT_EIG * max(lam.max(), 1e-300) if n else 1.0
     lam_safe = np.maximum(lam, lam_floor)
-    cov_scaled = (vec / lam_safe) @ vec.T
+    inv_scaled = (vec / lam_safe) @ vec.T
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         # A parameter without information has d ≈ 0: its variance is infinite.
-        cov = s2 * tau * cov_scaled / np.outer(d, d)
+        hinv = inv_scaled / np.outer(d, d)
+        cov = s2 * tau * hinv
         sigma = np.sqrt(np.maximum(np.nan_to_num(np.diag(cov), nan=np.inf), 0.0))
-        corr = cov / np.outer(sigma, sigma) if n else np.zeros((0, 0))
+        g = segment_scores(fitter, result, Dplus, B)
+        S = prob.n_segments
+        meat = g.T @ g * (S / max(S - n, 1))
+        cov_rob = hinv @ meat @ hinv
+        sigma_rob = np.sqrt(np.maximum(np.nan_to_num(np.diag(cov_rob), nan=np.inf), 0.0))
+        sigma_rob = np.where(np.isfinite(sigma), sigma_rob, np.inf)
+        wide = np.maximum(sigma, sigma_rob)
+        scale = np.where(sigma > 0, wide / np.where(sigma > 0, sigma, 1.0), 1.0)
+        corr = cov * np.outer(scale, scale) / np.outer(wide, wide) if n else np.zeros((0, 0))
     corr = np.clip(np.nan_to_num(corr, nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
     np.fill_diagonal(corr, 1.0)
     lo, hi = fitter.lo, fitter.hi
     at_bound = (st.ln - lo < BOUND_TOL) | (hi - st.ln < BOUND_TOL)
-    ident = (Z95 * sigma <= math.log1p(REL_TOL)) & ~at_bound
+    ident = (Z95 * wide <= LN_TOL) & ~at_bound
     flat = []
     for j in np.argsort(lam):
         # Standard deviation along the direction, in ln units of the scaled problem.
@@ -135,7 +210,7 @@ def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
             weights = np.nan_to_num(vec[:, j] / d, nan=0.0, posinf=1e300, neginf=-1e300)
         spread = along * float(np.max(np.abs(weights)))
         weights = weights / np.max(np.abs(weights))
-        if Z95 * spread <= math.log1p(REL_TOL):
+        if Z95 * spread <= LN_TOL:
             continue
         flat.append(
             {
@@ -148,4 +223,7 @@ def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
             }
         )
     svals = np.sqrt(np.maximum(np.sort(lam)[::-1], 0.0))
-    return Uncertainty(names, cov, sigma, corr, float(tau), float(s2), at_bound, ident, flat, svals)
+    return Uncertainty(
+        names, cov, sigma, cov_rob, sigma_rob, corr, float(tau), float(s2), at_bound, ident,
+        flat, svals,
+    )  # fmt: skip

@@ -12,8 +12,10 @@ Columns: ``k`` grid tick, ``t`` [s] grid time since the run started, ``ref`` [ra
 reference (null while not armed), ``y`` [rad] measured angle (null on a tick without a
 reading), ``u`` [rad/s] command written, ``u_ctrl`` [rad/s] controller output before the
 supervisor (null while not armed), ``state`` (0 DISARMED, 1 ARMED, 2 FAULTED),
-``skipped`` deadlines missed before the tick, ``lateness_ms`` its wake-up lateness, and
-``p1``, ``p2`` [Pa abs] when the rig measures pressure. No NaN is written: missing values
+``skipped`` deadlines missed before the tick, ``lateness_ms`` its wake-up lateness,
+``send_ms`` the time from the tick's grid deadline to the command being handed to the
+hardware [ms] (when the command took effect, for ``ehakit identify``), and ``p1``, ``p2``
+[Pa abs] when the rig measures pressure. No NaN is written: missing values
 are nulls.
 """
 
@@ -27,7 +29,10 @@ from pathlib import Path
 import numpy as np
 
 LOG_NAME = "log.parquet"
-COLUMNS = ("k", "t", "ref", "y", "u", "u_ctrl", "state", "skipped", "lateness_ms", "p1", "p2")
+COLUMNS = (
+    "k", "t", "ref", "y", "u", "u_ctrl", "state", "skipped", "lateness_ms", "send_ms", "p1",
+    "p2",
+)  # fmt: skip
 _DTYPES = {"k": np.int64, "state": np.int8, "skipped": np.int32}
 
 

@@ -12,7 +12,8 @@ runs). Per tick, in this order:
 4. if ARMED and a reading arrived: ``controller.update`` with the grid time since the
    last update (skipped ticks included), on the reference at the time since arming;
 5. ``supervisor.command``: neutral unless ARMED, else clamped and slew-limited;
-6. ``hardware.write``; one log row; ``pacer.wait()`` for the next deadline.
+6. ``hardware.write`` (the time since the tick's deadline is logged as ``send_ms``); one
+   log row; ``pacer.wait()`` for the next deadline.
 
 The run ends when the armed time reaches ``duration`` (completed), on a fault when no
 operator can reset it (faulted), or when ``should_stop()`` turns true (interrupted).
@@ -215,6 +216,7 @@ def run(
                 else:
                     u_ctrl = sup.u_last  # no new reading: hold the last command
             u = sup.command(u_ctrl, y)
+            send_ms = (pacer.clock() - pacer.deadline(k)) * 1e3
             hardware.write(u)
             armed = sup.state == ARMED
             if armed:
@@ -226,9 +228,9 @@ def run(
             late_ms = pacer.last_lateness * 1e3
             if pressure:
                 p1, p2 = (reading.p1, reading.p2) if reading is not None else (math.nan, math.nan)
-                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, p1, p2)
+                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, send_ms, p1, p2)
             else:
-                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms)
+                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, send_ms)
             if monitor is not None:
                 monitor.sample(t, r, yr, u, sup.state)
                 if k % status_every == 0:

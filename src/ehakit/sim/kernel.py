@@ -72,11 +72,12 @@ COUNTS, DELAY = 0, 1
 
 # Batch kernel: runs advance in groups of LANES, interleaved parameter-major in one flat
 # buffer (row r of lane j at r * LANES + j) so the plant loop over lanes vectorises.
-# Rows: the five plant states, the held driver command, the last RK4 stage's slopes, the
-# running RK4 sum, then the packed plant vector.
+# Rows: the five plant states, the held driver command, the RK4 step [s], the last RK4
+# stage's slopes, the running RK4 sum, then the packed plant vector.
 LANES = 8
 U_ROW = N_STATE
-K_ROW = U_ROW + 1
+H_ROW = U_ROW + 1
+K_ROW = H_ROW + 1
 ACC_ROW = K_ROW + N_STATE
 P_ROW = ACC_ROW + N_STATE
 N_ROWS = P_ROW + N_PACKED
@@ -235,22 +236,26 @@ def closed_loop(
 
 
 @njit
-def rk4_lanes(buf, h, lag):
-    """One RK4 step of ``h`` seconds on all LANES runs of the interleaved buffer, in place.
+def rk4_lanes(buf, lag):
+    """One RK4 step on all LANES runs of the interleaved buffer, in place; lane j steps
+    ``buf[H_ROW * LANES + j]`` seconds with its held command ``buf[U_ROW * LANES + j]``.
 
     Stage by stage, the exact arithmetic of :func:`ehakit.plant.rk4_at`, so every lane ends
     bit-identical to a single-run step. The loop over lanes holds one inlined
-    right-hand side and vectorises. ``lag``: does any lane have a motor lag.
+    right-hand side and vectorises. ``lag``: does any lane have a motor lag. The closed
+    loop steps every lane by Ts/substeps; the open-loop replay of logs
+    (:mod:`ehakit.ident.replay`) gives each lane its own step (a command that takes effect
+    part-way through a sample).
     """
     L = LANES
-    hh = 0.5 * h
-    w = h / 6.0
     for stage in range(4):
         first = stage == 0
         last = stage == 3
-        cf = h if last else hh
         wt = 1.0 if last else 2.0
         for j in range(L):
+            h = buf[H_ROW * L + j]
+            cf = h if last else 0.5 * h
+            w = h / 6.0
             x0 = buf[j]
             x1 = buf[L + j]
             x2 = buf[2 * L + j]
@@ -333,8 +338,8 @@ def closed_loop_lanes(
         for r in range(N_PACKED):
             buf[(P_ROW + r) * L + j] = p[i, r]
         buf[U_ROW * L + j] = 0.0
+        buf[H_ROW * L + j] = ts / substeps
         alive[j] = j < count
-    h = ts / substeps
     lag = False
     for j in range(count):
         lag = lag or p[first + j, TAUM] > 0.0
@@ -365,7 +370,7 @@ def closed_loop_lanes(
             for r in range(N_STATE):
                 buf[r * L + j] = x[j, r]
         for _ in range(substeps):
-            rk4_lanes(buf, h, lag)
+            rk4_lanes(buf, lag)
         for j in range(count):
             if alive[j]:
                 i = first + j
