@@ -106,9 +106,7 @@ def test_actuation_delay_applies_the_command_late(default_rig):
     fine = Replayer(fine_u, np.r_[u[0], fine_u[:-1]], np.zeros(10 * n), np.array([0]),
                     np.array([10 * n]), 1e-4, 1).run(p[None], x0)  # fmt: skip
     np.testing.assert_allclose(coarse.out[0, :, 0], fine.out[0, ::10, 0], rtol=0, atol=1e-9)
-    undelayed = Replayer(u, u, np.zeros(n), np.array([0]), np.array([n]), 1e-3, 10).run(
-        p[None], x0
-    )
+    undelayed = Replayer(u, u, np.zeros(n), np.array([0]), np.array([n]), 1e-3, 10).run(p[None], x0)
     # ... and differs from the replay without delay (2.2e-6 rad here: the shaft is slow
     # to follow the step, so the 0.3 ms shift is a small share of its motion).
     assert np.max(np.abs(undelayed.out[0, :, 0] - coarse.out[0, :, 0])) > 1e-6

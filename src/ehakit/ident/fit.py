@@ -69,6 +69,8 @@ def move_states(x0: np.ndarray, dx: np.ndarray, p_range: tuple[float, float]) ->
     x = x0 + dx @ STATE_BASIS[: dx.shape[-1]]
     x[..., 2:4] = np.clip(x[..., 2:4], *p_range)
     return x
+
+
 # Smallest noise levels assumed for weighting: pressure sensor resolution [Pa].
 PRESSURE_SIGMA_FLOOR = 1e3
 # Each parameter needs data from several independent segments.
