@@ -278,3 +278,75 @@ def test_runtime_log_keeps_armed_ticks_and_fills_skipped_ones(tmp_path):
     _runtime_log(tmp_path / "bad.parquet", sparse, y[sparse], u[sparse], np.full(300, ARMED))
     with pytest.raises(LogError, match=r"bad\.parquet.*skipped"):
         read_log(tmp_path / "bad.parquet")
+
+
+def test_time_units_header_and_option(tmp_path):
+    rows = _good_rows()
+    ms = rows.copy()
+    ms[:, 0] *= 1e3
+    log = read_log(_write(tmp_path / "hdr.csv", "t [ms],u,y", ms))
+    assert log.sample_time == pytest.approx(1e-3)
+    log = read_log(_write(tmp_path / "opt.csv", "t,u,y", ms), Units(time="ms"))
+    assert log.sample_time == pytest.approx(1e-3)
+    # Without the unit, a ms column is refused naming the column and the likely cause.
+    with pytest.raises(LogError, match=r"opt.csv: column t, rows 1-400: the time step is 1 s.*ms"):
+        read_log(tmp_path / "opt.csv")
+
+
+def test_logs_that_cannot_inform_are_refused(tmp_path, default_rig):
+    from ehakit.ident.logs import check_excitation
+
+    rows = _good_rows(3000)
+    log = read_log(_write(tmp_path / "good.csv", "t,u,y", rows))
+    check_excitation(log, default_rig)  # a moving shaft driven the right way: accepted
+    still = rows.copy()
+    still[:, 1] = 0.0
+    with pytest.raises(LogError, match=r"still.csv: column u, rows 1-3000: the command is const"):
+        check_excitation(read_log(_write(tmp_path / "still.csv", "t,u,y", still)), default_rig)
+    stuck = rows.copy()
+    stuck[:, 2] = 0.6  # the command moves, the angle does not
+    with pytest.raises(LogError, match=r"stuck.csv: column y, rows 1-3000: the angle spans 0 "):
+        check_excitation(read_log(_write(tmp_path / "stuck.csv", "t,u,y", stuck)), default_rig)
+    reversed_ = rows.copy()
+    reversed_[:, 1] *= -1
+    with pytest.raises(LogError, match=r"rev.csv: column u, rows 1-3000: .* anti-correlated"):
+        check_excitation(read_log(_write(tmp_path / "rev.csv", "t,u,y", reversed_)), default_rig)
+
+
+def test_a_truncated_csv_is_refused(tmp_path):
+    path = _write(tmp_path / "cut.csv", "t,u,y", _good_rows())
+    text = path.read_text()
+    path.write_text(text[:-6])  # the last value loses its last digits and the line end
+    with pytest.raises(LogError, match=r"cut.csv: row 400 \(line 401\), column y: the file ends"):
+        read_log(path)
+    path.write_text(text[: text.rindex(",")])  # cut inside the last row: a field short
+    with pytest.raises(LogError, match=r"row 400 \(line 401\) has 2 fields.*truncated"):
+        read_log(path)
+    path.write_text(text.rstrip("\n"))  # a complete last row without a line end is fine
+    assert read_log(path).n == 400
+
+
+def test_runtime_log_send_times_and_the_command_before_arming(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ehakit.runtime.log import COLUMNS
+    from ehakit.runtime.supervisor import ARMED, DISARMED
+
+    k = np.arange(300)
+    state = np.where(k < 50, DISARMED, ARMED)
+    u = np.where(k < 50, 0.0, 5.0 + np.sin(k / 20.0))
+    send = np.full(300, 0.4)
+    send[120] = np.nan  # a tick without the value: the median
+    cols = {
+        "k": pa.array(k, pa.int64()), "t": pa.array(k * 1e-3), "ref": pa.array(np.zeros(300)),
+        "y": pa.array(0.5 + 1e-3 * k), "u": pa.array(u), "u_ctrl": pa.array(u),
+        "state": pa.array(state, pa.int8()), "skipped": pa.array(np.zeros(300, np.int32)),
+        "lateness_ms": pa.array(np.zeros(300)), "send_ms": pa.array(send, mask=np.isnan(send)),
+    }  # fmt: skip
+    (tmp_path / "log.parquet").mkdir()
+    pq.write_table(pa.table({c: cols[c] for c in COLUMNS if c in cols}),
+                   tmp_path / "log.parquet" / "part-00000.parquet")  # fmt: skip
+    log = read_log(tmp_path / "log.parquet")
+    assert log.n == 250 and log.u_before == 0.0
+    np.testing.assert_allclose(log.send, 0.4e-3)

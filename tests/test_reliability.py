@@ -91,7 +91,28 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
+    write_bad_logs(tmp_path)
     return tmp_path
+
+
+def write_bad_logs(folder: Path) -> None:
+    """Logs ``identify`` must refuse (issue 20): 3 s of a moving shaft at 1 kHz, spoiled."""
+    t = np.arange(3000) * 1e-3
+    y = 0.6 + 0.1 * np.sin(2 * np.pi * 0.7 * t)
+    u = 0.1 * 2 * np.pi * 0.7 * np.cos(2 * np.pi * 0.7 * t) / 2.64e-3  # the flow that moves it
+
+    def write(name, cols, header="t,u,y", cut=None):
+        text = header + "\n" + "".join(",".join(f"{v:.9g}" for v in row) + "\n" for row in cols)
+        (folder / name).write_text(text if cut is None else text[:cut])
+
+    good = np.column_stack([t, u, y])
+    write("log-ms.csv", np.column_stack([t * 1e3, u, y]))  # time in ms: was 'internal error'
+    write("log-still.csv", np.column_stack([t, 0 * u, 0 * y + 0.6]))  # was Af = 71 'identifiable'
+    write("log-reversed.csv", np.column_stack([t, -u, y]))  # u's sign reversed
+    write("log-truncated.csv", good, cut=-7)  # the file ends inside its last row
+    nan = good.copy()
+    nan[1234, 2] = np.nan
+    write("log-nan.csv", nan)
 
 
 BATTERY = {
@@ -187,6 +208,14 @@ BATTERY = {
     "run-rt-priority": [*RUN, "--out", "r", "--rt-priority", "1000"],  # created OUT first
     "run-pressure-limit-nan": [*RUN, "--out", "r", "--pressure-limit", "nan"],  # trip off
     "run-link-timeout-inf": [*RUN, "--out", "r", "--link-timeout-ms", "inf"],
+    # identify (issue 20): bad logs, named by file, column and row, before any work
+    "identify-time-in-ms": ["identify", "log-ms.csv", "--out", "new"],
+    "identify-no-excitation": ["identify", "log-still.csv", "--out", "new"],
+    "identify-reversed-command": ["identify", "log-reversed.csv", "--out", "new"],
+    "identify-truncated-file": ["identify", "log-truncated.csv", "--out", "new"],
+    "identify-nan-row": ["identify", "log-nan.csv", "--out", "new"],
+    "identify-time-unit": ["identify", "log-ms.csv", "--out", "new", "--time-unit", "min"],
+    "excite-for-unknown": ["excite", "--out", "e.toml", "--for", "Ct,mass"],
     # calibrate
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],
     "calibrate-out-not-empty": ["calibrate", "--out", "user"],

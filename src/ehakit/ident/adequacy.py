@@ -10,18 +10,25 @@ measured channel:
 * ``level``: the residual's RMS over the sensor noise the data show (1 if only noise is
   left; at most about 1 for a quantised angle, whose error stays within ±q/2);
 * ``smooth``: the RMS of its 10-sample running mean over what white noise of that level
-  gives (1 for white residuals, up to √10 ≈ 3.2 for residuals smooth over 10 samples);
-  only for a channel whose noise is well above its floor (an encoder's quantisation error
-  is a staircase, smooth however right the model is; a noisy reading dithers it);
+  gives (1 for white residuals, up to √10 ≈ 3.2 for residuals smooth over 10 samples):
+  a variance-ratio test, ``smooth²`` has standard error √(4·10/(3N)) about 1 for white
+  residuals. Only for a channel whose noise is well above its floor (an encoder's
+  quantisation error is a staircase, smooth however right the model is; a noisy reading
+  dithers it);
+* **structural alternatives**: the fit is repeated with each of the effects the model
+  most often misses between command and pump (a motor lag, an actuation delay) freed, if
+  not already fitted; one that lowers χ² by more than ``LR_CHI2`` (a likelihood-ratio
+  test) is an effect the log shows and the model lacks;
 * with a hold-out log, the hold-out's residual RMS over the fit's (the identified rig
   predicts new data as well as it fits its own).
 
-The check fires when ``level > LEVEL`` or ``smooth > SMOOTH`` on a channel, or the
-hold-out ratio exceeds ``HOLDOUT``; then intervals are not reliable (noise-only ones
-assume only noise is left; robust ones miss what pulls every segment the same way) and
-``identify`` says so. The thresholds were set on logs of the truth rig (noise and
-quantisation, and quantisation only: the virtual rig's encoder), measured in
-docs/identification.md, "Model adequacy".
+The check fires when ``level > LEVEL``, or ``smooth² > SMOOTH`` and ``SMOOTH_Z`` standard
+errors above 1, on a channel; or an alternative passes its test; or the hold-out ratio
+exceeds ``HOLDOUT``. Then the intervals are not reliable (noise-only ones assume only
+noise is left; robust ones miss what pulls every segment the same way) and ``identify``
+says so. The thresholds were set on logs of the truth rig (noise and quantisation, and
+quantisation only: the virtual rig's encoder), measured in docs/identification.md,
+"Model adequacy".
 """
 
 from __future__ import annotations
@@ -35,8 +42,11 @@ from ehakit.ident.fit import FitState, Problem, noise_floors
 from ehakit.ident.uncertainty import autocorrelation_time
 
 LEVEL = 1.5
-SMOOTH = 2.0
+SMOOTH = 1.1  # variance ratio (smooth²) that counts as an effect ...
+SMOOTH_Z = 5.0  # ... when this many standard errors above 1
 HOLDOUT = 1.5
+LR_CHI2 = 25.0  # a freed structural parameter lowering χ² by more explains something ...
+SEGMENTS_BETTER = 0.6  # ... if it does in more than this share of the segments
 WINDOW = 10  # samples of the running mean
 DITHER = 1.5  # a channel's noise over its floor above which its residual should be white
 CHANNELS = ("angle", "p1", "p2")
@@ -50,6 +60,7 @@ class Adequacy:
     adequate: bool
     channels: dict[str, dict] = field(default_factory=dict)
     holdout_ratio: float | None = None
+    alternatives: list[dict] = field(default_factory=list)
     correlation_ms: float = 0.0
     signature: list[tuple[str, float]] = field(default_factory=list)
     findings: list[str] = field(default_factory=list)
@@ -66,6 +77,7 @@ class Adequacy:
             "adequate": self.adequate,
             "channels": self.channels,
             "holdout_ratio": self.holdout_ratio,
+            "alternatives": self.alternatives,
             "correlation_ms": self.correlation_ms,
             "signature": {name: rho for name, rho in self.signature},
             "message": self.message(),
@@ -124,9 +136,12 @@ def check(
     st: FitState,
     noise: np.ndarray,
     holdout: tuple[Problem, FitState] | None = None,
+    alternatives: list[dict] | None = None,
 ) -> Adequacy:
     """The adequacy of the fit ``st`` of ``prob``; ``noise`` (3,) is the sensors' noise
-    level per channel from the data (:func:`ehakit.ident.fit.initial_sigma`)."""
+    level per channel from the data (:func:`ehakit.ident.fit.initial_sigma`);
+    ``alternatives`` the structural alternatives tried (``{"name", "value", "unit",
+    "chi2_drop"}``)."""
     seg_id = np.repeat(np.arange(prob.n_segments), prob.lengths)
     raw = (st.out - prob.meas) * prob.mask
     use = np.ones(len(raw), dtype=bool)
@@ -147,7 +162,11 @@ def check(
             "samples": len(r),
             "noise": float(noise[c]),
         }
-        if level > LEVEL or (smooth is not None and smooth > SMOOTH):
+        vr_se = math.sqrt(4.0 * WINDOW / (3.0 * len(r)))
+        smooth_fires = smooth is not None and (
+            smooth**2 > SMOOTH and (smooth**2 - 1.0) / vr_se > SMOOTH_Z
+        )
+        if level > LEVEL or smooth_fires:
             fired = True
             unit = f"{math.degrees(noise[c]):.3g} deg" if c == 0 else f"{noise[c] / 1e3:.3g} kPa"
             smooth_text = (
@@ -167,6 +186,14 @@ def check(
         if den > 0:
             sig.append((label, float(np.dot(a, b) / den)))
     sig.sort(key=lambda item: -abs(item[1]))
+    tried = list(alternatives or [])
+    for alt in tried:
+        if explains(alt):
+            fired = True
+            findings.append(
+                f"freeing {alt['name']} (to {alt['value']:.3g} {alt['unit']}) lowers χ² by "
+                f"{alt['chi2_drop']:.3g}: the log shows an effect the fitted model lacks"
+            )
     ratio = None
     if holdout is not None:
         hp, hs = holdout
@@ -186,7 +213,14 @@ def check(
                 f"it follows the {sig[0][0]} (correlation {sig[0][1]:+.2f}): look for an "
                 f"effect the model lacks that acts with it{_hint(sig[0][0])}"
             )
-    return Adequacy(not fired, stats, ratio, corr_ms, sig[:3], findings)
+    return Adequacy(not fired, stats, ratio, tried, corr_ms, sig[:3], findings)
+
+
+def explains(alt: dict) -> bool:
+    """Does a freed structural effect explain part of the log: χ² lower by more than
+    :data:`LR_CHI2` and most segments fitting better (the segment states settling into
+    other basins moves χ² by as much in a few segments, not in most)?"""
+    return alt["chi2_drop"] > LR_CHI2 and alt["segments_better"] > SEGMENTS_BETTER
 
 
 def _hint(signal: str) -> str:

@@ -186,6 +186,21 @@ def excite_command(
     seed: Annotated[int, typer.Option("--seed", help="prbs: seed of the random sequence.")] = 0,
     load_mass: Annotated[float, typer.Option("--load-mass", help="Hanging load [kg].")] = 1.0,
     rig: RigOption = None,
+    for_params: Annotated[
+        str | None,
+        typer.Option(
+            "--for",
+            metavar="NAME,...",
+            help="Propose the shortest experiment predicted to make these parameters "
+            "identifiable on RIG (kind and duration chosen; band, centre, load as given).",
+        ),
+    ] = None,
+    angle_only: Annotated[
+        bool, typer.Option("--angle-only", help="With --for: the rig logs the angle only.")
+    ] = False,
+    controller: Annotated[
+        str, typer.Option("--controller", "-c", help="With --for: the controller that runs it.")
+    ] = "pid",
     force: Annotated[
         bool, typer.Option("--force", help="Overwrite OUT if excite wrote it.")
     ] = False,
@@ -193,27 +208,18 @@ def excite_command(
     """Write an identification experiment as a scenario file (a reference for your controller).
 
     Run it with `ehakit simulate -c CONTROLLER -s OUT --csv log.csv` (or on the rig), then
-    `ehakit identify log.csv --out DIR`.
+    `ehakit identify log.csv --out DIR`. With --for, the experiment is chosen by the
+    intervals it is predicted to give on --rig (your best guess of your rig).
     """
     with error_exit():
         _excite(
-            out,
-            kind,
-            duration,
-            amplitude,
-            center,
-            f_min,
-            f_max,
-            tones,
-            seed,
-            load_mass,
-            rig,
-            force,
-        )
+            out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
+            for_params, angle_only, controller, force,
+        )  # fmt: skip
 
 
 def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
-            force) -> None:  # fmt: skip
+            for_params, angle_only, controller, force) -> None:  # fmt: skip
     from ehakit.ident.excite import EXCITE_MARKER, Design, design, limits, scenario_toml
     from ehakit.outdir import check_output_file
     from ehakit.params.presets import load_rig
@@ -223,6 +229,10 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
     the_rig = load_rig(rig or DEFAULT_RIG)
     d = Design(kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass)
     scen = design(d, the_rig)
+    if for_params is not None:
+        d = _proposal(d, the_rig, for_params, angle_only, controller)
+        kind, duration, amplitude = d.kind, d.duration, d.amplitude_deg
+        scen = design(d, the_rig)
     out.write_text(scenario_toml(scen))
     lo, hi, speed = limits(the_rig)
     print(
@@ -230,3 +240,37 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
         f"deg (rig travel {lo:.0f}..{hi:.0f} deg, speed limit {speed:.0f} deg/s)\n"
         f"next: ehakit simulate -c pid -s {out} --csv log.csv   (or record it on the rig)"
     )
+
+
+def _proposal(d, rig, for_params: str, angle_only: bool, controller: str):
+    """The design ``excite --for`` proposes, or a CliError saying what no design can do."""
+    from ehakit.cli_common import CliError
+    from ehakit.control import make_controller
+    from ehakit.ident.excite import MARGIN, propose
+    from ehakit.ident.space import parse_params
+
+    params = parse_params(for_params)
+    if any(p.where != "plant" for p in params):
+        raise CliError("--for takes rig parameters (actuation_delay is a property of a log)")
+    ctrl = make_controller(controller)
+    sensors = "the angle only" if angle_only else "the angle and both chamber pressures"
+    print(f"predicting intervals on {rig.name} under {controller}, logging {sensors}:")
+    best, tried = propose(d, rig, params, ctrl, not angle_only, progress=print)
+    if best is None:
+        last = tried[-1] if tried else None
+        missing = [n for n, ok in last.ok.items() if not ok] if last else []
+        detail = (
+            f"; with the longest ({last.design.kind}, {last.design.duration:g} s): "
+            + ", ".join(f"{n} ×/÷{last.factors[n]:.3g}" for n in missing)
+            if last else ""
+        )  # fmt: skip
+        raise CliError(
+            f"no experiment tried makes {', '.join(missing) or for_params} identifiable "
+            f"from {sensors} (needs ×/÷1.2 with a {MARGIN:g}x margin){detail}; fit fewer "
+            "parameters" + (", or log the pressures" if angle_only else "")
+        )
+    print(
+        f"proposed: {best.design.kind}, {best.design.duration:g} s, ±{best.design.amplitude_deg:g} "
+        "deg: every parameter predicted within ×/÷1.2 with margin"
+    )
+    return best.design

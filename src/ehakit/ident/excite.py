@@ -198,3 +198,98 @@ def scenario_toml(scen: Scenario) -> str:
     for key, value in reference_to_dict(scen.reference).items():
         lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines) + "\n"
+
+
+# -- proposing an experiment ---------------------------------------------------------------
+
+# The designs ``propose`` tries, cheapest first: (kind, duration [s], amplitude scale).
+CANDIDATES = tuple(
+    (kind, duration, scale)
+    for duration in (30.0, 60.0, 120.0, 240.0)
+    for scale in (1.0, 2.0)
+    for kind in ("multisine", "prbs")
+)
+# A proposed design must predict intervals this many times narrower than identify's
+# limit (×/÷1.2): a real log also holds what the model lacks.
+MARGIN = 2.0
+PRESSURE_NOISE = 2e4  # [Pa] assumed pressure-sensor noise when the rig file has none
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What a design is expected to determine: each parameter's predicted 95 % factor
+    (×/÷) and whether it stays within identify's limit with :data:`MARGIN` to spare."""
+
+    design: Design
+    factors: dict[str, float]
+    ok: dict[str, bool]
+
+    @property
+    def all_ok(self) -> bool:
+        return all(self.ok.values())
+
+
+def predict(
+    d: Design, rig: Rig, params, controller, pressures: bool, seed: int = 0
+) -> Prediction:
+    """Simulate the design under ``controller`` on ``rig`` (its sensor noise and
+    quantisation; pressure noise :data:`PRESSURE_NOISE` if ``pressures``), and predict the
+    95 % intervals ``identify`` would give from the Gauss-Newton information at the truth
+    (segment states from the simulation)."""
+    import ehakit as ek
+    from ehakit.ident.fit import Fitter, build_problem, noise_floors
+    from ehakit.ident.logs import Log
+    from ehakit.ident.uncertainty import LN_TOL, Z95, information, inverse
+
+    scen = design(d, rig)
+    res = ek.simulate(controller, scen, rig, seed=seed)
+    log = Log(
+        "prediction", res["t"], res["u"], res["y"],
+        res["p1"] if pressures else None, res["p2"] if pressures else None,
+    )  # fmt: skip
+    run_rig = rig.with_overrides({"plant.mass": d.load_mass})
+    prob = build_problem([log], run_rig, params)
+    floors = noise_floors(prob)
+    prob.sigma = np.array(
+        [math.hypot(rig.sensor.noise_std, floors[0]), PRESSURE_NOISE, PRESSURE_NOISE]
+    )
+    fitter = Fitter(prob)
+    ln = np.log([p.start(run_rig) for p in prob.params])
+    cols = ("theta", "omega", "p1", "p2", "pump_speed")
+    x0 = np.stack([res[c][prob.starts] for c in cols], axis=1)
+    st = fitter.evaluate(ln, x0)
+    ja, jb = fitter.jacobian(st)
+    info, _, _ = information(fitter, ja, jb, st)
+    sigma = np.sqrt(np.maximum(np.nan_to_num(np.diag(inverse(info)), nan=np.inf), 0.0))
+    names = [p.name for p in prob.params]
+    factors = {n: float(math.exp(min(Z95 * s, 700.0))) for n, s in zip(names, sigma, strict=True)}
+    ok = {n: bool(Z95 * s * MARGIN <= LN_TOL) for n, s in zip(names, sigma, strict=True)}
+    return Prediction(d, factors, ok)
+
+
+def propose(
+    base: Design, rig: Rig, params, controller, pressures: bool, progress=None
+) -> tuple[Prediction | None, list[Prediction]]:
+    """The cheapest design of :data:`CANDIDATES` (its band, centre and load from ``base``)
+    predicted to make every parameter of ``params`` identifiable, or None; and every
+    prediction made (cheapest first, stopping at the first that does)."""
+    say = progress or (lambda _t: None)
+    tried = []
+    for kind, duration, scale in CANDIDATES:
+        d = Design(
+            kind=kind, duration=duration, amplitude_deg=base.amplitude_deg * scale,
+            center_deg=base.center_deg, f_min=max(base.f_min, 2.0 / duration),
+            f_max=base.f_max, tones=base.tones, seed=base.seed, load_mass=base.load_mass,
+        )  # fmt: skip
+        try:
+            pred = predict(d, rig, params, controller, pressures, seed=base.seed)
+        except ParameterError:
+            continue  # beyond the rig's travel or speed
+        tried.append(pred)
+        say(
+            f"  {kind} {duration:g} s ±{d.amplitude_deg:g} deg: "
+            + ", ".join(f"{n} ×/÷{f:.3g}" for n, f in pred.factors.items())
+        )
+        if pred.all_ok:
+            return pred, tried
+    return None, tried

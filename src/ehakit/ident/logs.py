@@ -225,16 +225,17 @@ def _read_csv(path: Path) -> tuple[list[str], list[str | None], np.ndarray, list
                 f"{path}: row {len(rows) + 1} (line {number}) has {len(cells)} fields, the "
                 f"header has {len(header)}{cut}"
             )
-        if last and sizes and len(stripped) < 0.7 * float(np.median(sizes)):
+        if last and len(sizes) >= 20 and len(cells[-1]) < np.percentile(sizes[-1000:], 5):
             raise LogError(
                 f"{path}: row {len(rows) + 1} (line {number}), column {header[-1]}: the "
-                f"file ends inside this row ({len(stripped)} characters where rows have "
-                f"{np.median(sizes):.0f}, no line end): truncated? Remove the row or "
-                "copy the file again"
+                f"file ends inside this row (no line end, and {cells[-1]!r} is shorter "
+                "than 95 % of the values above it in that column): truncated? Remove the "
+                "row or copy the file again (if the row is complete, end it with a line "
+                "break)"
             )
         rows.append(cells)
         lines.append(number)
-        sizes.append(len(stripped))
+        sizes.append(len(cells[-1]))
     if header is None:
         raise LogError(f"{path}: empty file (no header row)")
     names, units = [], []

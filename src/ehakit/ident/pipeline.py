@@ -37,9 +37,13 @@ from ehakit.ident.fit import (
 )
 from ehakit.ident.logs import Log, LogError, check_excitation, check_plausible
 from ehakit.ident.search import global_start
-from ehakit.ident.space import LOG, IdentParam
+from ehakit.ident.space import CATALOGUE, LOG, IdentParam
 from ehakit.ident.uncertainty import LN_TOL, Z95, Uncertainty, analyse
 from ehakit.params.rig import Rig
+
+# Effects between command and pump the model most often lacks: the adequacy check frees
+# each one not fitted and tests whether the log shows it (ehakit.ident.adequacy).
+ALTERNATIVES = ("motor_time_constant", "actuation_delay")
 
 
 class IdentError(LogError):
@@ -125,6 +129,50 @@ def _local_fit(prob: Problem, ln_start: np.ndarray, say, fallback: np.ndarray | 
     )
 
 
+def structural_alternatives(
+    logs: list[Log], rig: Rig, prob: Problem, st: FitState, segment_s: float, workers, say
+) -> list[dict]:
+    """The fit ``st`` of ``prob`` repeated with each of :data:`ALTERNATIVES` (not fitted
+    already) freed, from ``st``: its value, the drop of χ² (2 × cost, the same channel
+    weights) and, where the drop passes the likelihood-ratio test, the other parameters'
+    estimates and robust σ under that model."""
+    fitted = {p.name for p in prob.params}
+    tried = []
+    for name in ALTERNATIVES:
+        if name in fitted or not prob.params:
+            continue
+        ext = build_problem(logs, rig, [*prob.params, CATALOGUE[name]], segment_s, workers)
+        ext.sigma = prob.sigma
+        alt = ext.params[-1]
+        ln0 = np.append(st.ln, math.log(alt.start(rig, ext.delay_default)))
+        fitter = Fitter(ext)
+        try:
+            r = fitter.run(ln0, st.x0, max_iter=10, refine=2)
+        except BadStart:
+            continue
+        drop = 2.0 * (st.seg_cost - r.state.seg_cost)
+        at_bound = min(r.state.ln[-1] - fitter.lo[-1], fitter.hi[-1] - r.state.ln[-1]) < 1e-3
+        entry = {
+            "name": name,
+            "value": float(math.exp(r.state.ln[-1])),
+            "unit": alt.unit,
+            # At a bound the freed effect is absent (a lag of 0.2 ms, a delay of 1 µs): the
+            # model is the null one, and any change of χ² is the segment states settling.
+            "chi2_drop": 0.0 if at_bound else float(np.sum(drop)),
+            "segments_better": float(np.mean(drop > 0)),
+        }
+        if adequacy_check.explains(entry):
+            unc = analyse(fitter, r)
+            entry["ln"] = r.state.ln[:-1]
+            entry["sigma"] = unc.sigma_used[:-1]
+        say(
+            f"  with {name} freed: {entry['value']:.3g} {alt.unit}, χ² lower by "
+            f"{np.sum(drop):.4g}, {entry['segments_better']:.0%} of the segments fit better"
+        )
+        tried.append(entry)
+    return tried
+
+
 def identify(
     logs: list[Log],
     base: Rig,
@@ -200,9 +248,21 @@ def identify(
     results = []
     overrides = {}
     final_names = [p.name for p in final_prob.params]
+    say("model check: freeing what the model may lack")
+    alternatives = structural_alternatives(
+        logs, rig, final_prob, final_state, segment_s, workers, say
+    )
     if unc_final is not None:
         ci_final = unc_final.ci95(final_state.ln, final_fitter.lo, final_fitter.hi)
         ci_final_rob = unc_final.ci95(final_state.ln, final_fitter.lo, final_fitter.hi, True)
+        for alt in alternatives:  # robust intervals also hold the fits that explain more
+            if "ln" in alt:
+                half = Z95 * alt["sigma"]
+                lo = np.exp(np.maximum(alt["ln"] - half, final_fitter.lo))
+                hi = np.exp(np.minimum(alt["ln"] + half, final_fitter.hi))
+                ci_final_rob = np.column_stack(
+                    [np.minimum(ci_final_rob[:, 0], lo), np.maximum(ci_final_rob[:, 1], hi)]
+                )
     for i, p in enumerate(params):
         base_value = p.base(rig, prob.delay_default)
         if p.name in final_names and unc_final is not None:
@@ -211,6 +271,12 @@ def identify(
             ci, ci_rob = ci_final[j], ci_final_rob[j]
             value = float(math.exp(final_state.ln[j]))
             reason = "determined by the log" if ok else _reason(unc_final, j)
+            if ok and math.log(ci_rob[1] / ci_rob[0]) / 2 > LN_TOL:
+                ok = False
+                reason = (
+                    "its robust interval, which holds the fits with the effects the log "
+                    f"shows freed, spans ×/÷{math.sqrt(ci_rob[1] / ci_rob[0]):.3g}"
+                )
         else:
             ok, ci, ci_rob = False, ci1[i], ci1_rob[i]
             reason = _reason(unc1, i)
@@ -270,6 +336,7 @@ def identify(
         final_state,
         prob.noise,
         (hold_prob, hold_state) if hold_prob is not None else None,
+        [{k: v for k, v in a.items() if k not in ("ln", "sigma")} for a in alternatives],
     )
     if not check.adequate:
         say("warning: " + check.message())

@@ -154,20 +154,42 @@ def segment_scores(fitter: Fitter, result: FitResult, Dplus: np.ndarray, B: np.n
     return ga - np.einsum("sim,smk,sk->si", B, Dplus, gb)
 
 
+def information(fitter: Fitter, ja, jb, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Gauss-Newton information of the ln-parameters with the segment states
+    eliminated (Schur complement; each small state block pseudo-inverted), with the
+    blocks it came from: (H (n, n), B (S, n, m), D⁺ (S, m, m))."""
+    A, B, D, _, _ = fitter.blocks(ja, jb, st)
+    # Pseudo-invert each block in its diagonally scaled form: the states' units differ by
+    # 20 orders of magnitude (rad against Pa), and unscaled the eigenvalue cut would drop
+    # the pressure directions, treating them as known and the parameters as better
+    # determined than they are (measured: an angle-only log's air fraction ±2 % where it
+    # was 35 % off).
+    d = np.sqrt(np.maximum(np.einsum("sii->si", D), 1e-300))
+    w, v = np.linalg.eigh(D / (d[:, :, None] * d[:, None, :]))
+    big = w > FLAT_EIG * np.maximum(w.max(axis=1, keepdims=True), 1e-300)
+    inv_w = np.where(big, 1.0 / np.where(big, w, 1.0), 0.0)
+    Dplus = np.einsum("sij,sj,skj->sik", v, inv_w, v) / (d[:, :, None] * d[:, None, :])
+    info = A - np.einsum("sim,smk,sjk->ij", B, Dplus, B)
+    return 0.5 * (info + info.T), B, Dplus
+
+
+def inverse(info: np.ndarray) -> np.ndarray:
+    """The covariance an information gives, flat directions floored (not pseudo-inverted:
+    a parameter without information gets an infinite variance)."""
+    d = np.sqrt(np.maximum(np.diag(info), 1e-300))
+    lam, vec = np.linalg.eigh(info / np.outer(d, d))
+    lam_safe = np.maximum(lam, FLAT_EIG * max(lam.max(), 1e-300) if len(lam) else 1.0)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return ((vec / lam_safe) @ vec.T) / np.outer(d, d)
+
+
 def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
     """Intervals, correlations and identifiability at the end of a fit."""
     prob = fitter.prob
     st = result.state
     names = [p.name for p in prob.params]
     n = len(names)
-    A, B, D, _, _ = fitter.blocks(result.ja, result.jb, st)
-    # Eliminate the segment states with a pseudo-inverse of each small block.
-    w, v = np.linalg.eigh(D)
-    big = w > FLAT_EIG * np.maximum(w.max(axis=1, keepdims=True), 1e-300)
-    inv_w = np.where(big, 1.0 / np.where(big, w, 1.0), 0.0)
-    Dplus = np.einsum("sij,sj,skj->sik", v, inv_w, v)
-    info = A - np.einsum("sim,smk,sjk->ij", B, Dplus, B)
-    info = 0.5 * (info + info.T)
+    info, B, Dplus = information(fitter, result.ja, result.jb, st)
     n_obs = int(prob.mask.sum())
     n_unknown = n + prob.n_segments * prob.n_states
     s2 = 2.0 * st.cost / max(n_obs - n_unknown, 1)
@@ -182,10 +204,9 @@ def analyse(fitter: Fitter, result: FitResult) -> Uncertainty:
     lam, vec = np.linalg.eigh(scaled)
     lam_floor = FLAT_EIG * max(lam.max(), 1e-300) if n else 1.0
     lam_safe = np.maximum(lam, lam_floor)
-    inv_scaled = (vec / lam_safe) @ vec.T
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         # A parameter without information has d ≈ 0: its variance is infinite.
-        hinv = inv_scaled / np.outer(d, d)
+        hinv = inverse(info)
         cov = s2 * tau * hinv
         sigma = np.sqrt(np.maximum(np.nan_to_num(np.diag(cov), nan=np.inf), 0.0))
         g = segment_scores(fitter, result, Dplus, B)
