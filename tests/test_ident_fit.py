@@ -129,6 +129,8 @@ def test_identifiable_parameters_within_10_percent(recovered):
     ident, rig, _ = recovered
     found = {r.name: r for r in ident.params}
     assert all(r.identifiable for r in found.values()), [(r.name, r.reason) for r in found.values()]
+    # The model is the truth's: the adequacy check must not fire (no false alarm).
+    assert ident.adequacy.adequate, ident.adequacy.message()
     for name, r in found.items():
         true = getattr(rig.plant, name)
         assert abs(r.value / true - 1) < 0.10, (name, r.value, true)
@@ -224,6 +226,57 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     assert (mine / "report.md").read_text() == "my notes"
 
 
+# An effect the fitted model lacks: a 2 ms motor lag (the base rig's motor is ideal, and
+# motor_time_constant is not among the parameters fitted).
+MODEL_ERROR = {"plant.motor_time_constant": 2e-3}
+
+
+def coverage_under_model_error(tmp_path, seeds):
+    """Per parameter: (robust intervals holding the truth, noise-only ones holding it,
+    times identifiable) over seeded 12-s logs of the hidden rig with MODEL_ERROR, and how
+    often the adequacy check fired."""
+    rig = truth_rig().with_overrides(MODEL_ERROR)
+    scen = excite(tmp_path, "lag", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
+    base = ek.load_rig(BASE)
+    counts = {name: [0, 0, 0] for name in RECOVER.split(",")}
+    fired = 0
+    for seed in seeds:
+        log = record(scen, rig, seed=200 + seed)
+        ident = identify([log], base, parse_params(RECOVER), search=False)
+        fired += not ident.adequacy.adequate
+        for r in ident.params:
+            true = getattr(rig.plant, r.name)
+            c = counts[r.name]
+            c[0] += r.identifiable and r.ci95_robust[0] <= true <= r.ci95_robust[1]
+            c[1] += r.identifiable and r.ci95[0] <= true <= r.ci95[1]
+            c[2] += r.identifiable
+    return counts, fired
+
+
+def test_robust_intervals_survive_a_missing_motor_lag(tmp_path):
+    """Three seeds of the slow test below: the adequacy check fires every time, the robust
+    intervals of every identifiable parameter hold the truth, and the noise-only ones
+    (the effect biases Ct, Dp by about 1 % and Ja by 2-3 %) mostly do not."""
+    counts, fired = coverage_under_model_error(tmp_path, range(3))
+    assert fired == 3
+    for name, (robust, _, identifiable) in counts.items():
+        assert robust == identifiable, (name, counts)
+    assert sum(c[1] for c in counts.values()) <= 3, counts  # of 12 noise-only intervals
+
+
+@pytest.mark.slow
+def test_robust_intervals_cover_under_model_error_20_seeds(tmp_path):
+    """20 seeded logs with a 2 ms motor lag the model does not fit: for each identifiable
+    parameter the robust 95 % intervals hold the truth at least 17 times, and the adequacy
+    check fires on every log."""
+    counts, fired = coverage_under_model_error(tmp_path, range(20))
+    print(f"coverage under a 2 ms motor lag: {counts} (robust, noise-only, identifiable); "
+          f"adequacy fired {fired}/20")  # fmt: skip
+    assert fired == 20, counts
+    for name, (robust, _, identifiable) in counts.items():
+        assert identifiable >= 17 and robust >= 17, (name, counts)
+
+
 @pytest.mark.slow
 def test_intervals_cover_the_truth(tmp_path):
     """Over 20 seeded repeats (noise and pressure noise), 95 % intervals hold the truth >= 17."""
@@ -250,7 +303,8 @@ def test_interval_widths_match_the_scatter(recovered, tmp_path):
     scen = excite(tmp_path, "scatter", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
     base = ek.load_rig(BASE)
     runs = [ident] + [
-        identify([record(scen, rig, seed=seed)], base, parse_params(RECOVER)) for seed in (300, 301)
+        identify([record(scen, rig, seed=seed)], base, parse_params(RECOVER), search=False)
+        for seed in (300, 301)
     ]
     z = []
     for run in runs:
@@ -281,3 +335,25 @@ def test_angle_only_log(tmp_path):
     (dp,) = ident.params
     assert dp.identifiable and abs(dp.value / rig.plant.Dp - 1) < 0.10
     assert dp.ci95[0] <= rig.plant.Dp <= dp.ci95[1]
+
+
+def test_angle_only_from_a_start_100x_away_in_leakage(tmp_path):
+    """The paper's sensors (an encoder, nothing else) and a rig far from the start: the
+    truth has 100x table1-low-leak's leakage and twice its friction. From table1-low-leak
+    (global stage on), every parameter reported identifiable is within 10 % of the
+    truth, and the leakage is among them."""
+    base = ek.load_rig("table1-low-leak")
+    truth = base.with_overrides({"plant.Ct": 1e-12, "plant.Ba": 20.0, "plant.Af": 20.0})
+    scen = excite(tmp_path, "far", "--duration", "30", "--f-min", "0.1", "--rig",
+                  "table1-low-leak")  # fmt: skip
+    res = ek.simulate(ek.make_controller("pid"), scen, truth, seed=3)
+    log = Log("angle-only", res["t"], res["u"], res["y"])  # quantised angle, no pressures
+    ident = identify([log], base, parse_params("Ct,Ba,Af"))
+    found = {r.name: r for r in ident.params}
+    assert found["Ct"].identifiable, found["Ct"].reason
+    for r in ident.params:
+        if r.identifiable:
+            true = getattr(truth.plant, r.name)
+            assert abs(r.value / true - 1) < 0.10, (r.name, r.value, true)
+        else:
+            assert r.value == getattr(base.plant, r.name)  # kept at the base value

@@ -350,3 +350,26 @@ def test_runtime_log_send_times_and_the_command_before_arming(tmp_path):
     log = read_log(tmp_path / "log.parquet")
     assert log.n == 250 and log.u_before == 0.0
     np.testing.assert_allclose(log.send, 0.4e-3)
+
+
+def test_excite_proposes_an_experiment_or_says_it_cannot(tmp_path):
+    """--for predicts the intervals each candidate design gives on the rig and writes the
+    shortest that determines every parameter; if none within --duration does, it says
+    which parameters stay undetermined and writes nothing."""
+    out = tmp_path / "for.toml"
+    args = ["excite", "--out", str(out), "--for", "Ct,Dp", "--rig", "air-friction-rig",
+            "--duration", "30", "--f-min", "0.1"]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "proposed: multisine, 30 s" in result.output
+    scen = load_scenario(out)
+    assert scen.duration == 30.0
+    # From the angle alone, the oil's stiffness and its entrained air trade off: no 30-s
+    # experiment separates them.
+    out2 = tmp_path / "none.toml"
+    result = runner.invoke(app, ["excite", "--out", str(out2), "--for", "beta,air_fraction",
+                                 "--angle-only", "--rig", "air-friction-rig", "--duration",
+                                 "30", "--f-min", "0.1"])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert "no experiment tried makes" in result.output and "angle only" in result.output
+    assert not out2.exists()

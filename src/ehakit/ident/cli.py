@@ -172,7 +172,9 @@ def _print_summary(ident, out: Path) -> None:
 def excite_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Scenario TOML to write.")],
     kind: Annotated[str, typer.Option("--kind", help="multisine, chirp or prbs.")] = "multisine",
-    duration: Annotated[float, typer.Option("--duration", help="Length [s].")] = 60.0,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Length [s] (default 60).")
+    ] = None,
     amplitude: Annotated[
         float, typer.Option("--amplitude", help="Peak excursion about --center [deg].")
     ] = 15.0,
@@ -191,8 +193,9 @@ def excite_command(
         typer.Option(
             "--for",
             metavar="NAME,...",
-            help="Propose the shortest experiment predicted to make these parameters "
-            "identifiable on RIG (kind and duration chosen; band, centre, load as given).",
+            help="Propose the shortest experiment (at most --duration, which then defaults "
+            "to 240 s) predicted to make these parameters identifiable on RIG (kind and "
+            "duration chosen; band, centre, load as given).",
         ),
     ] = None,
     angle_only: Annotated[
@@ -227,6 +230,8 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
     check_output_file(out, "--out", force=force, first_line=EXCITE_MARKER,
                       what="a scenario written by ehakit excite")  # fmt: skip
     the_rig = load_rig(rig or DEFAULT_RIG)
+    if duration is None:
+        duration = 240.0 if for_params is not None else 60.0
     d = Design(kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass)
     scen = design(d, the_rig)
     if for_params is not None:

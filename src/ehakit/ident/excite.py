@@ -270,12 +270,15 @@ def predict(
 def propose(
     base: Design, rig: Rig, params, controller, pressures: bool, progress=None
 ) -> tuple[Prediction | None, list[Prediction]]:
-    """The cheapest design of :data:`CANDIDATES` (its band, centre and load from ``base``)
-    predicted to make every parameter of ``params`` identifiable, or None; and every
-    prediction made (cheapest first, stopping at the first that does)."""
+    """The cheapest design of :data:`CANDIDATES` no longer than ``base.duration`` (its
+    band, centre and load from ``base``) predicted to make every parameter of ``params``
+    identifiable, or None; and every prediction made (cheapest first, stopping at the
+    first that does)."""
     say = progress or (lambda _t: None)
     tried = []
     for kind, duration, scale in CANDIDATES:
+        if duration > base.duration:
+            continue
         d = Design(
             kind=kind, duration=duration, amplitude_deg=base.amplitude_deg * scale,
             center_deg=base.center_deg, f_min=max(base.f_min, 2.0 / duration),

@@ -234,7 +234,7 @@ def markdown(ident: Identification, figures: list[str]) -> str:
         f"pressures {'measured' if prob.mask[:, 1].any() else 'not measured'}). "
         f"Multiple shooting over {prob.n_segments} segments of "
         f"{prob.segment_samples * prob.sample_time:g} s; {ident.iterations} iterations, "
-        f"{ident.evaluations} replays, {ident.seconds:.1f} s.",
+        f"{ident.evaluations:.0f} replays of the logs, {ident.seconds:.1f} s.",
         "",
         "| parameter | value used | 95 % interval (noise) | 95 % interval (robust) | "
         "identifiable | estimate | base | unit |",
