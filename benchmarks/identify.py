@@ -75,7 +75,7 @@ def runtime_log(scen, truth_file: Path, folder: Path):
     exp.write_text(scenario_toml(scen))
     rig = subprocess.Popen(
         [sys.executable, "-m", "ehakit.cli", "rig", "serve", "--rig", str(truth_file),
-         "--pressure", "--port", "0"],
+         "--pressure", "--port", "0", "--start-angle", "35"],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     port = int(rig.stdout.readline().split(":")[2].split()[0])

@@ -33,7 +33,7 @@ FITTED = "Ba,Ct,Dp,motor_time_constant"
 def serve(rig_file) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "ehakit.cli", "rig", "serve", "--rig", str(rig_file),
-         "--pressure", "--port", "0", "--rt-priority", "0"],
+         "--pressure", "--port", "0", "--start-angle", "35"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     line = proc.stdout.readline()
@@ -55,7 +55,7 @@ def test_a_runtime_log_identifies_the_served_rig(tmp_path):
         result = runner.invoke(app, [
             "run", "-c", "pid", "-s", str(exp), "--hardware", f"udp://127.0.0.1:{port}",
             "--out", str(tmp_path / "run"), "--rig", BASE, "--max-overruns", "100000",
-            "--link-timeout-ms", "200", "--rt-priority", "0",
+            "--link-timeout-ms", "200",
         ])  # fmt: skip
     finally:
         proc.send_signal(signal.SIGTERM)

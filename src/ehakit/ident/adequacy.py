@@ -144,14 +144,14 @@ def check(
     "chi2_drop"}``)."""
     seg_id = np.repeat(np.arange(prob.n_segments), prob.lengths)
     raw = (st.out - prob.meas) * prob.mask
-    use = np.ones(len(raw), dtype=bool)
     floors = noise_floors(prob)
     stats, findings, fired = {}, [], False
     for c, name in enumerate(CHANNELS):
-        if not prob.mask[:, c].any():
+        use = prob.mask[:, c] > 0
+        if not use.any():
             continue
         r = raw[:, c] / noise[c]
-        level = math.sqrt(float(np.mean(r**2)))
+        level = math.sqrt(float(np.mean(r[use] ** 2)))
         # A quantisation error is a staircase, smooth however right the model: judge the
         # smoothness only where the sensor's noise dithers it (noise above the floor).
         dithered = noise[c] > DITHER * floors[c]
@@ -162,7 +162,7 @@ def check(
             "samples": len(r),
             "noise": float(noise[c]),
         }
-        vr_se = math.sqrt(4.0 * WINDOW / (3.0 * len(r)))
+        vr_se = math.sqrt(4.0 * WINDOW / (3.0 * int(use.sum())))
         smooth_fires = smooth is not None and (
             smooth**2 > SMOOTH and (smooth**2 - 1.0) / vr_se > SMOOTH_Z
         )
@@ -192,7 +192,8 @@ def check(
             fired = True
             findings.append(
                 f"freeing {alt['name']} (to {alt['value']:.3g} {alt['unit']}) lowers χ² by "
-                f"{alt['chi2_drop']:.3g}: the log shows an effect the fitted model lacks"
+                f"{alt['chi2_drop']:.3g}: the log shows an effect the fitted model lacks "
+                f"(add {alt['name']} to --params)"
             )
     ratio = None
     if holdout is not None:

@@ -229,9 +229,7 @@ class Prediction:
         return all(self.ok.values())
 
 
-def predict(
-    d: Design, rig: Rig, params, controller, pressures: bool, seed: int = 0
-) -> Prediction:
+def predict(d: Design, rig: Rig, params, controller, pressures: bool, seed: int = 0) -> Prediction:
     """Simulate the design under ``controller`` on ``rig`` (its sensor noise and
     quantisation; pressure noise :data:`PRESSURE_NOISE` if ``pressures``), and predict the
     95 % intervals ``identify`` would give from the Gauss-Newton information at the truth

@@ -75,8 +75,10 @@ def move_states(x0: np.ndarray, dx: np.ndarray, p_range: tuple[float, float]) ->
 PRESSURE_SIGMA_FLOOR = 1e3
 # Each parameter needs data from several independent segments.
 SEGMENTS_PER_PARAM = 2
-# Segments whose cost exceeds this multiple of the median are offered fresh starts.
+# Segments whose cost exceeds this multiple of the median are offered fresh starts, and,
+# without pressure sensors, their start with the load pressure moved by these [Pa].
 RESTART_FACTOR = 2.0
+LOAD_PRESSURE_TRIALS = (-1e6, -3e5, -1e5, 1e5, 3e5, 1e6)
 
 
 def segment_rows(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -218,7 +220,9 @@ def build_problem(
     us, prev, delays, meas, mask = [], [], [], [], []
     delay_samples = int(rig.sensor.delay_samples)
     sends = [log.send for log in logs if log.send is not None]
-    delay_default = float(np.mean(np.concatenate(sends))) if sends else 0.0
+    # The logs' mean actuation delay, a command sent after the next deadline (a stall) as
+    # one sent at the end of its sample (the replay's delay stays within the sample).
+    delay_default = float(np.mean(np.minimum(np.concatenate(sends), ts))) if sends else 0.0
     for i, log in enumerate(logs):
         n = log.n
         cuts = list(range(0, n, seg))
@@ -242,6 +246,8 @@ def build_problem(
         if log.has_pressures:
             m[:, 1], m[:, 2] = log.p1, log.p2
             w[:, 1:] = 1.0
+        if log.valid is not None:  # filled-in ticks and late readings measure nothing
+            w[~log.valid] = 0.0
         meas.append(m)
         mask.append(w)
         offset += n
@@ -510,10 +516,11 @@ class Fitter:
 
     def restart_segments(self, st: FitState) -> FitState:
         """Offer the segments that fit worst (cost above RESTART_FACTOR × the median, or
-        broken; at most a quarter of them) two other starts, kept where they fit better
-        after a refinement: a fresh guess (angle and a local slope from the log,
-        pressures measured or carried from the segment before) and the replayed end
-        state of the segment before (continuity).
+        broken; at most a quarter of them) other starts, kept where they fit better after
+        a refinement: a fresh guess (angle and a local slope from the log, pressures
+        measured or carried from the segment before), the replayed end state of the
+        segment before (continuity) and, without pressure sensors, their own start with
+        the load pressure moved by each of LOAD_PRESSURE_TRIALS.
 
         A segment whose states settled where the replay sticks while the rig slid (a
         local minimum of its own) gets out of it this way; the others keep theirs. Near a
@@ -539,9 +546,22 @@ class Fitter:
         fresh = initial_states(prob, st.ln[None], self.fixed, passes=0)[0]
         chained = prob.follows & (prob.mask[prob.starts, 1] == 0)
         fresh[chained, 2:4] = carried[chained, 2:4]
+        starts = [fresh[bad], carried[bad]]
+        unmeasured = prob.mask[prob.starts[bad], 1] == 0
+        for dpl in LOAD_PRESSURE_TRIALS if unmeasured.any() else ():
+            # Where the shaft sticks the angle says nothing of the load pressure until it
+            # breaks away; a start whose pressure is off breaks away at the wrong time.
+            shifted = st.x0[bad].copy()
+            shifted[unmeasured] = move_states(
+                shifted[unmeasured], np.array([[0.0, 0.0, dpl]]), prob.pressure_range
+            )
+            starts.append(shifted)
         sub = Fitter(prob.subset(bad), self.fixed)
-        a, b = sub.evaluate_many(np.repeat(st.ln[None], 2, 0), np.stack([fresh[bad], carried[bad]]))
-        trial = sub.refine_states(sub.best_of(a, b), iterations=3)
+        tries = sub.evaluate_many(np.repeat(st.ln[None], len(starts), 0), np.stack(starts))
+        best = tries[0]
+        for t in tries[1:]:
+            best = sub.best_of(best, t)
+        trial = sub.refine_states(best, iterations=3)
         self.evaluations += sub.evaluations * len(bad) / prob.n_segments
         return self.merge(st, trial, bad)
 

@@ -30,7 +30,12 @@ from pathlib import Path
 import numpy as np
 
 REQUIRED = ("t", "u", "y")
-OPTIONAL = ("p1", "p2", "ref", "send_ms")
+OPTIONAL = ("p1", "p2", "ref", "send_ms", "lateness_ms")
+# Columns of the runtime's log that say when things happened, not what was measured.
+TIMING = ("send_ms", "lateness_ms")
+# A reading taken this share of a sample or more after its deadline (a late wake-up) is not
+# used as a measurement of the state at the deadline.
+LATE_READING = 0.1
 P_ATM = 101325.0
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6}
@@ -80,6 +85,9 @@ class Log:
     u_before : float or None
         The command in force before the first sample [rad/s] (a runtime log: the last
         command before arming); None: the first sample's.
+    valid : ndarray or None
+        Per sample: the reading is a measurement at the sample's time (False for a
+        runtime log's filled-in ticks and readings taken late); None: all are.
     """
 
     source: str
@@ -91,6 +99,7 @@ class Log:
     ref: np.ndarray | None = None
     send: np.ndarray | None = None
     u_before: float | None = None
+    valid: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -255,9 +264,10 @@ def _read_csv(path: Path) -> tuple[list[str], list[str | None], np.ndarray, list
     return names, units, data, lines
 
 
-def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, None, float | None]:
-    """Columns of a parquet file or a directory of chunk files, in file order, and the
-    command before the first row kept (None if the log does not say)."""
+def _read_parquet(path: Path):
+    """Columns of a parquet file or a directory of chunk files, in file order: names,
+    units (None), data, lines (None), the command before the first row kept and which rows
+    are measurements (None if the log does not say)."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.dataset as ds
@@ -297,10 +307,11 @@ def _read_parquet(path: Path) -> tuple[list[str], list[str | None], np.ndarray, 
         except (TypeError, ValueError, pa.ArrowInvalid):
             raise LogError(f"{path}: column {n} is not numeric") from None
     data = np.column_stack(cols) if cols else np.zeros((table.num_rows, 0))
+    valid = None
     if runtime and "t" in wanted:
         k = table.column(table.column_names[names.index("k")]).to_numpy().astype(np.int64)
-        data = _fill_skipped_ticks(path, k, wanted, data)
-    return wanted, [None] * len(wanted), data, None, u_before
+        data, valid = _fill_skipped_ticks(path, k, wanted, data)
+    return wanted, [None] * len(wanted), data, None, u_before, valid
 
 
 def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.ndarray):
@@ -309,17 +320,19 @@ def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.nd
     pressures of a skipped tick, or of a tick whose reading did not arrive (logged as
     null), are interpolated linearly between their neighbours. More than
     :data:`MAX_SKIPPED_SHARE` of the ticks filled in is refused: the log then says more
-    about the computer and the link than about the rig."""
+    about the computer and the link than about the rig.
+
+    Returns the data on the grid and which rows were read (False: filled in)."""
     if k.size < 2 or np.any(np.diff(k) <= 0):
-        return data  # _check_time names the offending row
+        return data, None  # _check_time names the offending row
     grid = np.arange(k[0], k[-1] + 1)
-    measured = [j for j, n in enumerate(names) if n not in ("t", "u", "ref", "send_ms")]
+    measured = [j for j, n in enumerate(names) if n not in ("t", "u", "ref", *TIMING)]
     unread = np.zeros(k.size, bool)
     for j in measured:
         unread |= ~np.isfinite(data[:, j])
     filled = grid.size - k.size + int(unread.sum())
     if filled == 0:
-        return data
+        return data, None
     if filled > MAX_SKIPPED_SHARE * grid.size:
         raise LogError(
             f"{path}: {filled} of {grid.size} ticks were skipped or have no reading; at "
@@ -327,7 +340,7 @@ def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.nd
         )
     good = ~unread
     if good.sum() < 2:
-        return data
+        return data, None
     it = names.index("t")
     ts = float(np.median(np.diff(data[:, it]) / np.diff(k)))
     out = np.empty((grid.size, data.shape[1]))
@@ -335,12 +348,17 @@ def _fill_skipped_ticks(path: Path, k: np.ndarray, names: list[str], data: np.nd
     for j, name in enumerate(names):
         if name == "t":
             out[:, j] = data[0, it] + (grid - k[0]) * ts
-        elif name in ("u", "send_ms"):  # no command on a skipped tick: the last one held
+        elif name == "u":  # no command on a skipped tick: the last one held
             out[:, j] = data[held, j]
+        elif name in TIMING:  # nothing was sent or read on a skipped tick
+            out[:, j] = np.nan
+            out[k - k[0], j] = data[:, j]
         else:
             ok = good & np.isfinite(data[:, j])
             out[:, j] = np.interp(grid, k[ok], data[ok, j])
-    return out
+    read = np.zeros(grid.size, dtype=bool)
+    read[k[good] - k[0]] = True
+    return out, read
 
 
 def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20) -> Log:
@@ -358,9 +376,9 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
         raise LogError(f"{p}: no such file or directory")
     is_parquet = p.is_dir() or p.suffix.lower() in (".parquet", ".pq")
     if is_parquet:
-        names, header_units, data, lines, u_before = _read_parquet(p)
+        names, header_units, data, lines, u_before, valid = _read_parquet(p)
     else:
-        (names, header_units, data, lines), u_before = _read_csv(p), None
+        (names, header_units, data, lines), u_before, valid = _read_csv(p), None, None
     source = str(p)
     missing = [c for c in REQUIRED if c not in names]
     if missing:
@@ -374,7 +392,7 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
         raise LogError(f"{source}: column {have} without its partner; give both p1 and p2")
     if len(data) < min_samples:
         raise LogError(f"{source}: {len(data)} rows; a log needs at least {min_samples}")
-    keep = [names.index(c) for c in (*REQUIRED, *OPTIONAL) if c in names and c != "send_ms"]
+    keep = [names.index(c) for c in (*REQUIRED, *OPTIONAL) if c in names and c not in TIMING]
     used = [names[i] for i in keep]
     _check_values(source, used, data[:, keep], lines)
     columns: dict[str, np.ndarray] = {}
@@ -384,6 +402,12 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
         factor, offset = _scale(_kind(name), unit, source, name)
         columns[name] = data[:, i] * factor + offset
     _check_time(source, columns["t"], lines)
+    if "lateness_ms" in names:
+        late = data[:, names.index("lateness_ms")] * 1e-3
+        late_read = np.nan_to_num(late, nan=0.0) >= LATE_READING * float(
+            np.median(np.diff(columns["t"]))
+        )
+        valid = (np.ones(len(late), dtype=bool) if valid is None else valid) & ~late_read
     return Log(
         source=source,
         t=columns["t"],
@@ -394,6 +418,7 @@ def read_log(path: str | Path, units: Units | None = None, min_samples: int = 20
         ref=columns.get("ref"),
         send=_send_delay(data[:, names.index("send_ms")]) if "send_ms" in names else None,
         u_before=u_before,
+        valid=valid,
     )
 
 

@@ -130,16 +130,23 @@ def _local_fit(prob: Problem, ln_start: np.ndarray, say, fallback: np.ndarray | 
 
 
 def structural_alternatives(
-    logs: list[Log], rig: Rig, prob: Problem, st: FitState, segment_s: float, workers, say
+    logs: list[Log],
+    rig: Rig,
+    prob: Problem,
+    st: FitState,
+    requested: set[str],
+    segment_s: float,
+    workers,
+    say,
 ) -> list[dict]:
-    """The fit ``st`` of ``prob`` repeated with each of :data:`ALTERNATIVES` (not fitted
-    already) freed, from ``st``: its value, the drop of χ² (2 × cost, the same channel
-    weights) and, where the drop passes the likelihood-ratio test, the other parameters'
-    estimates and robust σ under that model."""
+    """The fit ``st`` of ``prob`` repeated with each of :data:`ALTERNATIVES` (not among
+    the ``requested`` parameters: those were judged already) freed, from ``st``: its value,
+    the drop of χ² (2 × cost, the same channel weights) and, where the drop passes the
+    likelihood-ratio test, the other parameters' estimates and robust σ under that model."""
     fitted = {p.name for p in prob.params}
     tried = []
     for name in ALTERNATIVES:
-        if name in fitted or not prob.params:
+        if name in fitted or name in requested or not prob.params:
             continue
         ext = build_problem(logs, rig, [*prob.params, CATALOGUE[name]], segment_s, workers)
         ext.sigma = prob.sigma
@@ -218,39 +225,86 @@ def identify(
     iterations += r1.iterations
     evaluations += fitter.evaluations
     unc1 = analyse(fitter, r1)
-    lo_b, hi_b = fitter.lo, fitter.hi
-    ci1 = unc1.ci95(r1.state.ln, lo_b, hi_b)
-    ci1_rob = unc1.ci95(r1.state.ln, lo_b, hi_b, robust=True)
-    keep = [p for p, ok in zip(params, unc1.identifiable, strict=True) if ok]
-    final_state, final_prob, unc_final, final_fitter = r1.state, prob, unc1, fitter
     estimates = dict(zip([p.name for p in params], np.exp(r1.state.ln), strict=True))
-    if len(keep) < len(params):
-        say(f"stage 2: {len(keep)} identifiable parameters, the others held at the base rig")
-        prob2 = build_problem(logs, rig, keep, segment_s, workers)
-        prob2.sigma = prob.sigma
-        if keep:
-            fitter2 = Fitter(prob2)
-            ln_keep = np.log([estimates[p.name] for p in keep])
-            try:
-                r2 = fitter2.run(ln_keep, r1.state.x0, max_iter=15, refine=3)
-            except BadStart as exc:
+    final_state, final_prob, unc_final, final_fitter = r1.state, prob, unc1, fitter
+    # Stage 2, in rounds: hold first what ended at a bound (an effect the log shows absent:
+    # no lag, no deadband), then what stays undetermined; re-fit the rest each time (a
+    # parameter correlated only with a held one can become determined).
+    held: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}  # name: reason, ci, robust ci
+    current = list(params)
+    tested: set[str] = set()
+    while unc_final is not None:
+        names = [p.name for p in current]
+        lo_b, hi_b, ln_b = final_fitter.lo, final_fitter.hi, final_state.ln
+        ci = unc_final.ci95(ln_b, lo_b, hi_b)
+        ci_rob = unc_final.ci95(ln_b, lo_b, hi_b, robust=True)
+        refit = None
+        bound = {n for n, b in zip(names, unc_final.at_bound, strict=True) if b}
+        # An effect whose absence is a value (no lag, no deadband, no extra delay) counts
+        # only if the log needs it: without it, the fit must be worse by the adequacy
+        # check's likelihood-ratio test (a lag and a delay of a few tenths of a millisecond
+        # explain the same log, and a local interval cannot say so). Tested before the
+        # undetermined are held (a lag can look undetermined only beside a free delay),
+        # in the catalogue's order.
+        optional = [
+            p for p in sorted(current, key=lambda q: list(CATALOGUE).index(q.name))
+            if p.effect and p.name not in tested
+        ]  # fmt: skip
+        if bound:
+            drop = bound
+            reasons = {n: _reason(unc_final, i) for i, n in enumerate(names) if n in drop}
+        elif optional:
+            p = optional[0]
+            tested.add(p.name)
+            refit = _refit(logs, rig, [q for q in current if q is not p], prob.sigma,
+                           estimates, final_state, segment_s, workers)  # fmt: skip
+            if refit is None:
+                continue
+            worse = 2.0 * (refit[1].state.seg_cost - final_state.seg_cost)
+            test = {"chi2_drop": float(np.sum(worse)), "segments_better": float(np.mean(worse > 0))}
+            say(f"  without {p.name}: χ² higher by {test['chi2_drop']:.4g}")
+            if adequacy_check.explains(test):
+                continue
+            drop = {p.name}
+            reasons = {
+                p.name: f"not needed: the log is explained as well with the base value "
+                f"{p.base(rig, prob.delay_default):.4g} {p.unit} (χ² {test['chi2_drop']:+.3g} "
+                "without it)"
+            }
+        elif not all(unc_final.identifiable):
+            drop = {n for n, ok in zip(names, unc_final.identifiable, strict=True) if not ok}
+            reasons = {n: _reason(unc_final, i) for i, n in enumerate(names) if n in drop}
+        else:
+            break
+        for i, n in enumerate(names):
+            if n in drop:
+                held[n] = (reasons[n], ci[i], ci_rob[i])
+        current = [p for p in current if p.name not in drop]
+        say(f"stage 2: {', '.join(sorted(drop))} held at the base rig; {len(current)} left")
+        if not current:
+            final_prob = build_problem(logs, rig, [], segment_s, workers)
+            final_prob.sigma = prob.sigma
+            final_state, unc_final = states_only(final_prob, np.zeros(0), {}), None
+            break
+        if refit is None:
+            refit = _refit(logs, rig, current, prob.sigma, estimates, final_state, segment_s,
+                           workers)  # fmt: skip
+            if refit is None:
                 raise IdentError(
                     f"{', '.join(log.source for log in logs)}: with the undetermined "
-                    f"parameters at the base rig's values {exc}"
-                ) from None
-            final_state, unc_final, final_fitter = r2.state, analyse(fitter2, r2), fitter2
-            iterations += r2.iterations
-            evaluations += fitter2.evaluations
-        else:
-            final_state = states_only(prob2, np.zeros(0), {})
-            unc_final = None
-        final_prob = prob2
+                    "parameters at the base rig's values the replay breaks from every start"
+                )
+        final_fitter, r2 = refit
+        final_prob, final_state, unc_final = final_fitter.prob, r2.state, analyse(*refit)
+        estimates.update(zip([p.name for p in current], np.exp(r2.state.ln), strict=True))
+        iterations += r2.iterations
+        evaluations += final_fitter.evaluations
     results = []
     overrides = {}
     final_names = [p.name for p in final_prob.params]
     say("model check: freeing what the model may lack")
     alternatives = structural_alternatives(
-        logs, rig, final_prob, final_state, segment_s, workers, say
+        logs, rig, final_prob, final_state, {p.name for p in params}, segment_s, workers, say
     )
     if unc_final is not None:
         ci_final = unc_final.ci95(final_state.ln, final_fitter.lo, final_fitter.hi)
@@ -263,7 +317,7 @@ def identify(
                 ci_final_rob = np.column_stack(
                     [np.minimum(ci_final_rob[:, 0], lo), np.maximum(ci_final_rob[:, 1], hi)]
                 )
-    for i, p in enumerate(params):
+    for p in params:
         base_value = p.base(rig, prob.delay_default)
         if p.name in final_names and unc_final is not None:
             j = final_names.index(p.name)
@@ -278,8 +332,8 @@ def identify(
                     f"shows freed, spans ×/÷{math.sqrt(ci_rob[1] / ci_rob[0]):.3g}"
                 )
         else:
-            ok, ci, ci_rob = False, ci1[i], ci1_rob[i]
-            reason = _reason(unc1, i)
+            ok = False
+            reason, ci, ci_rob = held[p.name]
         if ok and p.where != LOG:
             overrides[f"plant.{p.name}"] = value
         if not ok:
@@ -288,7 +342,7 @@ def identify(
             ParamResult(
                 name=p.name,
                 value=value,
-                estimate=float(estimates[p.name]),
+                estimate=float(estimates[p.name]),  # the last fit's that freed it
                 base=base_value,
                 ci95=(float(ci[0]), float(ci[1])),
                 ci95_robust=(float(ci_rob[0]), float(ci_rob[1])),
@@ -356,6 +410,19 @@ def identify(
         iterations=iterations,
         evaluations=evaluations,
     )
+
+
+def _refit(logs, rig, params, sigma, estimates, st, segment_s, workers):
+    """(fitter, result) of ``params`` from their latest ``estimates`` and the segment
+    states of ``st`` (the others at the base rig's values); None if the replay breaks."""
+    prob = build_problem(logs, rig, params, segment_s, workers)
+    prob.sigma = sigma
+    fitter = Fitter(prob)
+    try:
+        r = fitter.run(np.log([estimates[p.name] for p in params]), st.x0, max_iter=15, refine=3)
+    except BadStart:
+        return None
+    return fitter, r
 
 
 def _positive(r: ParamResult, prob: Problem) -> float:

@@ -12,11 +12,13 @@ bounds (decades: leakage, air, motor lag, deadband, delay, which differ by order
 magnitude between rigs), a factor ``f`` spans base ×/÷ f (values a data sheet or a
 drawing gives to within that: pump displacement, inertia, oil stiffness).
 
-Most parameters are fields of the truth plant (``plant.<name>``). ``actuation_delay`` is
-a property of the *log*: how long after a sample's deadline its command took effect
-(:mod:`ehakit.ident.replay`). Its default comes from the log (``send_ms`` of ``ehakit
-run``; 0 for other logs); it is reported, never written to the identified rig (the
-simulator applies each command at its sample).
+Most parameters are fields of the truth plant (``plant.<name>``). The three ``effect``
+parameters (motor lag, deadband, actuation delay) describe something a rig may simply not
+have; ``identify`` counts one as determined only if the log is explained worse without
+it. ``actuation_delay`` is a property of the *log*: how long after a sample's deadline
+its command took effect (:mod:`ehakit.ident.replay`). Its default comes from the log
+(``send_ms`` of ``ehakit run``; 0 for other logs); it is reported, never written to the
+identified rig (the simulator applies each command at its sample).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ class IdentParam:
     start_if_zero: float = 0.0
     scan: float | None = None
     where: str = PLANT
+    effect: bool = False  # an effect a rig may lack: determined only if the log needs it
 
     def base(self, rig: Rig, log_default: float = 0.0) -> float:
         """The base value: the rig's plant field, or the logs' own for a log parameter."""
@@ -89,9 +92,23 @@ CATALOGUE: dict[str, IdentParam] = {
         ),
         IdentParam("Dp", 1e-10, 1e-5, "m³/rad", "pump displacement", scan=2.0),
         IdentParam(
-            "motor_time_constant", 2e-4, 0.2, "s", "first-order motor lag", start_if_zero=2e-3
+            "motor_time_constant",
+            2e-4,
+            0.2,
+            "s",
+            "first-order motor lag",
+            start_if_zero=2e-3,
+            effect=True,
         ),
-        IdentParam("driver_deadband", 1e-2, 500.0, "rad/s", "driver deadband", start_if_zero=1.0),
+        IdentParam(
+            "driver_deadband",
+            1e-2,
+            500.0,
+            "rad/s",
+            "driver deadband",
+            start_if_zero=1.0,
+            effect=True,
+        ),
         IdentParam("Ja", 1e-3, 100.0, "kg·m²", "actuator inertia (without the load)", scan=4.0),
         IdentParam(
             "actuation_delay",
@@ -101,6 +118,7 @@ CATALOGUE: dict[str, IdentParam] = {
             "time from a sample's deadline to its command taking effect (of the log)",
             start_if_zero=2e-4,
             where=LOG,
+            effect=True,
         ),
     )
 }
