@@ -86,7 +86,7 @@ def _window(run):
 
 @pytest.mark.parametrize(
     ("name", "rig", "me_bound"),
-    [("adrc", "default-rig", 0.5), ("adrc-model", "default-rig", 1.0),
+    [("adrc", "table1-low-leak", 0.5), ("adrc-model", "table1-low-leak", 1.0),
      ("adrc", "air-friction-rig", 2.0), ("adrc-model", "air-friction-rig", 0.5)],
 )  # fmt: skip
 def test_each_adrc_form_tracks_every_scenario(name, rig, me_bound):
@@ -173,7 +173,7 @@ def test_oracle_against_esmobc_on_a_matched_plant(matched_rig):
 
 
 def test_oracle_is_simulator_only_and_gives_no_number_without_truth():
-    from ehakit.realtime import SimulatedHardware, run_loop
+    from ehakit.runtime import SimulatedHardware, run_loop
 
     oracle = ek.make_controller("oracle")
     rig = ek.load_rig("default-rig")

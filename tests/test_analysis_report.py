@@ -17,7 +17,8 @@ from ehakit.scenario import load_scenario
 @pytest.fixture(scope="module")
 def report():
     scen = load_scenario("fast-light").with_overrides({"duration": 4.0, "eval_window": 2.0})
-    return analyze(ek.make_controller("esmobc"), ek.load_rig(), [scen], n_points=2, sweep=False)
+    rig = ek.load_rig("table1-low-leak")  # the key numbers were measured there
+    return analyze(ek.make_controller("esmobc"), rig, [scen], n_points=2, sweep=False)
 
 
 def test_report_carries_the_key_numbers(report):
@@ -79,3 +80,15 @@ def test_analyze_command_writes_report_statespace_and_figures(tmp_path):
     ):
         bad = CliRunner().invoke(app, ["analyze", *args])
         assert bad.exit_code == 2, (args, bad.output)
+
+
+def test_report_renders_through_the_render_layer(report):
+    """Markdown and HTML come from one Document: the same sections and table rows."""
+    doc = report.document()
+    md, html = report.to_markdown(), report.to_html()
+    assert md == doc.to_markdown()
+    for key in ("Theorem 1 (ESMO in sliding mode)", "Closed loop linearised", "Notes"):
+        assert key in md and key in html
+    rules = [line for line in md.splitlines() if line.startswith("|---")]
+    assert html.count("<table>") == len(rules) == 2
+    assert md.count("\n| fast-light |") == len(report.points)

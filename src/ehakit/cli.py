@@ -23,22 +23,20 @@ from ehakit.cli_common import (
     RigOption,
     guarded,
     print_warnings,
+    progress_bar,
     set_interrupt_hint,
+    typer_app,
 )
 from ehakit.overrides import SET_HELP, Settings, apply_settings, check_setting, parse_settings
 from ehakit.params.presets import DEFAULT_RIG
 
 __all__ = ["Settings", "app", "apply_settings", "check_setting", "main", "parse_settings"]
 
-app = typer.Typer(
+app = typer_app(
     name="ehakit",
     help="Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).\n\n"
     "Exit status: 0 ok, 1 a simulation diverged, 2 bad input (one `error:` line), "
     "3 internal error, 130 interrupted.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 
@@ -142,7 +140,7 @@ def _reproduce(
     controllers: str = "esmobc,pid,pidvff,stw",
 ) -> None:
     from ehakit.jsonio import read_json
-    from ehakit.outdir import MANIFEST, check_output, output_folder
+    from ehakit.outdir import MANIFEST, check_output, output_folder, write_text
 
     check_output(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS)
     set_interrupt_hint(
@@ -156,7 +154,7 @@ def _reproduce(
 
     import platform
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
     from ehakit import report, report_html
     from ehakit.control import make_controller
@@ -176,14 +174,21 @@ def _reproduce(
             raise CliError(f"--controllers: {ctrl.name!r} is listed twice")
         chosen[ctrl.name] = ctrl
     tuned = load_gains(*gains) if gains else {}  # after the plug-ins are registered
-    chosen = {name: tuned.get(name) or ctrl for name, ctrl in chosen.items()}
+    # The rig's [readings]: how the baselines' gains are read on it (a gain file wins).
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings
+
+    readings = load_readings(rig_name or DEFAULT_RIG)
+    chosen = {
+        name: tuned.get(name) or apply_readings(ctrl, readings) for name, ctrl in chosen.items()
+    }
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
     warnings: list[str] = []
     started = time.perf_counter()
     n_runs = len(scenarios) * len(chosen)
-    with Progress(
+    with progress_bar(
         "[progress.description]{task.description}",
         BarColumn(),
         MofNCompleteColumn(),
@@ -233,7 +238,7 @@ def _reproduce(
             document = report.results_document(outcomes, the_rig, seed, provenance)
             document["warnings"] = warnings
             report.dump_json(document, out / "results.json")
-            (out / "results.md").write_text(report.results_markdown(document))
+            write_text(out / "results.md", report.results_markdown(document))
             captions = [(p, report.FIGURE_CAPTIONS.get(p.stem, p.stem)) for p in figures]
             numbers = {s.name: s.paper_table for s in scenarios}
             report_html.write_report(document, captions, out / "report.html", numbers)
@@ -315,25 +320,32 @@ def _simulate(
 
     from ehakit import __version__, report
     from ehakit.control import make_controller
-    from ehakit.params.presets import load_rig
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings, load_rig
     from ehakit.scenario import load_scenario
     from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError
     from ehakit.sim.run import simulate as run
-    from ehakit.tuning.gains import controller_from_gains
 
-    base = controller_from_gains(controller, *gains) if gains else make_controller(controller)
+    if gains:
+        from ehakit.tuning.gains import controller_from_gains
+
+        base = controller_from_gains(controller, *gains)
+    else:
+        base = make_controller(controller)
+    the_rig = load_rig(rig_name or DEFAULT_RIG)
+    # A calibrated rig says how the baselines' gains are read on it; a gain file or
+    # --set controller.gain_units wins.
+    readings = {} if gains else load_readings(rig_name or DEFAULT_RIG)
     the_rig, ctrl, scen = apply_settings(
-        parsed,
-        load_rig(rig_name or DEFAULT_RIG),
-        base,
-        load_scenario(scenario),
+        parsed, the_rig, apply_readings(base, readings), load_scenario(scenario)
     )
     head = {
         "version": __version__,
         "controller": ctrl.name,
         "scenario": scen.name,
         "rig": the_rig.name,
+        "gain_units": getattr(ctrl, "gain_units", None),
         "seed": seed,
         "settings": {item.partition("=")[0]: item.partition("=")[2] for item in items or []},
     }
@@ -519,7 +531,7 @@ def _print_params(con) -> None:
 def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
-    from ehakit.calibration.cli import calibrate_command
+    from ehakit.evidence.cli import calibrate_command
     from ehakit.ident.cli import excite_command, identify_command
     from ehakit.runtime.cli import rig_app, run_command
     from ehakit.study.cli import montecarlo_command, sweep_command
@@ -548,6 +560,12 @@ def main(argv: list[str] | None = None) -> None:
 
     args = sys.argv[1:] if argv is None else list(argv)
     record_command_line(args)
+    if args and not {"-h", "--help", "--version"} & set(args):
+        # A command that computes: load numpy and numba here, at a shallow call depth.
+        # Imported inside the command, ~40 frames deep in typer, CPython 3.11 allocated and
+        # freed its 16-KiB frame-stack chunk some 12 000 times while numba's modules were
+        # executed (strace: 12 694 mmap calls against 988), 0.05-0.1 s of system time.
+        import ehakit._jit  # noqa: F401
     for i, a in enumerate(args):  # `--out $UNSET` would mean the current folder
         opt, eq, value = a.partition("=")
         if a == "" or (eq and opt.startswith("--") and not value):
@@ -570,5 +588,36 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
+def console() -> None:
+    """The ``ehakit`` console script: :func:`main`, then a prompt exit.
+
+    After the command has finished (its files closed, its output flushed), the
+    interpreter's teardown of the loaded compiled code costs about 0.25 s of CPU on every
+    run (measured on ``simulate``: 1.42 s against 1.10 s with a prompt exit); the exit
+    handlers still run and the standard streams are flushed before the process ends with
+    the command's status. ehakit closes every file it writes before that; a plug-in that
+    keeps a file open in a global is not flushed (close it). Called from Python, use
+    :func:`main`.
+    """
+    import atexit
+
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    if not isinstance(code, int):
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = 0 if code is None else 1
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say
+            code = code or 1
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    console()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehakit import __version__
+from ehakit import __version__, jsonio
 from ehakit.control.base import Controller
 from ehakit.metrics import all_indexes
 from ehakit.params.rig import Rig
@@ -106,7 +106,9 @@ class RunResult:
         header = ",".join(f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS)
         buffer = io.StringIO()
         np.savetxt(buffer, self.log, delimiter=",", header=header, comments="", fmt="%.9g")
-        Path(path).write_text(re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
+        from ehakit.outdir import write_text
+
+        write_text(path, re.sub(r"(?<=,)nan(?=,|\n)", "", buffer.getvalue()))
 
     def to_parquet(self, path: str | Path) -> None:
         """Write the log as Parquet (pyarrow): the CSV's column names ("theta [rad]"), full
@@ -117,16 +119,17 @@ class RunResult:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from ehakit.report import dump_json
+        from ehakit.outdir import atomic_path
 
         names = [f"{c} [{UNITS[c]}]" for c in FULL_COLUMNS]
         # NaN (the estimate of an observer the controller runs without) becomes null.
         table = pa.table(
             {n: pa.array(self.log[:, i], from_pandas=True) for i, n in enumerate(names)}
         )
-        table = table.replace_schema_metadata({"ehakit": dump_json(self.metadata())})
-        pq.write_table(table, path, compression="zstd", compression_level=9,
-                       use_dictionary=False, use_byte_stream_split=True)  # fmt: skip
+        table = table.replace_schema_metadata({"ehakit": jsonio.dumps(self.metadata())})
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp, compression="zstd", compression_level=9,
+                           use_dictionary=False, use_byte_stream_split=True)  # fmt: skip
 
     def plot(self, ax=None):
         """Plot reference and angle (deg) over time; returns the matplotlib Axes."""

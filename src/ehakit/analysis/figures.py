@@ -224,18 +224,19 @@ FIGURES = {
 
 def write_figures(report, out: str | Path, fmt: str = "png") -> list[Path]:
     """Write every figure of :data:`FIGURES` into ``out``; return the paths."""
-    plt = _plt()
+    from ehakit.outdir import atomic_path
+    from ehakit.render import save_png
+
+    _plt()  # the non-interactive backend, before any figure
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, make in FIGURES.items():
         if name in ("bode", "nyquist", "eigenvalues") and not _points_with_margins(report):
             continue
         if name == "ts-sweep" and not report.sweeps:
             continue
-        fig = make(report)
         path = out / f"{name}.{fmt}"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+        with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
+            save_png(make(report), tmp)
         paths.append(path)
     return paths

@@ -37,7 +37,7 @@ Subclass :class:`Controller` as a ``@dataclass(frozen=True)`` and declare:
     controller has started. ``linearizable`` (default True) with ``not_linearizable``
     (the reason) refuses a law the finite-difference linearisation cannot treat.
 ``search_space`` : classmethod, optional
-    The tuned settings for ``ehakit tune`` (a tuple of :class:`ehakit.tuning.space.Gain`).
+    The tuned settings for ``ehakit tune`` (a tuple of :class:`ehakit.params.search.Gain`).
 ``values`` : method, optional
     The numbers the step reads after ``u_limit``; default: the numeric fields the
     subclass declares, in order (bools as 0/1).
@@ -170,9 +170,7 @@ class Controller:
                 f"controller {self.name!r}: initial_memory gives {memory.shape[0]} slots, "
                 f"memory_size declares {self.memory_size}"
             )
-        estimate = np.ascontiguousarray(
-            self.active_observer.initial_estimate(y0), dtype=np.float64
-        )
+        estimate = np.ascontiguousarray(self.active_observer.initial_estimate(y0), dtype=np.float64)
         return ControllerState(memory, estimate)
 
     @functools.cached_property
@@ -200,17 +198,24 @@ class Controller:
         memory = state.memory.copy()
         estimate = state.estimate.copy()
         t = TRUTH_ON_RIG if truth is None else np.ascontiguousarray(truth, dtype=np.float64)
-        u, _ = update_sample(
-            *self._kernel_vectors,
-            memory,
-            estimate,
-            t,
-            float(y),
-            float(ref[0]),
-            float(ref[1]),
-            float(ref[2]),
-            float(ts),
-        )
+        try:
+            u, _ = update_sample(
+                *self._kernel_vectors,
+                memory,
+                estimate,
+                t,
+                float(y),
+                float(ref[0]),
+                float(ref[1]),
+                float(ref[2]),
+                float(ts),
+            )
+        except Exception as exc:  # a plug-in's step indexed outside its arrays, or raised
+            from ehakit.control.guard import Parts, update_failure
+
+            if not Parts.of(self).any_plugin:
+                raise
+            raise update_failure(self, exc, state, truth, y, ref, ts) from None
         return float(u), ControllerState(memory, estimate)
 
     # ----- settings ----------------------------------------------------------------------
@@ -248,11 +253,12 @@ class Controller:
 
 @functools.cache
 def _compiled_step(cls):
-    from ehakit.control.interface import STEP_ARGS, STEP_SIGNATURE, compile_part
+    from ehakit.control.interface import STEP_ARGS, STEP_SIGNATURE, compile_part, is_builtin
 
     step = getattr(cls, "step", None)
     if step is None:
         from ehakit.control.interface import PluginError
 
         raise PluginError(f"controller {cls.name!r} declares no step")
-    return compile_part(step, STEP_SIGNATURE, STEP_ARGS, f"controller {cls.name!r}: step")
+    label = f"controller {cls.name!r}: step"
+    return compile_part(step, STEP_SIGNATURE, STEP_ARGS, label, builtin=is_builtin(cls))

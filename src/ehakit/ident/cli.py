@@ -113,11 +113,11 @@ def _identify(
     if workers is not None and workers < 1:
         raise ParameterError("--workers must be >= 1")
     chosen = parse_params(params)
+    check_output(out, "identify", force=force, planned=report.FILES)  # before any work
     rig = load_rig(base or DEFAULT_RIG)
     units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit, time=time_unit)
     fit_logs = [read_log(p, units) for p in logs]
     hold_logs = [read_log(p, units) for p in holdout]
-    check_output(out, "identify", force=force, planned=report.FILES)
 
     def say(text: str) -> None:
         print(text, file=sys.stderr)
@@ -224,7 +224,7 @@ def excite_command(
 def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
             for_params, angle_only, controller, force) -> None:  # fmt: skip
     from ehakit.ident.excite import EXCITE_MARKER, Design, design, limits, scenario_toml
-    from ehakit.outdir import check_output_file
+    from ehakit.outdir import check_output_file, write_text
     from ehakit.params.presets import load_rig
 
     check_output_file(out, "--out", force=force, first_line=EXCITE_MARKER,
@@ -238,7 +238,7 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
         d = _proposal(d, the_rig, for_params, angle_only, controller)
         kind, duration, amplitude = d.kind, d.duration, d.amplitude_deg
         scen = design(d, the_rig)
-    out.write_text(scenario_toml(scen))
+    write_text(out, scenario_toml(scen))
     lo, hi, speed = limits(the_rig)
     print(
         f"wrote {out}: {kind}, {duration:g} s, {center - amplitude:g}..{center + amplitude:g} "

@@ -17,7 +17,8 @@ Declare, as class attributes:
     The two parts, as ``staticmethod``.
 
 and override :meth:`values` (the numbers the parts read as ``settings``; default: the
-numeric fields in order) and :meth:`initial_estimate` if needed. Register with
+numeric fields in order), :meth:`initial_estimate` and :meth:`pre_run_warnings` (its own
+stability limits at a sample time, checked before every run) if needed. Register with
 :func:`ehakit.register_observer`. The first four estimate slots are logged as
 ``xh1, xh2, xh3, xhe`` (NaN where the estimate is shorter).
 """
@@ -65,6 +66,11 @@ class Observer:
         """Packed float64 settings vector read by the compiled parts."""
         return np.array(self.values(), dtype=np.float64)
 
+    def pre_run_warnings(self, sample_time: float) -> list[str]:
+        """Warnings (sentences) about settings outside the observer's stable range at the
+        controller's ``sample_time`` [s]; the pre-run checks print them. Default: none."""
+        return []
+
     def initial_estimate(self, y0: float) -> np.ndarray:
         """Estimate at the first sample, whose measured angle is ``y0`` [rad]: zeros with
         the angle in slot 0 (if there is a slot)."""
@@ -87,17 +93,17 @@ def _compiled_parts(cls):
         PREDICT_ARGS,
         PREDICT_SIGNATURE,
         compile_part,
+        is_builtin,
     )
 
     label = f"observer {cls.name!r}"
+    own = is_builtin(cls)
     correct = compile_part(
-        cls.correct, CORRECT_SIGNATURE, CORRECT_ARGS,
-        f"{label}: correct",
-    )  # fmt: skip
+        cls.correct, CORRECT_SIGNATURE, CORRECT_ARGS, f"{label}: correct", builtin=own
+    )
     predict = compile_part(
-        cls.predict, PREDICT_SIGNATURE, PREDICT_ARGS,
-        f"{label}: predict",
-    )  # fmt: skip
+        cls.predict, PREDICT_SIGNATURE, PREDICT_ARGS, f"{label}: predict", builtin=own
+    )
     return correct, predict
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import pickle
 import time
 from collections.abc import Callable
@@ -37,6 +36,9 @@ from ehakit.tuning.variations import TUNE_STREAM, Variation, sample_variations
 CHECKPOINT_FORMAT = 1
 #: Settings that may differ between a checkpoint and a resumed run.
 RESUMABLE = ("budget", "holdout")
+#: Largest tuning set and held-out set (plant variations).
+MAX_VARIATIONS = 200
+MAX_HOLDOUT = 1000
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,17 @@ class TuneSettings:
             raise ValueError(f"budget must be at least 1 evaluation, got {self.budget}")
         if self.n_variations < 1 or self.holdout < 1:
             raise ValueError("need at least one tuning and one held-out variation")
+        # Checked before the search (the held-out set used to be drawn only after it).
+        if self.n_variations > MAX_VARIATIONS:
+            raise ValueError(
+                f"--variations {self.n_variations}: allowed 1..{MAX_VARIATIONS} (every "
+                "candidate runs every scenario on every variation)"
+            )
+        if self.holdout > MAX_HOLDOUT:
+            raise ValueError(
+                f"--holdout {self.holdout}: allowed 1..{MAX_HOLDOUT} (each held-out variation "
+                "runs every scenario for the tuned and the paper gains)"
+            )
         if not 0 <= self.spread < 1:
             raise ValueError(f"--spread {self.spread:g}: must be in [0, 1)")
         if self.popsize != 0 and self.popsize < 2:
@@ -230,10 +243,10 @@ def _new_es(problem: Problem, x0: np.ndarray):
 
 
 def _save(path: Path, state: SearchState) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "wb") as fh:
+    from ehakit.outdir import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         pickle.dump(asdict_shallow(state), fh)
-    os.replace(tmp, path)
 
 
 def asdict_shallow(state: SearchState) -> dict:
@@ -262,7 +275,9 @@ def _check_resumable(saved: dict, now: dict, path: Path) -> None:
 
 
 def _append_log(path: Path, evals: list[Evaluation]) -> None:
-    with open(path, "a") as fh:
+    from ehakit.outdir import appending
+
+    with appending(path), open(path, "a") as fh:  # recorded by the output folder
         for e in evals:
             fh.write(jsonio.dumps(_clean(e.to_dict()), indent=None) + "\n")
 
@@ -273,7 +288,9 @@ def _truncate_log(path: Path, keep: int) -> None:
         return
     lines = path.read_text().splitlines(keepends=True)
     if len(lines) > keep:
-        path.write_text("".join(lines[:keep]))
+        from ehakit.outdir import write_text
+
+        write_text(path, "".join(lines[:keep]))
 
 
 def _clean(obj):
