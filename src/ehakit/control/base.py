@@ -170,9 +170,7 @@ class Controller:
                 f"controller {self.name!r}: initial_memory gives {memory.shape[0]} slots, "
                 f"memory_size declares {self.memory_size}"
             )
-        estimate = np.ascontiguousarray(
-            self.active_observer.initial_estimate(y0), dtype=np.float64
-        )
+        estimate = np.ascontiguousarray(self.active_observer.initial_estimate(y0), dtype=np.float64)
         return ControllerState(memory, estimate)
 
     @functools.cached_property
@@ -182,6 +180,15 @@ class Controller:
         from ehakit.model import pack_model
 
         return (*self.parts(), self.pack(), pack_model(self.model), self.active_observer.pack())
+
+    @functools.cached_property
+    def _sample(self):
+        """The compiled sample with this controller's parts bound in
+        (:func:`ehakit.control.sample.bound_sample`) and its packed vectors."""
+        from ehakit.control.sample import bound_sample
+
+        step, correct, predict, *vectors = self._kernel_vectors
+        return bound_sample(step, correct, predict), tuple(vectors)
 
     def update(
         self,
@@ -194,23 +201,19 @@ class Controller:
         """One sample: measured angle ``y`` [rad], reference (angle, rate, acceleration)
         [rad, rad/s, rad/s²], period ``ts`` [s]. Returns the pump command [rad/s] and the
         next state; ``state`` itself is not modified. ``truth`` (the true plant state, for
-        a simulator) defaults to NaN, as on a real rig."""
-        from ehakit.control.sample import TRUTH_ON_RIG, update_sample
+        a simulator) defaults to NaN, as on a real rig. The first call in a process
+        compiles the sample for this controller's parts (a fraction of a second); each
+        call after costs a few µs."""
+        from ehakit.control.sample import TRUTH_ON_RIG
 
+        sample, (c, m, o) = self._sample
         memory = state.memory.copy()
         estimate = state.estimate.copy()
         t = TRUTH_ON_RIG if truth is None else np.ascontiguousarray(truth, dtype=np.float64)
-        u, _ = update_sample(
-            *self._kernel_vectors,
-            memory,
-            estimate,
-            t,
-            float(y),
-            float(ref[0]),
-            float(ref[1]),
-            float(ref[2]),
-            float(ts),
-        )
+        u, _ = sample(
+            c, m, o, memory, estimate, t, float(y), float(ref[0]), float(ref[1]),
+            float(ref[2]), float(ts),
+        )  # fmt: skip
         return float(u), ControllerState(memory, estimate)
 
     # ----- settings ----------------------------------------------------------------------

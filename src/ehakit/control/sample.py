@@ -8,6 +8,8 @@ first-class function values (:mod:`ehakit.control.interface`).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import types
 
@@ -48,3 +50,21 @@ UPDATE_SIGNATURE = types.UniTuple(F8, 2)(
 def update_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts):
     """:func:`control_sample` as a Python entry point (compiled once for every controller)."""
     return control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)
+
+
+@functools.cache
+def bound_sample(step, correct, predict):
+    """:func:`control_sample` compiled with these three parts bound in, for calls from
+    Python one sample at a time (:meth:`Controller.update`: a rig's real-time loop).
+
+    :func:`update_sample` takes the parts as first-class function arguments, which numba
+    resolves from Python on every call: 0.3 ms or more per sample (2.5 ms at load 10 on
+    the 2-core machine). Bound in, a call costs about 1 µs and computes the same bits.
+    Compiled once per process and set of parts (numba does not cache closures on disk).
+    """
+
+    @njit(nogil=True)
+    def sample(c, m, o, cs, xh, truth, y, r, rd, rdd, ts):
+        return control_sample(step, correct, predict, c, m, o, cs, xh, truth, y, r, rd, rdd, ts)
+
+    return sample
