@@ -284,3 +284,65 @@ def test_daq_template_maps_counts_and_volts():
     rig.write(200.0)
     rig.write(-50.0)
     assert written == [2.5, 5.0, 1.25]  # stop at mid-scale, clamped at full scale
+
+
+# -- rig serve input ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--start-angle", "1000"], ["--start-angle 1000", "stroke", "-", "deg"]),
+        (["--start-angle", "nan"], ["--start-angle nan", "stroke"]),
+        (["--start-angle", "-inf"], ["--start-angle -inf", "stroke"]),
+        (["--stall-ms", "-5"], ["--stall-ms -5", "(0, 10000] ms"]),
+        (["--hold-ms", "nan"], ["--hold-ms nan", "(0, 10000] ms"]),
+        (["--rt-priority", "100"], ["--rt-priority 100", "1..99"]),
+    ],
+)
+def test_rig_serve_refuses_bad_input_naming_the_option_and_its_range(args, words):
+    from typer.testing import CliRunner
+
+    from ehakit.cli import app
+
+    result = CliRunner().invoke(app, ["rig", "serve", "--port", "0", *args])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert "Traceback" not in result.output
+
+
+# -- the dashboard's shared-memory channel --------------------------------------------------
+
+
+def test_live_channel_rows_status_and_commands_cross_between_two_handles():
+    from ehakit.runtime.dashboard.channel import FIELDS, LiveChannel
+
+    loop = LiveChannel.create(capacity=64)
+    page = LiveChannel.attach(loop.name, capacity=64, other_process=False)
+    try:
+        assert page.rows_since(0)[1].shape == (0, len(FIELDS)) and page.status() is None
+        for k in range(10):
+            loop.push(*([float(k)] * len(FIELDS)))
+        total, rows = page.rows_since(0)
+        assert total == 10 and rows[:, 0].tolist() == list(range(10))
+        total, rows = page.rows_since(7)
+        assert rows[:, 0].tolist() == [7, 8, 9]
+        for k in range(10, 200):  # the ring wraps: only rows the writer left intact
+            loop.push(*([float(k)] * len(FIELDS)))
+        total, rows = page.rows_since(10)
+        assert total == 200 and rows[:, 0].tolist() == list(range(137, 200))
+        loop.set_status({"state": "ARMED", "faults": [], "t": 1.5})
+        assert page.status() == {"state": "ARMED", "faults": [], "t": 1.5}
+        assert loop.poll() == []
+        for cmd in ("arm", "bogus", "stop", "reset"):
+            page.send(cmd)  # unknown commands never reach the loop
+        assert loop.poll() == ["arm", "stop", "reset"] and loop.poll() == []
+        assert not page.ended
+        loop.end()
+        assert page.ended
+    finally:
+        page.close()
+        loop.close()

@@ -424,6 +424,15 @@ HEALTH_MESSAGES = {
 }
 
 
+def stroke(plant: PlantParams) -> tuple[float, float]:
+    """The actuator's angle range ``(lo, hi)`` [rad]: where both chamber volumes stay above
+    :data:`MIN_VOLUME_SHARE` of their dead volumes V01/V02 (set by V01, V02 and Da)."""
+    return (
+        -(1 - MIN_VOLUME_SHARE) * plant.V01 / plant.Da,
+        (1 - MIN_VOLUME_SHARE) * plant.V02 / plant.Da,
+    )
+
+
 def initial_state(plant: PlantParams, theta0: float) -> np.ndarray:
     """Rest at ``theta0`` [rad] with the load held: Da·PL = m g r, lower chamber at its preset."""
     pl = plant.load_torque / plant.Da

@@ -154,7 +154,7 @@ def _serve(
     corrupt, freeze_encoder_at, encoder_jump_at, stall_at, stall_ms, seed, rt_priority,
 ) -> None:  # fmt: skip
     from ehakit.params.presets import DEFAULT_RIG, load_rig
-    from ehakit.runtime.virtual_rig import FaultPlan, VirtualRig
+    from ehakit.runtime.virtual_rig import FaultPlan, UdpRigServer, VirtualRig
 
     if not 0 <= port < 65536:
         raise ValueError(f"--port {port}: allowed 0..65535")
@@ -172,34 +172,38 @@ def _serve(
         stall=None if stall_ms is None else stall_ms * 1e-3,
         seed=seed,
     )
+    if not 0 <= rt_priority <= 99:
+        raise ValueError(f"--rt-priority {rt_priority}: allowed 0 (off) or 1..99")
     the_rig = load_rig(rig_name or DEFAULT_RIG)
+    vrig = VirtualRig(
+        the_rig,
+        load_mass=load_mass,
+        start_angle=math.radians(start_angle),
+        faults=plan,
+        pressure=pressure,
+        hold_timeout=hold_ms * 1e-3,
+    )
     try:
-        vrig = VirtualRig(
-            the_rig,
-            load_mass=load_mass,
-            start_angle=math.radians(start_angle),
-            host=host,
-            port=port,
-            faults=plan,
-            pressure=pressure,
-            hold_timeout=hold_ms * 1e-3,
-        )
+        server = UdpRigServer(vrig, host, port)
     except OSError as exc:
         raise ValueError(f"cannot bind udp://{host}:{port}: {exc.strerror or exc}") from None
     if not host.startswith("127."):
         print(f"warning: bound to {host}, not loopback: anyone on that network can drive it")
-    vrig._integrate(vrig.clock())  # warm the compiled step before the first command
-    print(f"listening on udp://{vrig.address[0]}:{vrig.port} ({the_rig.name})", flush=True)
+    vrig.advance(vrig.clock())  # warm the compiled step before the first command
     with _realtime(rt_priority), _stop_on_signals() as flag:
+        # Announced once a signal stops it cleanly: a supervisor may signal right after.
+        print(f"listening on udp://{server.address[0]}:{server.port} ({the_rig.name})",
+              flush=True)  # fmt: skip
         try:
-            vrig.serve(lambda: flag["stop"])
+            server.serve(lambda: flag["stop"])
         finally:
-            vrig.close()
+            server.close()
     print("stopped: " + json.dumps(vrig.summary()), flush=True)
     sys.stderr.flush()
     # Everything is closed and printed; skip the interpreter's final garbage collection of
-    # the compiled code (seconds), so a supervisor's SIGTERM sees a prompt exit.
-    os._exit(0)
+    # the compiled code (seconds), so a supervisor's SIGTERM sees a prompt exit. Stopped by
+    # a signal (Ctrl-C, SIGTERM) is "interrupted", as for every command: 130.
+    os._exit(EXIT_INTERRUPTED)
 
 
 # ---------------------------------------------------------------------------------------
@@ -340,10 +344,9 @@ def _run(
     from ehakit.control import make_controller
     from ehakit.overrides import apply_settings, parse_settings
     from ehakit.params.presets import DEFAULT_RIG, load_rig
-    from ehakit.plant import MIN_VOLUME_SHARE
     from ehakit.runtime.hardware import UdpHardware, parse_udp_url
     from ehakit.runtime.runner import refuse_simulator_only
-    from ehakit.runtime.supervisor import Limits
+    from ehakit.runtime.supervisor import rig_limits
     from ehakit.scenario import load_scenario
     from ehakit.sim.run import resolve
 
@@ -361,38 +364,28 @@ def _run(
     if not ts <= run_s <= 1e6:
         raise CliError(f"--duration {run_s:g} s: allowed {ts:g} .. 1e6 s")
     eval_window = min(scen.eval_window, run_s)
-    plant = the_rig.plant
-    lo = -(1 - MIN_VOLUME_SHARE) * plant.V01 / plant.Da
-    hi = (1 - MIN_VOLUME_SHARE) * plant.V02 / plant.Da
-    if angle_limits is None:
-        span = hi - lo
-        lo_s, hi_s = lo + 0.1 * span, hi - 0.1 * span
-    else:
+    if angle_limits is not None:
         a, b = _parse_pair(angle_limits, "--angle-limits")
-        lo_s, hi_s = math.radians(a), math.radians(b)
+        angle_limits = (math.radians(a), math.radians(b))
     if not 0 < link_timeout_ms < math.inf or max_overruns < 1 or not slew > 0:
         raise CliError("--link-timeout-ms (finite), --max-overruns and --slew must be > 0")
     if not 0 < dashboard_port < 65536 and dashboard_port != 0:
         raise CliError(f"--dashboard-port {dashboard_port}: allowed 0..65535")
     if not 0 <= rt_priority <= 99:  # before OUT is created (pacing checks it too late)
         raise CliError(f"--rt-priority {rt_priority}: allowed 0 (off) or 1..99")
-    p_max = (
-        0.9 * (plant.p_tank + plant.relief_setting) if pressure_limit is None
-        else pressure_limit * 1e6
-    )  # fmt: skip
+    if pressure_limit is not None and not 0 < pressure_limit < math.inf:
+        raise CliError(f"--pressure-limit {pressure_limit:g} MPa: allowed > 0 and finite")
     ctrl = resolve(ctrl, the_rig)
     try:
-        limits = Limits(
-            u_max=min(ctrl.u_limit, plant.pump_speed_max),
+        limits = rig_limits(
+            the_rig,
+            ctrl.u_limit,
             slew=slew,
-            angle_lo=lo_s,
-            angle_hi=hi_s,
-            margin=math.radians(angle_margin),
-            pressure_max=p_max,
+            angle_limits=angle_limits,
+            angle_margin=math.radians(angle_margin),
+            pressure_limit=None if pressure_limit is None else pressure_limit * 1e6,
             link_timeout=link_timeout_ms * 1e-3,
             max_overruns=max_overruns,
-            max_rate=3.0 * plant.Dp * plant.pump_speed_max / plant.Da,
-            jump_slack=3 * 2 * math.pi / max(the_rig.sensor.counts_per_rev, 1),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -402,23 +395,43 @@ def _run(
     except ValueError:
         hw.close()
         raise
-    # Before any thread starts, so the log writer and the dashboard inherit the priority: a
-    # thread at normal priority would be preempted while holding the GIL the loop needs.
-    with _realtime(rt_priority):
-        _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, dashboard_port)
+    board = None
+    try:
+        if dashboard:
+            # Its own process, started before the loop takes real-time priority: the page's
+            # server, websocket and JSON never share the loop's GIL or priority.
+            from ehakit.runtime.dashboard import Dashboard
+
+            board = Dashboard(port=dashboard_port)
+            print(f"dashboard: {board.start()}", flush=True)
+        # Before any thread starts, so the log writer inherits the priority: a thread at
+        # normal priority would be preempted while holding the GIL the loop needs.
+        with _realtime(rt_priority):
+            _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, board)
+    finally:
+        hw.close()
+        if board is not None:
+            board.stop()
 
 
-def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard, port) -> None:
+def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, board) -> None:
     from ehakit.runtime.log import LOG_NAME, ChunkLog, ParquetChunks
-    from ehakit.runtime.runner import COMPLETED, FAULTED_RUN, INTERRUPTED, RunSettings, run
+    from ehakit.runtime.runner import (
+        COMPLETED,
+        FAULTED_RUN,
+        INDEX_KEYS,
+        INTERRUPTED,
+        RunSettings,
+        run,
+    )  # fmt: skip
 
     settings = RunSettings(
         sample_time=ts,
         duration=run_s,
         eval_window=eval_window,
         limits=limits,
-        auto_arm=not dashboard,
-        end_on_fault=not dashboard,
+        auto_arm=board is None,
+        end_on_fault=board is None,
     )
     sink = ParquetChunks(out / LOG_NAME)
     # The first reading tells whether the rig reports pressure; the log's columns follow.
@@ -429,27 +442,21 @@ def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard,
         "faults": [],
         "missed_deadlines": 0,
         "lateness_ms": {"p50": None, "p99": None, "max": None},
-        "metrics": dict.fromkeys(("Me_deg", "mu_deg", "sigma_deg", "rmse_deg")),
+        "metrics": dict.fromkeys(INDEX_KEYS),
+        "metrics_window": {},
+        "timing": {},
     }
-    board = None
     outcome = None
     try:
-        operator = monitor = None
-        if dashboard:
-            from ehakit.runtime.dashboard import Dashboard
-
-            board = Dashboard(port=port)
-            operator, monitor = board.operator, board
-            print(f"dashboard: {board.start()}", flush=True)
         print(
             f"running {ctrl.name} on {scen.name} against {hw.url} for {run_s:g} s "
-            f"({'the page arms' if dashboard else 'arms when the link is healthy'}); "
+            f"({'the page arms' if board else 'arms when the link is healthy'}); "
             f"log {out / LOG_NAME}",
             flush=True,
         )
         with _stop_on_signals() as flag:
             outcome = run(
-                ctrl, hw, scen.reference, settings, log, operator=operator, monitor=monitor,
+                ctrl, hw, scen.reference, settings, log, operator=board, monitor=board,
                 should_stop=lambda: flag["stop"],
             )  # fmt: skip
         document = outcome.to_json()
@@ -466,9 +473,6 @@ def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard,
             sink.close()
         finally:
             write_run_json(out / "run.json", document)
-            hw.close()
-            if board is not None:
-                board.stop()
     _report(outcome, out)
     state = outcome.state
     if state == COMPLETED:
@@ -477,22 +481,39 @@ def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, dashboard,
 
 
 def _report(outcome, out: Path) -> None:
-    late = outcome.lateness_ms
-    fmt = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
+    """The terminal summary: what the run did, its timing, its indexes, the link."""
+
+    def fmt(d: dict) -> str:
+        v = [d.get(k) for k in ("p50", "p99", "max")]
+        return "-" if v[0] is None else "/".join(f"{x:.3g}" for x in v)
+
+    tm = outcome.timing
     print(
         f"{outcome.state}: {outcome.ticks} ticks ({outcome.armed_ticks} armed), "
-        f"missed deadlines {outcome.missed_deadlines}, lateness ms p50 {fmt(late['p50'])} "
-        f"p99 {fmt(late['p99'])} max {fmt(late['max'])}"
+        f"missed deadlines {outcome.missed_deadlines} ({tm['late_wakes']} after a wake-up a "
+        f"period or more late), late replies {tm['late_replies']}, missing replies "
+        f"{tm['missing_replies']}"
+    )
+    print(
+        f"timing ms p50/p99/max: wake-up late {fmt(tm['wake_ms'])} (before the spin), "
+        f"tick start late {fmt(outcome.lateness_ms)}, deadline to command sent "
+        f"{fmt(tm['send_ms'])}"
     )
     for f in outcome.faults:
         print(f"fault at t = {f.t:.3f} s: {f.kind}: {f.detail}", file=sys.stderr)
-    m = outcome.metrics
+    m, w = outcome.metrics, outcome.window
     if m["Me_deg"] is not None:
         print(
             f"Me {m['Me_deg']:.3f} deg, mu {m['mu_deg']:.3f}, sigma {m['sigma_deg']:.3f}, "
-            f"RMSE {m['rmse_deg']:.3f} (measured angle, last eval window)"
+            f"RMSE {m['rmse_deg']:.3f} (measured angle, last eval window: {w['used']} of "
+            f"{w['grid_ticks']} ticks, {w['skipped']} skipped, {w['no_reading']} without a "
+            "reading)"
+        )
+    elif outcome.state == "completed":
+        print(
+            f"no indexes: only {w['used']} of the last {w['grid_ticks']} ticks have a reading "
+            f"({w['skipped']} skipped, {w['no_reading']} without a reading)"
         )
     link = {k: v for k, v in outcome.link.items() if v}
     print(f"link: {json.dumps(link)}")
     print(f"wrote {out / 'run.json'} and {out / 'log.parquet'}/")
-

@@ -4,7 +4,9 @@ The runtime needs three things from a rig (:class:`Hardware`): read the angle on
 tick, write the pump command, report link health. Adapters here:
 
 - :class:`UdpHardware`, the frame protocol of docs/protocol.md over UDP (the virtual rig
-  ``ehakit rig serve`` speaks it; so can a microcontroller next to a real rig);
+  ``ehakit rig serve`` speaks it; so can a microcontroller next to a real rig), and
+  :class:`FrameHardware`, the same protocol over any :class:`Transport` (e.g. an
+  in-process virtual rig on a virtual clock: :mod:`ehakit.runtime.virtual_rig`);
 - :class:`SimulatedHardware`, the truth plant in-process, one sample per write (a dry run
   reproduces :func:`ehakit.simulate` bit for bit);
 - :class:`DaqRig`, the template for a real rig: an encoder counter and an analog motor
@@ -84,26 +86,30 @@ def parse_udp_url(url: str) -> tuple[str, int]:
     return parsed.hostname, port
 
 
-class UdpHardware:
-    """The frame protocol over UDP. Each tick: a COMMAND with the REPLY flag (the read),
-    then a COMMAND with the new pump speed (the write).
+class Transport(Protocol):
+    """Datagrams to and from one rig: what :class:`FrameHardware` runs the protocol over."""
 
-    :meth:`read` waits for the reply to its own request until ``until``; a reading that
-    answers an earlier request (at most ``2·sample_time`` old, else it is stale) is
-    returned with ``late=True``: the rig's I/O overran its period. The socket is not
-    connected, so a rig that went away shows up as silence, never as an exception.
-    """
+    def send(self, data: bytes) -> None:
+        """Send one datagram (never blocks; a lost datagram is the protocol's business)."""
+        ...
 
-    def __init__(
-        self,
-        url: str,
-        sample_time: float,
-        *,
-        clock: Callable[[], float] = time.perf_counter,
-    ):
+    def recv(self, until: float) -> bytes | None:
+        """The next datagram received, waiting at most until clock time ``until`` [s];
+        None if none came by then."""
+        ...
+
+    def close(self) -> None:
+        """Release the link."""
+        ...
+
+
+class UdpTransport:
+    """UDP datagrams to ``udp://HOST:PORT``, from a non-blocking socket on an ephemeral
+    port (bound to 127.0.0.1 for a loopback rig). The socket is not connected, so a rig
+    that went away shows up as silence, never as an exception."""
+
+    def __init__(self, url: str, clock: Callable[[], float] = time.perf_counter):
         host, port = parse_udp_url(url)
-        self.url = url
-        self.sample_time = sample_time
         self.clock = clock
         try:
             self._addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
@@ -114,6 +120,53 @@ class UdpHardware:
         self._sock.bind((local, 0))
         self._sock.setblocking(False)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
+
+    def send(self, data: bytes) -> None:
+        """Send one datagram to the rig."""
+        self._sock.sendto(data, self._addr)
+
+    def recv(self, until: float) -> bytes | None:
+        """The next datagram, waiting until ``until`` [s, clock] at most."""
+        sock, clock = self._sock, self.clock
+        while True:
+            try:
+                return sock.recv(MAX_FRAME + 16)
+            except BlockingIOError:
+                # select() waits with µs resolution; a socket timeout would round up to 1 ms
+                wait = until - clock()
+                if wait <= 0 or not select.select((sock,), (), (), wait)[0]:
+                    return None
+            except OSError:  # e.g. an ICMP error surfacing on some platforms: no data
+                return None
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._sock.close()
+
+
+class FrameHardware:
+    """The frame protocol of docs/protocol.md over a :class:`Transport`. Each tick: a
+    COMMAND with the REPLY flag (the read), then a COMMAND with the new pump speed (the
+    write).
+
+    :meth:`read` waits for the reply to its own request until ``until``; a reading that
+    answers an earlier request (at most ``2·sample_time`` old, else it is stale) is
+    returned with ``late=True``: the rig's I/O overran its period. ``clock`` [s] stamps
+    the commands and ages the replies; it must be the loop's clock.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        sample_time: float,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+        url: str = "",
+    ):
+        self.transport = transport
+        self.url = url
+        self.sample_time = sample_time
+        self.clock = clock
         self.receiver = Receiver(MEASUREMENT, max_age=2 * sample_time)
         self._seq = 0
         self._u = 0.0
@@ -127,25 +180,18 @@ class UdpHardware:
         self._seq = (seq + 1) % SEQ_MOD
         now = self.clock()
         self._sent[seq % 64] = (seq, now)
-        self._sock.sendto(encode_command(seq, int(now * 1e6), u, flags), self._addr)
+        self.transport.send(encode_command(seq, int(now * 1e6), u, flags))
         return seq
 
     def read(self, until: float) -> Reading | None:
         """Request a reading and wait for it until ``until`` [s]; see the class notes."""
         want = self._send(self._u, REPLY)
         self.requests += 1
-        sock, clock, accept = self._sock, self.clock, self.receiver.accept
+        recv, accept = self.transport.recv, self.receiver.accept
         best = None
         while True:
-            try:
-                data = sock.recv(MAX_FRAME + 16)
-            except BlockingIOError:
-                # select() waits with µs resolution; a socket timeout would round up to 1 ms
-                wait = until - clock()
-                if wait <= 0 or not select.select((sock,), (), (), wait)[0]:
-                    break
-                continue
-            except OSError:  # e.g. an ICMP error surfacing on some platforms: no data
+            data = recv(until)
+            if data is None:
                 break
             frame = accept(data, 0.0, self._age_of(data))
             if frame is None:
@@ -189,9 +235,22 @@ class UdpHardware:
         }
 
     def close(self) -> None:
-        """Close the socket."""
-        self._sock.close()
+        """Close the link."""
+        self.transport.close()
 
+
+class UdpHardware(FrameHardware):
+    """The frame protocol over UDP to ``udp://HOST:PORT`` (``ehakit rig serve``, or a
+    microcontroller next to a real rig)."""
+
+    def __init__(
+        self,
+        url: str,
+        sample_time: float,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
+        super().__init__(UdpTransport(url, clock), sample_time, clock=clock, url=url)
 
 
 # ---------------------------------------------------------------------------------------
@@ -326,9 +385,12 @@ class DaqRig:
 __all__ = [
     "ENCODER_ERROR",
     "DaqRig",
+    "FrameHardware",
     "Hardware",
     "SimulatedHardware",
+    "Transport",
     "UdpHardware",
+    "UdpTransport",
     "advance",
     "parse_udp_url",
 ]

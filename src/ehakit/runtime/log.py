@@ -12,9 +12,12 @@ Columns: ``k`` grid tick, ``t`` [s] grid time since the run started, ``ref`` [ra
 reference (null while not armed), ``y`` [rad] measured angle (null on a tick without a
 reading), ``u`` [rad/s] command written, ``u_ctrl`` [rad/s] controller output before the
 supervisor (null while not armed), ``state`` (0 DISARMED, 1 ARMED, 2 FAULTED),
-``skipped`` deadlines missed before the tick, ``lateness_ms`` its wake-up lateness, and
-``p1``, ``p2`` [Pa abs] when the rig measures pressure. No NaN is written: missing values
-are nulls.
+``skipped`` deadlines missed before the tick, ``lateness_ms`` how late the tick started
+after its grid deadline (after the pacer's spin; always under one period),
+``wake_ms`` how late the OS woke the loop from its sleep before the tick (before the
+spin; null if the loop did not sleep), ``send_ms`` the time from the tick's grid deadline
+to the command being handed to the hardware, and ``p1``, ``p2`` [Pa abs] when the rig
+measures pressure. No NaN is written: missing values are nulls.
 """
 
 from __future__ import annotations
@@ -27,7 +30,10 @@ from pathlib import Path
 import numpy as np
 
 LOG_NAME = "log.parquet"
-COLUMNS = ("k", "t", "ref", "y", "u", "u_ctrl", "state", "skipped", "lateness_ms", "p1", "p2")
+COLUMNS = (
+    "k", "t", "ref", "y", "u", "u_ctrl", "state", "skipped", "lateness_ms", "wake_ms", "send_ms",
+    "p1", "p2",
+)  # fmt: skip
 _DTYPES = {"k": np.int64, "state": np.int8, "skipped": np.int32}
 
 

@@ -12,10 +12,13 @@ runs). Per tick, in this order:
 4. if ARMED and a reading arrived: ``controller.update`` with the grid time since the
    last update (skipped ticks included), on the reference at the time since arming;
 5. ``supervisor.command``: neutral unless ARMED, else clamped and slew-limited;
-6. ``hardware.write``; one log row; ``pacer.wait()`` for the next deadline.
+6. ``hardware.write`` (its time after the deadline is the tick's ``send_ms``); one log
+   row; ``pacer.wait()`` for the next deadline.
 
 The run ends when the armed time reaches ``duration`` (completed), on a fault when no
 operator can reset it (faulted), or when ``should_stop()`` turns true (interrupted).
+Everything the loop reads about time comes from the pacer's clock, so the whole loop
+runs in simulated time on a :class:`~ehakit.runtime.clock.VirtualClock`.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -33,17 +37,18 @@ from ehakit.params.spec import ParameterError
 from ehakit.reference import Sine, reference_at
 from ehakit.runtime.hardware import Hardware
 from ehakit.runtime.log import ChunkLog
-from ehakit.runtime.pacing import Pacer
+from ehakit.runtime.pacing import Pacer, summary
 from ehakit.runtime.supervisor import ARMED, FAULTED, NEUTRAL, Fault, Limits, Supervisor
 
 COMPLETED, FAULTED_RUN, INTERRUPTED = "completed", "faulted", "interrupted"
+INDEX_KEYS = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg")
 
 
 @dataclass
 class Operator:
-    """Commands from outside the loop (the dashboard): ``"arm"``, ``"stop"``, ``"reset"``.
+    """Commands from outside the loop: ``"arm"``, ``"stop"``, ``"reset"``.
 
-    Thread-safe; the loop takes them at the start of its next tick.
+    Thread-safe; the loop takes them at the start of its next tick (:meth:`poll`).
     """
 
     commands: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
@@ -52,10 +57,22 @@ class Operator:
         """Queue a command; unknown ones are ignored by the loop."""
         self.commands.put(command)
 
+    def poll(self) -> list[str]:
+        """The commands sent since the last call, oldest first."""
+        out = []
+        while not self.commands.empty():
+            out.append(self.commands.get_nowait())
+        return out
+
 
 @dataclass
 class Outcome:
-    """How a run ended: its state, faults, pacing figures and tracking indexes."""
+    """How a run ended: its state, faults, timing figures and tracking indexes.
+
+    ``timing``: ``wake_ms``, ``lateness_ms`` and ``send_ms`` summaries (p50/p99/max),
+    ``late_wakes`` and the link's ``late_replies``/``missing_replies``; ``window``: how
+    the indexes' evaluation window was covered (see :func:`tracking_metrics`).
+    """
 
     state: str
     faults: list[Fault]
@@ -65,6 +82,8 @@ class Outcome:
     ticks: int
     armed_ticks: int
     link: dict[str, int]
+    timing: dict = field(default_factory=dict)
+    window: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         """``run.json``'s document (see docs/protocol.md, "Run records")."""
@@ -74,6 +93,8 @@ class Outcome:
             "missed_deadlines": self.missed_deadlines,
             "lateness_ms": self.lateness_ms,
             "metrics": self.metrics,
+            "metrics_window": self.window,
+            "timing": self.timing,
         }
 
 
@@ -99,34 +120,45 @@ class RunSettings:
 
 
 class Monitor:
-    """What a live display receives. The loop calls :meth:`sample` every tick (keep it
-    cheap) and :meth:`status` every ``status_every`` ticks."""
+    """What a live display receives. The loop calls :meth:`row` every executed tick with
+    the log row (keep it cheap: a few µs at most) and :meth:`status` every
+    ``status_every`` ticks and when the run ends."""
 
     status_every = 50
 
-    def sample(self, t: float, ref: float, y: float, u: float, state: int) -> None: ...
+    def row(self, *row) -> None:
+        """One log row, in :data:`ehakit.runtime.log.COLUMNS` order (without p1, p2)."""
 
-    def status(self, info: dict) -> None: ...
+    def status(self, info: dict) -> None:
+        """The supervisor's state, faults, missed deadlines and link counters."""
 
 
 def tracking_metrics(
-    ref: np.ndarray, y: np.ndarray, armed: np.ndarray, window: int
-) -> dict[str, float | None]:
-    """Me, mu, sigma, RMSE [deg] of y - ref over the last ``window`` armed rows, using the
-    rows with a reading. All None for an incomplete run (``window`` 0, fewer armed rows
-    than the window) or if fewer than half the rows in it have a reading.
+    k: np.ndarray, ref: np.ndarray, y: np.ndarray, armed: np.ndarray, k_end: int, window: int
+) -> tuple[dict[str, float | None], dict[str, int]]:
+    """Me, mu, sigma, RMSE [deg] of y - ref over the ``window`` grid ticks that end at tick
+    ``k_end``, from the executed ticks ``k`` in it that were armed and have a reading.
+
+    Returns the indexes and how the window was covered: ``grid_ticks`` (the window),
+    ``skipped`` (deadlines in it the loop missed), ``not_armed``, ``no_reading`` (armed
+    ticks without a valid reading) and ``used``. The indexes are None when ``window`` is
+    0 (the run did not complete) or fewer than half the window's grid ticks are used.
     """
     from ehakit.metrics import tracking_indexes
 
-    keys = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg")
-    if window < 1 or int(armed.sum()) < window:
-        return dict.fromkeys(keys)
-    y, ref = y[armed][-window:], ref[armed][-window:]
-    ok = np.isfinite(y) & np.isfinite(ref)
-    if 2 * int(ok.sum()) < window:
-        return dict.fromkeys(keys)
-    idx = tracking_indexes((y - ref)[ok])
-    return {k: float(idx[k]) for k in keys}
+    inside = (k > k_end - window) & (k <= k_end)
+    ok = inside & armed & np.isfinite(y) & np.isfinite(ref)
+    cover = {
+        "grid_ticks": int(window),
+        "skipped": int(window - inside.sum()),
+        "not_armed": int((inside & ~armed).sum()),
+        "no_reading": int((inside & armed & ~ok).sum()),
+        "used": int(ok.sum()),
+    }
+    if window < 1 or 2 * cover["used"] < window:
+        return dict.fromkeys(INDEX_KEYS), cover
+    idx = tracking_indexes(y[ok] - ref[ok])
+    return {key: float(idx[key]) for key in INDEX_KEYS}, cover
 
 
 def refuse_simulator_only(controller: Controller) -> None:
@@ -154,17 +186,25 @@ def run(
 
     ``controller`` must already carry its pump limit (``u_limit``). The log receives one
     row per executed tick (:data:`ehakit.runtime.log.COLUMNS`); flush/close it after.
+    ``operator`` is anything with a ``poll() -> list[str]`` (an :class:`Operator`, the
+    dashboard).
     """
     refuse_simulator_only(controller)
     ts = settings.sample_time
     pacer = pacer or Pacer(ts)
+    clock = pacer.clock
     sup = Supervisor(settings.limits, ts)
     ref_packed = reference.pack()
     n_run = round(settings.duration / ts)
     window = round(settings.eval_window / ts)
-    y_hist = np.full(max(window, 1), np.nan)
-    r_hist = np.full(max(window, 1), np.nan)
-    commands = operator.commands if operator is not None else None
+    # The last `window` executed ticks cover at least the last `window` grid ticks.
+    ring = max(window, 1)
+    k_hist = np.full(ring, -1, dtype=np.int64)
+    y_hist = np.full(ring, np.nan)
+    r_hist = np.full(ring, np.nan)
+    a_hist = np.zeros(ring, dtype=bool)
+    send = array("d")  # [s] deadline -> command handed to the hardware, per executed tick
+    poll = operator.poll if operator is not None else None
     status_every = monitor.status_every if monitor is not None else 0
     pressure = "p1" in log.columns
     update, init = controller.update, controller.init
@@ -172,6 +212,7 @@ def run(
     k_arm = None  # grid tick of the first arm (reference time 0)
     k_update = 0
     armed_ticks = 0
+    executed = 0
     y = math.nan
     outcome = INTERRUPTED
     skipped = 0
@@ -184,13 +225,13 @@ def run(
         while True:
             k = pacer.tick
             t = k * ts
+            deadline = pacer.deadline(k)
             reading = hardware.read(pacer.deadline(k + 1) - settings.read_margin)
             sup.observe(k, reading, skipped)
             if reading is not None:
                 y = reading.angle
-            if commands is not None:
-                while not commands.empty():
-                    cmd = commands.get_nowait()
+            if poll is not None:
+                for cmd in poll():
                     if cmd == "arm" and sup.arm():
                         state, k_update = init(y), k
                         k_arm = k if k_arm is None else k_arm
@@ -215,22 +256,27 @@ def run(
                 else:
                     u_ctrl = sup.u_last  # no new reading: hold the last command
             u = sup.command(u_ctrl, y)
+            sent = clock() - deadline
             hardware.write(u)
             armed = sup.state == ARMED
-            if armed:
-                armed_ticks += 1
-                i = armed_ticks % len(y_hist)
-                y_hist[i] = y if reading is not None else math.nan
-                r_hist[i] = r
             yr = y if reading is not None else math.nan
+            i = executed % ring
+            k_hist[i], y_hist[i], r_hist[i], a_hist[i] = k, yr, r, armed
+            executed += 1
+            armed_ticks += armed
+            send.append(sent)
             late_ms = pacer.last_lateness * 1e3
+            wake_ms = pacer.last_wake * 1e3
+            send_ms = sent * 1e3
             if pressure:
                 p1, p2 = (reading.p1, reading.p2) if reading is not None else (math.nan, math.nan)
-                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, p1, p2)
+                log.append(
+                    k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, wake_ms, send_ms, p1, p2
+                )
             else:
-                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms)
+                log.append(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, wake_ms, send_ms)
             if monitor is not None:
-                monitor.sample(t, r, yr, u, sup.state)
+                monitor.row(k, t, r, yr, u, u_ctrl, sup.state, skipped, late_ms, wake_ms, send_ms)
                 if k % status_every == 0:
                     monitor.status(_status(sup, pacer, hardware))
             if armed and k_arm is not None and k - k_arm + 1 >= n_run:
@@ -251,14 +297,19 @@ def run(
         info = _status(sup, pacer, hardware)
         info["ended"] = outcome
         monitor.status(info)
-    order = np.roll(np.arange(len(y_hist)), -((armed_ticks + 1) % len(y_hist)))
-    filled = min(armed_ticks, len(y_hist))
-    metrics = tracking_metrics(
-        r_hist[order][-filled:] if filled else np.zeros(0),
-        y_hist[order][-filled:] if filled else np.zeros(0),
-        np.ones(filled, bool),
-        window if outcome == COMPLETED else 0,
+    metrics, cover = tracking_metrics(
+        k_hist, r_hist, y_hist, a_hist, pacer.tick, window if outcome == COMPLETED else 0
     )
+    link = hardware.health()
+    timing = {
+        "ticks": pacer.tick + 1,
+        "executed": executed,
+        "late_wakes": pacer.late_wakes,
+        "wake_ms": pacer.wake_ms(),
+        "send_ms": summary(send, 1e3),
+        "late_replies": link.get("late_replies"),
+        "missing_replies": link.get("missing_replies"),
+    }
     return Outcome(
         state=outcome,
         faults=list(sup.faults),
@@ -267,7 +318,9 @@ def run(
         metrics=metrics,
         ticks=pacer.tick + 1,
         armed_ticks=armed_ticks,
-        link=hardware.health(),
+        link=link,
+        timing=timing,
+        window=cover,
     )
 
 
@@ -277,7 +330,6 @@ def _status(sup: Supervisor, pacer: Pacer, hardware: Hardware) -> dict:
         "faults": [{"t": f.t, "kind": f.kind, "detail": f.detail} for f in sup.faults],
         "active": sorted(sup.active),
         "missed_deadlines": pacer.missed,
-        "lateness_ms": pacer.lateness_ms(last=5000),
         "t": pacer.now,
         "link": hardware.health(),
     }

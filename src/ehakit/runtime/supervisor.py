@@ -116,6 +116,77 @@ class Limits:
             )
 
 
+#: Margin of the default pressure limit over the relief valves' highest pressure.
+PRESSURE_MARGIN = 0.10
+
+
+def relief_pressure(plant) -> float:
+    """The highest chamber pressure [Pa abs] working relief valves V3/V4 let the pump
+    build: where a relief valve passes the pump's full flow Dp·n_max, and at least its
+    fully open pressure p_tank + relief_setting + relief_override.
+
+    Turbulent orifice law Q = Cd·A·sqrt(2·dp/ρ) at the full-open area (the laminar
+    transition ``p_critical`` is far below relief pressures).
+    """
+    q_pump = plant.Dp * plant.pump_speed_max
+    dp_pass = 0.5 * plant.rho * (q_pump / (plant.Cd * plant.relief_area)) ** 2
+    return plant.p_tank + max(plant.relief_setting + plant.relief_override, dp_pass)
+
+
+def default_pressure_limit(plant) -> float:
+    """The supervisor's pressure limit [Pa abs] unless the user sets one: the relief
+    valves' highest pressure (:func:`relief_pressure`) plus :data:`PRESSURE_MARGIN` of it
+    above tank (for pressure spikes and sensor error).
+
+    The relief valves are the rig's pressure limit; the supervisor backs them up. A
+    controller that drives the pump against a working relief valve does not trip it;
+    a pressure above it means a relief valve failed or is set higher than the rig file
+    says (or the sensor is wrong). To keep a controller off the relief valves, set a
+    lower limit (``ehakit run --pressure-limit``).
+    """
+    top = relief_pressure(plant)
+    return top + PRESSURE_MARGIN * (top - plant.p_tank)
+
+
+def rig_limits(
+    rig,
+    u_limit: float,
+    *,
+    slew: float = 1e6,
+    angle_limits: tuple[float, float] | None = None,
+    angle_margin: float = math.radians(5.0),
+    pressure_limit: float | None = None,
+    link_timeout: float = 0.02,
+    max_overruns: int = 5,
+) -> Limits:
+    """The supervisor's limits for ``rig`` (a :class:`~ehakit.params.Rig`) and a
+    controller limited to ``u_limit`` [rad/s]; the defaults are ``ehakit run``'s.
+
+    Soft angle limits [rad] default to the actuator's stroke less 10 % at each end; the
+    pressure limit [Pa abs] to :func:`default_pressure_limit`; the encoder-jump bound to
+    3 × the pump's top speed Dp·n_max/Da plus 3 encoder counts.
+    """
+    from ehakit.plant import stroke
+
+    plant = rig.plant
+    if angle_limits is None:
+        lo, hi = stroke(plant)
+        span = hi - lo
+        angle_limits = (lo + 0.1 * span, hi - 0.1 * span)
+    return Limits(
+        u_max=min(u_limit, plant.pump_speed_max),
+        slew=slew,
+        angle_lo=angle_limits[0],
+        angle_hi=angle_limits[1],
+        margin=angle_margin,
+        pressure_max=default_pressure_limit(plant) if pressure_limit is None else pressure_limit,
+        link_timeout=link_timeout,
+        max_overruns=max_overruns,
+        max_rate=3.0 * plant.Dp * plant.pump_speed_max / plant.Da,
+        jump_slack=3 * 2 * math.pi / max(rig.sensor.counts_per_rev, 1),
+    )
+
+
 def _ticks(seconds: float, sample_time: float) -> int:
     """Whole ticks in ``seconds`` (at least 1; a huge number for an infinite time)."""
     if not math.isfinite(seconds):
@@ -185,10 +256,7 @@ class Supervisor:
                     found["link_silent"] = (
                         f"no valid reading from the rig in the first {k * self.ts:.1f} s"
                     )
-            elif (
-                self._reads_without >= self._link_ticks
-                or k - last >= self._backstop_ticks
-            ):
+            elif self._reads_without >= self._link_ticks or k - last >= self._backstop_ticks:
                 found["link_silent"] = (
                     f"no valid reading in {self._reads_without} reads, "
                     f"{(k - last) * self.ts * 1e3:.1f} ms (limit {lim.link_timeout * 1e3:.1f} ms;"

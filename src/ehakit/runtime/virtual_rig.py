@@ -1,10 +1,16 @@
-"""The virtual rig: the truth plant on the wall clock behind the UDP frame protocol.
+"""The virtual rig: the truth plant on a clock behind the frame protocol.
 
-``ehakit rig serve`` runs :class:`VirtualRig` in its own process. It integrates the plant
-(:func:`ehakit.plant.hold`, the simulator's compiled step, in ``Ts/substeps`` RK4 steps)
-up to the wall-clock time of every event, applies each valid COMMAND the moment it
-arrives, answers a COMMAND with the REPLY flag by sampling the encoder, and stops the
-pump (neutral) if no valid command arrived for ``hold_timeout`` seconds.
+:class:`VirtualRig` integrates the plant (:func:`ehakit.plant.hold`, the simulator's
+compiled step, in ``Ts/substeps`` RK4 steps) up to the time of every event, applies each
+valid COMMAND the moment it arrives, answers a COMMAND with the REPLY flag by sampling
+the encoder, and stops the pump (neutral) if no valid command arrived for
+``hold_timeout`` seconds. It is served two ways:
+
+- over UDP on the wall clock by :class:`UdpRigServer` (``ehakit rig serve`` runs it in
+  its own process);
+- in the host's own process on a :class:`~ehakit.runtime.clock.VirtualClock` by
+  :class:`InProcessLink`, a transport for :class:`~ehakit.runtime.hardware.FrameHardware`:
+  the runtime then runs in simulated time, deterministically (:func:`in_process`).
 
 Faults it injects, so each of the runtime's fault paths can be tested (times are seconds
 after the first valid command of a session, i.e. of one ``ehakit run``):
@@ -23,6 +29,7 @@ after the first valid command of a session, i.e. of one ``ehakit run``):
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import heapq
 import math
@@ -36,7 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ehakit.params.rig import Rig
-from ehakit.plant import drive, health, hold, initial_state, pack_plant
+from ehakit.plant import drive, health, hold, initial_state, pack_plant, stroke
+from ehakit.runtime.clock import VirtualClock
+from ehakit.runtime.hardware import FrameHardware
 from ehakit.runtime.protocol import (
     COMMAND,
     ENCODER_ERROR,
@@ -78,6 +87,8 @@ class FaultPlan:
             value = getattr(self, name)
             if value is not None and not value >= 0.0:
                 raise ValueError(f"--{name.replace('_', '-')} = {value!r}: a time >= 0 s")
+        if self.stall is not None and not 0.0 < self.stall <= 10.0:
+            raise ValueError(f"--stall-ms {self.stall * 1e3:g}: allowed (0, 10000] ms")
         if self.drop_burst is not None and not (
             self.drop_burst[0] >= 0 and self.drop_burst[1] >= 1
         ):
@@ -85,11 +96,13 @@ class FaultPlan:
 
 
 class VirtualRig:
-    """The truth plant of ``rig`` served over UDP on ``host:port`` (port 0: any free one).
+    """The truth plant of ``rig`` behind the frame protocol (no transport of its own).
 
     ``start_angle`` [rad] with the load ``load_mass`` [kg] held; ``pressure`` makes the
     rig report p1/p2 (a rig with pressure sensors); ``hold_timeout`` [s] bounds how long
-    the last command is held without a new one.
+    the last command is held without a new one; ``clock`` [s] is read once, for the
+    plant's start time. Whoever serves the rig sets :attr:`send` (how a reply leaves) and
+    calls :meth:`advance` and :meth:`handle` with its clock's time.
     """
 
     def __init__(
@@ -98,16 +111,21 @@ class VirtualRig:
         *,
         load_mass: float | None = None,
         start_angle: float = 0.0,
-        host: str = "127.0.0.1",
-        port: int = 0,
         faults: FaultPlan | None = None,
         pressure: bool = False,
         hold_timeout: float = 0.05,
         clock: Callable[[], float] = time.perf_counter,
     ):
         if not 0.0 < hold_timeout <= 10.0:
-            raise ValueError(f"--hold-timeout = {hold_timeout * 1e3:g} ms: allowed (0, 10000] ms")
+            raise ValueError(f"--hold-ms {hold_timeout * 1e3:g}: allowed (0, 10000] ms")
         plant = rig.plant if load_mass is None else dataclasses.replace(rig.plant, mass=load_mass)
+        lo, hi = stroke(plant)
+        if not lo < start_angle < hi:
+            raise ValueError(
+                f"--start-angle {math.degrees(start_angle):g} deg: allowed inside the "
+                f"actuator's stroke ({math.degrees(lo):.1f}, {math.degrees(hi):.1f}) deg "
+                f"(set by plant.V01, V02 and Da of rig {rig.name!r})"
+            )
         self.rig = rig
         self._p = pack_plant(plant)
         self._counts = float(rig.sensor.counts_per_rev)
@@ -120,10 +138,7 @@ class VirtualRig:
         self.hold_timeout = hold_timeout
         self.clock = clock
         self._rng = random.Random(self.faults.seed)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.setblocking(False)
-        self.address = self.sock.getsockname()
+        self.send: Callable[[bytes, object], None] = lambda data, addr: None
         self.receiver = Receiver(COMMAND, max_age=2 * self.ts)
         self._t_plant = clock()
         self._u = 0.0  # held command [rad/s]
@@ -142,11 +157,6 @@ class VirtualRig:
             "commands": 0, "replies": 0, "dropped": 0, "corrupted": 0, "delayed": 0,
             "foreign": 0, "non_finite": 0, "hold_expired": 0,
         }  # fmt: skip
-
-    @property
-    def port(self) -> int:
-        """The UDP port bound."""
-        return self.address[1]
 
     # -- plant ---------------------------------------------------------------------------
 
@@ -247,35 +257,23 @@ class VirtualRig:
 
     def _send(self, data: bytes, addr) -> None:
         try:
-            self.sock.sendto(data, addr)
+            self.send(data, addr)
             self.counters["replies"] += 1
         except OSError:
             pass
 
-    # -- loop ----------------------------------------------------------------------------
+    # -- time ----------------------------------------------------------------------------
 
-    def serve(self, should_stop: Callable[[], bool], housekeeping: float = 1e-3) -> None:
-        """Serve until ``should_stop()``; wakes at least every ``housekeeping`` seconds."""
-        sock, clock = self.sock, self.clock
-        while not should_stop():
-            now = clock()
-            wait = housekeeping
-            if self._outbox:
-                wait = min(wait, self._outbox[0][0] - now)
-            data = addr = None
-            # select() waits with µs resolution; a socket timeout would round up to 1 ms
-            if select.select((sock,), (), (), max(wait, 0.0))[0]:
-                try:
-                    data, addr = sock.recvfrom(MAX_FRAME + 16)
-                except OSError:  # nothing after all, or an ICMP error: no data
-                    data = None
-            now = clock()
-            self._integrate(now)
-            if data is not None:
-                self.handle(data, addr, now)
-            while self._outbox and self._outbox[0][0] <= now:
-                _, _, frame, addr = heapq.heappop(self._outbox)
-                self._send(frame, addr)
+    def advance(self, now: float) -> None:
+        """Integrate the plant to ``now`` [s] and send the delayed replies due by then."""
+        self._integrate(now)
+        while self._outbox and self._outbox[0][0] <= now:
+            _, _, frame, addr = heapq.heappop(self._outbox)
+            self._send(frame, addr)
+
+    def next_release(self) -> float | None:
+        """When the next delayed reply is due [s], or None."""
+        return self._outbox[0][0] if self._outbox else None
 
     def summary(self) -> dict:
         """Counters, rejected frames by reason and the plant's last state, for the exit line."""
@@ -287,6 +285,99 @@ class VirtualRig:
             "broken": self.broken,
         }
 
+
+class UdpRigServer:
+    """Serves ``rig`` on the wall clock over UDP on ``host:port`` (port 0: any free one)."""
+
+    def __init__(self, rig: VirtualRig, host: str = "127.0.0.1", port: int = 0):
+        self.rig = rig
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.address = self.sock.getsockname()
+        rig.send = self.sock.sendto
+
+    @property
+    def port(self) -> int:
+        """The UDP port bound."""
+        return self.address[1]
+
+    def serve(self, should_stop: Callable[[], bool], housekeeping: float = 1e-3) -> None:
+        """Serve until ``should_stop()``; wakes at least every ``housekeeping`` seconds."""
+        sock, rig = self.sock, self.rig
+        clock = rig.clock
+        while not should_stop():
+            now = clock()
+            due = rig.next_release()
+            wait = housekeeping if due is None else min(housekeeping, due - now)
+            data = addr = None
+            # select() waits with µs resolution; a socket timeout would round up to 1 ms
+            if select.select((sock,), (), (), max(wait, 0.0))[0]:
+                try:
+                    data, addr = sock.recvfrom(MAX_FRAME + 16)
+                except OSError:  # nothing after all, or an ICMP error: no data
+                    data = None
+            now = clock()
+            rig.advance(now)
+            if data is not None:
+                rig.handle(data, addr, now)
+
     def close(self) -> None:
         """Close the socket."""
         self.sock.close()
+
+
+class InProcessLink:
+    """The host's end of a link to ``rig`` in the same process, in the simulated time of
+    ``clock`` (a :class:`~ehakit.runtime.hardware.Transport`).
+
+    A command reaches the rig the moment it is sent; a reply is received when the rig
+    sends it (at once, or after the rig's injected delay or stall). :meth:`recv` moves
+    the clock to the reply's arrival, or to ``until`` if none comes by then.
+    """
+
+    ADDRESS = ("in-process", 0)
+
+    def __init__(self, rig: VirtualRig, clock: VirtualClock):
+        self.rig = rig
+        self.clock = clock
+        self._inbox: collections.deque[bytes] = collections.deque()
+        rig.send = lambda data, addr: self._inbox.append(data)
+
+    def send(self, data: bytes) -> None:
+        """Hand a datagram to the rig now."""
+        now = self.clock.t
+        self.rig.advance(now)
+        self.rig.handle(data, self.ADDRESS, now)
+
+    def recv(self, until: float) -> bytes | None:
+        """The next reply, advancing the clock to when it arrives (at most ``until``)."""
+        while not self._inbox:
+            due = self.rig.next_release()
+            if due is None or due > until:
+                self.clock.advance_to(until)
+                return None
+            self.clock.advance_to(due)
+            self.rig.advance(self.clock.t)
+        return self._inbox.popleft()
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def in_process(rig: Rig, clock: VirtualClock, **options) -> tuple[FrameHardware, VirtualRig]:
+    """The runtime's hardware for a :class:`VirtualRig` of ``rig`` running in this process
+    in the simulated time of ``clock``, and that rig (``options``: :class:`VirtualRig`'s).
+
+    Run :func:`ehakit.runtime.runner.run` with it and a
+    ``Pacer(ts, clock=clock.now, sleep=clock.sleep)``: a deterministic run of the whole
+    runtime (pacing, protocol, supervisor, log) against the truth plant, whatever the
+    machine's load.
+    """
+    vrig = VirtualRig(rig, clock=lambda: clock.t, **options)
+    link = InProcessLink(vrig, clock)
+    return FrameHardware(link, rig.timing.sample_time, clock=clock.now, url="in-process"), vrig
