@@ -10,7 +10,7 @@ Run with ``python benchmarks/runtime_dashboard.py [--duration 10] [--repeat 3]
   Chromium (Playwright) the moment it is served; the page's *arm* starts the run and the
   page stays open, plotting, until the run ends;
 * with ``--main SRC`` (the ``src`` folder of another checkout, e.g. an export of
-  ``main``), the page run once more with that code (``PYTHONPATH=SRC``), for the
+  ``main``), both runs once more with that code (``PYTHONPATH=SRC``), for the
   before/after comparison.
 
 Every run allows any number of overruns and a 1 s link timeout so that it completes; the
@@ -164,7 +164,8 @@ def main() -> None:
     port = int(_line(rig, "listening on udp://127.0.0.1:").split()[0])
     modes = [("no page", False, None), ("page", True, None)]
     if args.main:
-        modes.append(("page, --main code", True, args.main))
+        modes += [("no page, --main code", False, args.main),
+                  ("page, --main code", True, args.main)]  # fmt: skip
     rows = []
     try:
         for i in range(args.repeat):
@@ -182,10 +183,11 @@ def main() -> None:
               "wake_max_ms", "send_p99_ms", "send_max_ms", "Me_deg")  # fmt: skip
     cols = [c for c in wanted if c in frame]
     print(frame.groupby("mode", sort=False)[cols].median().to_string(float_format="%.3g"))
-    base = frame[frame["mode"] == "no page"]["missed_per_10s"].median()
-    for name, *_ in modes[1:]:
-        m = frame[frame["mode"] == name]["missed_per_10s"].median()
-        print(f"missed deadlines per 10 s, {name} / no page: {m:.3g} / {base:.3g}")
+    missed = frame.groupby("mode", sort=False)["missed_per_10s"].median()
+    for base, page in (("no page", "page"), ("no page, --main code", "page, --main code")):
+        if base in missed and page in missed:
+            print(f"missed deadlines per 10 s, {page} / {base}: "
+                  f"{missed[page]:.3g} / {missed[base]:.3g}")  # fmt: skip
     if args.out:
         args.out.write_text(json.dumps(rows, indent=1) + "\n")
 

@@ -51,7 +51,7 @@ class ScriptedPacer(Pacer):
 
 
 def virtual_run(
-    controller: str = "pid",
+    controller="pid",
     *,
     rig: str = "default-rig",
     scenario: str = "fast-light",
@@ -66,6 +66,7 @@ def virtual_run(
     served_rig: ek.Rig | None = None,
 ):
     """One run of the real loop against an in-process virtual rig in simulated time.
+    ``controller``: a name, or a function of the clock that returns a controller object.
     Returns (outcome, the log as a DataFrame, the virtual rig, the limits)."""
     the_rig = ek.load_rig(rig)
     scen = ek.load_scenario(scenario)
@@ -81,7 +82,10 @@ def virtual_run(
         served_rig or the_rig, clock, start_angle=scen.start_angle, load_mass=scen.load_mass,
         faults=faults, pressure=pressure,
     )  # fmt: skip
-    ctrl = resolve(ek.make_controller(controller), the_rig)
+    if isinstance(controller, str):
+        ctrl = resolve(ek.make_controller(controller), the_rig)
+    else:
+        ctrl = controller(clock)
     lim = rig_limits(ek.load_rig(limits_rig) if limits_rig else the_rig, ctrl.u_limit,
                      **(limits or {}))  # fmt: skip
     sink = MemoryChunks()
@@ -115,6 +119,18 @@ def test_a_10_s_run_in_virtual_time_tracks_as_simulate_does(pid_run):
     }  # fmt: skip
     assert out.armed_ticks == 10_000 and len(log) == out.ticks
     assert np.array_equal(log["k"], np.arange(len(log)))  # nothing lost, nothing repeated
+
+
+@pytest.mark.parametrize("rig", ["table1-low-leak", "air-friction-rig"])
+def test_a_10_s_esmobc_run_in_virtual_time_tracks_within_1_5x_of_simulate(rig):
+    # ESMOBC's sliding-mode command is chaotic: µs of difference in when the rig samples
+    # and applies it change its trajectory after ~60 ms (measured: Me 0.920 against
+    # 0.924 deg on table1-low-leak, 0.118 against 0.108 on air-friction-rig).
+    out, _, _, _ = virtual_run("esmobc", rig=rig)
+    assert out.state == "completed" and out.faults == [] and out.missed_deadlines == 0
+    sim = ek.simulate(ek.make_controller("esmobc"), "fast-light", rig).metrics()
+    for key in ("Me_deg", "mu_deg"):
+        assert sim[key] / 1.5 <= out.metrics[key] <= 1.5 * sim[key], key
 
 
 def test_every_tick_logs_its_timing_and_the_send_time_is_the_read_plus_the_work(pid_run):
@@ -166,8 +182,10 @@ class SlowUpdate:
     """A controller whose ``n``-th update (after the loop's warm-up call) computes for
     ``seconds`` of virtual time: a tick whose own work overruns."""
 
+    u_limit = 2000.0
+
     def __init__(self, clock: VirtualClock, n: int, seconds: float):
-        self.inner = ek.make_controller("pid", u_limit=2000.0)
+        self.inner = ek.make_controller("pid", u_limit=self.u_limit)
         self.clock, self.n, self.seconds, self.calls = clock, n, seconds, -1
 
     def init(self, y):
@@ -181,21 +199,14 @@ class SlowUpdate:
 
 
 def test_an_overrunning_tick_skips_to_the_next_grid_point_and_counts_once():
-    clock = VirtualClock(start=1000.0, read_cost=READ_COST)
-    rig = ek.load_rig("default-rig")
-    scen = ek.load_scenario("fast-light")
-    hw, _ = in_process(rig, clock, start_angle=scen.start_angle, load_mass=scen.load_mass)
-    sink = MemoryChunks()
-    log = ChunkLog(sink, 1000)
-    slow = SlowUpdate(clock, n=300, seconds=2.3e-3)  # 2.3 ms: the next 2 deadlines pass
-    out = run(slow, hw, scen.reference, RunSettings(TS, 1.0, 0.5, rig_limits(rig, 2000.0)),
-              log, pacer=ScriptedPacer(clock))  # fmt: skip
-    log.flush()
-    k, skipped = sink.column("k"), sink.column("skipped")
+    # the 300th update computes for 2.3 ms: the next 2 deadlines pass
+    out, log, _, _ = virtual_run(lambda clock: SlowUpdate(clock, n=300, seconds=2.3e-3),
+                                 duration=1.0)  # fmt: skip
+    k, skipped = log["k"].to_numpy(), log["skipped"].to_numpy()
     assert out.state == "completed" and out.missed_deadlines == 2
     i = int(np.flatnonzero(skipped)[0])
     assert k[i] == k[i - 1] + 3 and skipped[i] == 2  # no tick replayed
-    assert sink.column("lateness_ms")[i] < 0.01  # waited for the grid point ahead
+    assert log["lateness_ms"].iloc[i] < 0.01  # waited for the grid point ahead
     assert out.timing["late_wakes"] == 0  # the work overran; the OS did not wake it late
 
 
@@ -352,8 +363,10 @@ def test_soft_angle_limits_pass_only_inward_commands_inside_the_margin():
 class NanAfter:
     """PID whose output turns NaN after ``n`` updates."""
 
+    u_limit = 2000.0
+
     def __init__(self, n: int):
-        self.inner = ek.make_controller("pid", u_limit=2000.0)
+        self.inner = ek.make_controller("pid", u_limit=self.u_limit)
         self.n, self.calls = n, -1  # -1: the loop's warm-up call is not an update
 
     def init(self, y):
@@ -366,17 +379,9 @@ class NanAfter:
 
 
 def test_a_non_finite_command_faults_to_neutral_in_its_tick():
-    clock = VirtualClock(start=1000.0, read_cost=READ_COST)
-    rig = ek.load_rig("default-rig")
-    scen = ek.load_scenario("fast-light")
-    hw, _ = in_process(rig, clock, start_angle=scen.start_angle, load_mass=scen.load_mass)
-    sink = MemoryChunks()
-    log = ChunkLog(sink, 100)
-    out = run(NanAfter(100), hw, scen.reference, RunSettings(TS, 2.0, 1.0, rig_limits(rig, 2e3)),
-              log, pacer=ScriptedPacer(clock))  # fmt: skip
-    log.flush()
+    out, log, _, _ = virtual_run(lambda clock: NanAfter(100), duration=2.0)
     assert out.state == "faulted" and [f.kind for f in out.faults] == ["command_invalid"]
-    u, state, u_ctrl = sink.column("u"), sink.column("state"), sink.column("u_ctrl")
+    u, state, u_ctrl = (log[c].to_numpy() for c in ("u", "state", "u_ctrl"))
     assert u[-1] == 0.0 and state[-1] == 2 and np.isfinite(u).all()
     assert np.isnan(u_ctrl[-1]) and out.armed_ticks == 100  # the 100th update's tick ran
 
