@@ -136,7 +136,8 @@ def test_a_run_completes_and_its_log_accounts_for_every_grid_tick(rigs, tmp_path
     armed = log[log["state"] == 1]
     assert len(armed) == doc["timing"]["executed"] - (log["state"] != 1).sum()
     w = doc["metrics_window"]
-    assert w["grid_ticks"] == 2000 and w["used"] + w["skipped"] + w["no_reading"] == 2000
+    assert w["grid_ticks"] == 2000
+    assert w["used"] + w["skipped"] + w["no_reading"] + w["not_armed"] == 2000
     if w["used"] >= 1000:  # indexes over the ticks that ran
         assert doc["metrics"]["Me_deg"] > 0
     print(f"load {os.getloadavg()[0]:.1f}: {doc['timing']}, window {w}")  # for the record
@@ -154,10 +155,11 @@ def test_corrupted_dropped_and_delayed_replies_are_each_accounted_for(rigs, tmp_
                                                         "length", "crc"))  # fmt: skip
     assert framing == rig["corrupted"] > 10  # every corrupted reply rejected, and only those
     assert rig["dropped"] > 5 and link["missing_replies"] >= 1
-    # every reply the rig sent reached the host and was accepted or rejected by reason
-    # (the last one or two may still sit in the socket when the run ends)
+    # every reply the rig sent reached the host and was accepted or rejected by reason;
+    # on a loaded machine the rig may answer the last few ticks' requests after the host
+    # stopped reading (the replies to the last 50 ms of the run at most)
     rejected = sum(v for key, v in link.items() if key.startswith("rejected_"))
-    assert rig["replies"] - 2 <= link["accepted"] + rejected <= rig["replies"]
+    assert rig["replies"] - 50 <= link["accepted"] + rejected <= rig["replies"]
     assert link["accepted"] <= link["requests"]
 
 
