@@ -435,7 +435,12 @@ def _run_session(ctrl, scen, hw, out, ts, run_s, eval_window, limits, board) -> 
     )
     sink = ParquetChunks(out / LOG_NAME)
     # The first reading tells whether the rig reports pressure; the log's columns follow.
-    probe = hw.read(hw.clock() + 0.2)
+    # Asked for until the connect timeout (a loaded rig may be late to answer); none by
+    # then and the run faults on the link anyway.
+    end = hw.clock() + settings.connect_timeout
+    probe = None
+    while probe is None and hw.clock() < end:
+        probe = hw.read(min(end, hw.clock() + 0.05))
     log = ChunkLog(sink, chunk_rows=250, pressure=probe is not None and math.isfinite(probe.p1))
     document = {
         "state": INTERRUPTED,
