@@ -3,7 +3,8 @@
     python benchmarks/identify.py [--case csv|runtime] [--params 6|9|NAME,...]
                                   [--duration 60] [--workers N]
 
-A hidden truth rig departs from the default rig (``table1-low-leak``) in every parameter
+A hidden truth rig departs from ``table1-low-leak`` (the default rig when issue 20 was
+filed; the search starts there, named explicitly so the case stays the same) in every parameter
 fitted (leakage 100x, friction, air, pump, inertia; with ``--params 9`` also a 4 ms motor
 lag, a 2 rad/s deadband and the Stribeck width). PID tracks a multisine from ``ehakit
 excite``:
@@ -13,7 +14,7 @@ excite``:
 * ``runtime``: ``ehakit rig serve --rig hidden.toml --pressure`` and ``ehakit run``
   against it in real time; the log is ``run/log.parquet`` with ``send_ms``.
 
-The log is identified from the default rig (global stage on). Prints the wall time
+The log is identified from ``table1-low-leak`` (global stage on). Prints the wall time
 (targets on the 2-core machine: 6 parameters <= 120 s, 9 <= 300 s), the load average
 before and after, the replays it took as a ratio to one replay of the whole log and to one
 closed-loop simulation measured in the same run, and the values against the truth.

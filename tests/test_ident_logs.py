@@ -273,6 +273,8 @@ def test_runtime_log_keeps_armed_ticks_and_fills_skipped_ones(tmp_path):
     np.testing.assert_allclose(np.diff(log.t), 1e-3, rtol=1e-9)
     np.testing.assert_allclose(log.u[[200, 201]], u[299])  # held through the skipped ticks
     np.testing.assert_allclose(log.y, y[100:], rtol=1e-12)  # linear angle: interpolation exact
+    # Filled-in angles are not measurements: they carry no weight in the fit.
+    assert not log.valid[[200, 201, 300]].any() and log.valid.sum() == 497
     # Too many holes: refused, naming the file.
     sparse = np.arange(0, 600, 2)
     _runtime_log(tmp_path / "bad.parquet", sparse, y[sparse], u[sparse], np.full(300, ARMED))
@@ -291,6 +293,10 @@ def test_time_units_header_and_option(tmp_path):
     # Without the unit, a ms column is refused naming the column and the likely cause.
     with pytest.raises(LogError, match=r"opt.csv: column t, rows 1-400: the time step is 1 s.*ms"):
         read_log(tmp_path / "opt.csv")
+    minutes = rows.copy()
+    minutes[:, 0] /= 60.0  # a 1-kHz log in minutes: 17-µs steps (was refused as too short)
+    with pytest.raises(LogError, match=r"min.csv: column t, rows 1-400: .* in minutes"):
+        read_log(_write(tmp_path / "min.csv", "t,u,y", minutes))
 
 
 def test_logs_that_cannot_inform_are_refused(tmp_path, default_rig):
@@ -338,11 +344,13 @@ def test_runtime_log_send_times_and_the_command_before_arming(tmp_path):
     u = np.where(k < 50, 0.0, 5.0 + np.sin(k / 20.0))
     send = np.full(300, 0.4)
     send[120] = np.nan  # a tick without the value: the median
+    late = np.zeros(300)
+    late[[150, 151]] = 0.3  # two ticks started 0.3 sample late: their readings are not used
     cols = {
         "k": pa.array(k, pa.int64()), "t": pa.array(k * 1e-3), "ref": pa.array(np.zeros(300)),
         "y": pa.array(0.5 + 1e-3 * k), "u": pa.array(u), "u_ctrl": pa.array(u),
         "state": pa.array(state, pa.int8()), "skipped": pa.array(np.zeros(300, np.int32)),
-        "lateness_ms": pa.array(np.zeros(300)), "send_ms": pa.array(send, mask=np.isnan(send)),
+        "lateness_ms": pa.array(late), "send_ms": pa.array(send, mask=np.isnan(send)),
     }  # fmt: skip
     (tmp_path / "log.parquet").mkdir()
     pq.write_table(pa.table({c: cols[c] for c in COLUMNS if c in cols}),
@@ -350,6 +358,7 @@ def test_runtime_log_send_times_and_the_command_before_arming(tmp_path):
     log = read_log(tmp_path / "log.parquet")
     assert log.n == 250 and log.u_before == 0.0
     np.testing.assert_allclose(log.send, 0.4e-3)
+    np.testing.assert_array_equal(np.flatnonzero(~log.valid), [100, 101])
 
 
 def test_excite_proposes_an_experiment_or_says_it_cannot(tmp_path):

@@ -39,9 +39,10 @@ LATE_READING = 0.1
 P_ATM = 101325.0
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6}
-# Sample steps a log may have [s]: faster than 100 kHz or slower than 50 Hz is a wrong time
-# unit (a time column in ms reads as 1 s steps) or a log too coarse for the plant.
-SAMPLE_TIME_RANGE = (1e-5, 0.05)
+# Sample steps a log may have [s]: faster than 20 kHz or slower than 50 Hz is a wrong time
+# unit (a time column in ms reads as 1 s steps, one in minutes of a 1-kHz log as 17 µs
+# steps) or a log too coarse for the plant.
+SAMPLE_TIME_RANGE = (5e-5, 0.05)
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 COMMAND_UNITS = {
     "rad/s": 1.0,
