@@ -231,7 +231,8 @@ def test_out_dir_rules_and_simulator_only_controllers(rigs, tmp_path, monkeypatc
     code, output, doc = run_proc(out, port, "--duration", "0.2", "--force", *ROBUST)
     assert (code, doc["state"]) in ((0, "completed"), (130, "interrupted")), output
     assert (out / "notes.txt").read_text() == "mine"  # --force keeps what ehakit did not write
-    assert {p.name for p in out.iterdir()} == {"notes.txt", "run.json", "log.parquet"}
+    names = {p.name for p in out.iterdir()}
+    assert names == {"notes.txt", "run.json", "log.parquet", "ehakit-files.json"}, names
     result, _ = run_cli(tmp_path / "x", port, "--hardware", "tcp://nowhere")
     assert result.exit_code == 2 and "udp://HOST:PORT" in result.output
 
