@@ -10,7 +10,7 @@ import ehakit as ek
 @pytest.fixture(scope="session")
 def default_rig() -> ek.Rig:
     """The rig these tests' numbers were measured on: ``air-friction-rig``, the default until
-    issue 15 (now ``ehakit.params.presets.DEFAULT_RIG`` is ``table1-low-leak``)."""
+    issue 15 (the default is now ``ehakit.params.presets.DEFAULT_RIG``)."""
     return ek.load_rig("air-friction-rig")
 
 
@@ -29,3 +29,20 @@ def chromium_path() -> str:
     if path is None:
         pytest.skip("chromium not installed: run scripts/ensure-chromium.sh (make test does)")
     return path
+
+
+@pytest.fixture(autouse=True)
+def _registries_as_found():
+    """Each test leaves the controller and observer registries as it found them (a plug-in
+    one test registers from a file must not clash with another's of the same name, whatever
+    the order the tests run in). The installed plug-ins are loaded first, so the snapshot
+    keeps them."""
+    from ehakit.control.registry import CONTROLLERS, OBSERVERS, load_entry_points
+
+    load_entry_points()
+    controllers, observers = dict(CONTROLLERS), dict(OBSERVERS)
+    yield
+    CONTROLLERS.clear()
+    CONTROLLERS.update(controllers)
+    OBSERVERS.clear()
+    OBSERVERS.update(observers)
