@@ -8,7 +8,7 @@ import pytest
 import ehakit as ek
 from ehakit.metrics import INDEXES
 from ehakit.sim.batch import BatchResult, RunSpec, simulate_batch
-from ehakit.sim.kernel import FULL_COLUMNS, LANES
+from ehakit.sim.kernel import COL, FULL_COLUMNS, LANES
 
 COLUMNS = ["run", "controller", "scenario", "seed", "diverged", "diverge_time", "reason"]
 
@@ -96,6 +96,24 @@ def test_indexes_without_logs_equal_those_with_logs(batch, mixed_runs):
     assert lean.logs is None
     for name in INDEXES:
         assert np.array_equal(lean.table[name].to_numpy(), batch.table[name].to_numpy())
+
+
+def test_the_index_windows_are_the_logs_window_in_both_modes(batch, mixed_runs):
+    """keep_window returns what the indexes reduce: e1, u, u_drive over the index window,
+    the same numbers with or without full logs."""
+    lean = simulate_batch(mixed_runs, keep_window=True)
+    both = simulate_batch(mixed_runs[:3], keep_logs=True, keep_window=True)
+    assert lean.logs is None and batch.windows is None
+    for i, spec in enumerate(mixed_runs):
+        log = batch.logs[i]
+        start = spec.scenario.eval_start(spec.rig.timing.sample_time)
+        want = np.stack(
+            [log[start:, COL["theta"]] - log[start:, COL["ref"]], log[start:, COL["u"]],
+             log[start:, COL["u_drive"]]], axis=-1,
+        )  # fmt: skip
+        assert np.array_equal(lean.windows[i], want), f"run {i}"
+        if i < 3:
+            assert np.array_equal(both.windows[i], want), f"run {i}"
 
 
 def test_a_diverging_run_is_flagged_with_its_time_and_reason_not_raised():

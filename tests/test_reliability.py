@@ -483,6 +483,48 @@ def test_a_command_pinned_at_the_pump_limit_is_warned(capsys):
     assert any("pump limit" in w for w in doc["warnings"]) and "warning:" in err
 
 
+def test_a_command_at_the_limit_and_estimates_that_explain_nothing_are_warned(capsys):
+    """ESMOBC on the default rig: at the pump limit ~37 % of the window (more than 5 %),
+    and its x3 and disturbance estimates miss their targets by more than half their rms.
+    simulate --json shows the same warnings check_result gives reproduce."""
+    from ehakit.sim.preflight import check_result, run_estimate_ratios
+
+    short = ["--set", "scenario.duration=4", "--set", "scenario.eval_window=2"]
+    code, out, err = run_cli(capsys, "simulate", "-c", "esmobc", "-s", "fast-light", "--json",
+                             *short)  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert 0.05 < doc["metrics"]["sat_frac"] < 0.95
+    limit = [w for w in doc["warnings"] if "pump limit" in w]
+    assert len(limit) == 1 and f"{100 * doc['metrics']['sat_frac']:.0f} %" in limit[0]
+    missed = [w for w in doc["warnings"] if "estimate" in w]
+    assert any("xhe" in w for w in missed) and not any("xh2" in w for w in missed)
+    assert err.count("warning:") == len(doc["warnings"])
+    scen = load_scenario("fast-light").with_overrides({"duration": 4.0, "eval_window": 2.0})
+    result = ek.simulate(ek.make_controller("esmobc"), scen)
+    assert check_result(result) == doc["warnings"]
+    ratios = run_estimate_ratios(result)
+    assert ratios["xhe"] > 0.5 > ratios["xh2"]
+    # The matched rig (truth = ESMOBC's model): never at the limit, estimates follow: quiet.
+    matched = ek.simulate(ek.make_controller("esmobc"), scen, "table1")
+    assert matched.metrics()["sat_frac"] == 0
+    assert max(run_estimate_ratios(matched).values()) < 0.5
+    assert check_result(matched) == []
+    # A baseline has no ESMO to judge.
+    assert run_estimate_ratios(ek.simulate(ek.make_controller("pid"), scen)) == {}
+
+
+def test_the_limit_warning_starts_above_five_percent():
+    from ehakit.sim.preflight import estimate_warnings, limit_warning
+
+    assert limit_warning(0.05, 2000.0) == [] and limit_warning(None, 2000.0) == []
+    assert "6 %" in limit_warning(0.06, 2000.0)[0]
+    assert "not the controller" in limit_warning(0.97, 2000.0)[0]
+    assert estimate_warnings({"xh2": 0.5, "xh3": 0.2}) == []
+    (only,) = estimate_warnings({"xh2": 0.1, "xhe": 1.0})
+    assert "xhe" in only and "1.00 x" in only
+
+
 # --- margins: ehakit's against python-control's, decided by closed-loop eigenvalues ----------
 
 
@@ -545,7 +587,8 @@ def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
     code, _, err = run_cli(capsys, "reproduce", "--out", "res")  # no --force needed
     assert code == 0, err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is True
-    assert json.loads((workspace / "res" / "results.json").read_text())["warnings"] == []
+    warned = json.loads((workspace / "res" / "results.json").read_text())["warnings"]
+    assert warned and all("esmobc" in w for w in warned)  # ESMOBC at the pump limit
 
 
 def test_analyze_on_a_controller_that_reads_the_truth_is_a_note_not_a_crash():

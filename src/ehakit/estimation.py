@@ -33,6 +33,8 @@ TARGET_LABELS = {
     "xh3": "x3 + d1",
     "xhe": "d2 + ḋ1 + Kb·Ct·d1",
 }
+#: The paper's figure of each estimate.
+PAPER_FIGURES = {"xh2": 8, "xh3": 9, "xhe": 10}
 #: An estimate whose error ratio exceeds this explains less than half of its target.
 EXPLAINS_NOTHING = 0.5
 
@@ -90,6 +92,7 @@ def error_ratios(
 __all__ = [
     "ESTIMATES",
     "EXPLAINS_NOTHING",
+    "PAPER_FIGURES",
     "TARGET_LABELS",
     "chamber_stiffness",
     "error_ratio",

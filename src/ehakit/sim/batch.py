@@ -52,10 +52,14 @@ class BatchResult:
     :data:`ehakit.metrics.INDEXES` over the scenario's evaluation window (NaN if diverged).
     ``logs`` holds each run's full log (:data:`~ehakit.sim.kernel.FULL_COLUMNS`) if asked
     for, else None; a diverged run's log ends with the last sample before the failure.
+    ``windows`` holds, if asked for, each finished run's index window as an (n, 3) array of
+    :data:`~ehakit.sim.kernel.METRIC_COLUMNS` (e1 [rad], u, u_drive [rad/s]; None for a
+    diverged run): what the indexes were computed from, at no extra simulation cost.
     """
 
     table: pd.DataFrame
     logs: list[np.ndarray] | None
+    windows: list[np.ndarray | None] | None = None
 
 
 def _submit_lanes(
@@ -152,6 +156,7 @@ def simulate_batch(
     *,
     workers: int | None = None,
     keep_logs: bool = False,
+    keep_window: bool = False,
     progress: Callable[[int], None] | None = None,
 ) -> BatchResult:
     """Simulate many closed-loop runs on ``workers`` threads (None: all cores).
@@ -167,6 +172,9 @@ def simulate_batch(
     keep_logs : bool
         Also return each run's full log (23 float64 columns per sample: memory grows as
         runs x samples x 184 bytes).
+    keep_window : bool
+        Also return each run's index window (e1, u, u_drive: 24 bytes per sample), which
+        the engine computes anyway; far cheaper than ``keep_logs``.
     progress : callable, optional
         Called with the number of runs finished so far, after each chunk.
 
@@ -184,6 +192,7 @@ def simulate_batch(
     t_div = np.full(n, np.nan)
     reason = [""] * n
     logs: list[np.ndarray | None] = [None] * n
+    windows: list[np.ndarray | None] = [None] * n
 
     # Group runs that can share lanes: same controller step and observer (the compiled
     # parts, with equal vector sizes), same sample count, period and substeps, and index
@@ -224,6 +233,8 @@ def simulate_batch(
         else:
             e1, u, ud = out[:, :, 0], out[:, :, 1], out[:, :, 2]
         got = _indexes(e1, u, ud, [p.u_limit for p in chunk])
+        if keep_window:  # out holds METRIC_COLUMNS already unless it holds full logs
+            window = np.stack([e1, u, ud], axis=-1) if keep_logs else out
         for j, i in enumerate(idx):
             if ok[j]:
                 for name in INDEXES:
@@ -237,6 +248,8 @@ def simulate_batch(
                 # integration broke the state).
                 keep = chunk[j].n_steps if ok[j] else int(k_end[j])
                 logs[i] = out[j, :keep].copy()
+            if keep_window and ok[j]:
+                windows[i] = window[j].copy()
         done += len(idx)
         if progress is not None:
             progress(done)
@@ -271,7 +284,11 @@ def simulate_batch(
             **values,
         }
     )
-    return BatchResult(table=table, logs=logs if keep_logs else None)
+    return BatchResult(
+        table=table,
+        logs=logs if keep_logs else None,
+        windows=windows if keep_window else None,
+    )
 
 
 __all__ = ["BatchResult", "RunSpec", "simulate_batch"]

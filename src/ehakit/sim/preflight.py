@@ -25,9 +25,14 @@
   relief valve's cracking pressure is refused if RK4 is unstable for the valve's mode
   there (a relief valve part-way open is the stiffest thing in the plant; beta = 1e10
   needs ~40 substeps there, the shipped rigs 4-6).
-- **Saturation** (:func:`check_result`, after a run): a command pinned at the pump limit
-  for (nearly, >= 95 %) the whole evaluation window gets a warning: the indexes then
-  measure the pump, not the controller.
+- **Saturation** (:func:`check_result`, after a run): a command at the pump limit for more
+  than :data:`AT_LIMIT_SHARE` (5 %) of the index window gets a warning (a reader would
+  question it: the paper describes smooth commands); from :data:`PINNED_SHARE` (95 %) on,
+  the warning says the indexes measure the pump, not the controller.
+- **Estimates** (:func:`check_result`, after a run of a controller that reads the ESMO): an
+  estimate whose error rms over the index window exceeds
+  :data:`ehakit.estimation.EXPLAINS_NOTHING` (half) of its target's rms explains nothing
+  of it (:func:`ehakit.estimation.error_ratios`): a warning naming the estimate.
 
 :func:`check_run` raises :class:`PreflightError` (a ParameterError, exit 2) for a refusal
 and returns the warnings (strings) for ``results.json`` / ``--json`` ``"warnings"``.
@@ -44,6 +49,8 @@ from ehakit.params.spec import ParameterError
 
 #: Largest memory [bytes] one run may need (log, noise and the index temporaries).
 MEMORY_LIMIT = 2 * 2**30
+#: Share of the index window at the pump limit above which a run is warned about.
+AT_LIMIT_SHARE = 0.05
 #: Share of the evaluation window at the pump limit from which the command counts as pinned.
 PINNED_SHARE = 0.95
 
@@ -350,20 +357,63 @@ def check_relief(rig, scenario, log: np.ndarray, max_substeps: int = 10000) -> N
     )
 
 
+def limit_warning(share: float | None, u_limit: float) -> list[str]:
+    """The warning for a command at the pump limit ``u_limit`` [rad/s] for ``share`` of the
+    index window (none up to :data:`AT_LIMIT_SHARE`)."""
+    if share is None or not share > AT_LIMIT_SHARE:
+        return []
+    if share >= PINNED_SHARE:
+        why = "the indexes measure the pump limit, not the controller"
+    else:
+        why = "for that time the indexes measure the pump limit, not the control law"
+    return [
+        f"the command sat at the pump limit ({u_limit:g} rad/s) for {100 * share:.0f} % of "
+        f"the index window (warned above {100 * AT_LIMIT_SHARE:.0f} %): {why}"
+    ]
+
+
+def estimate_warnings(ratios) -> list[str]:
+    """Warnings for the ESMO estimates whose error ratio (``{"xh2": rms(err)/rms(target),
+    ...}``, :func:`ehakit.estimation.error_ratios`) exceeds
+    :data:`~ehakit.estimation.EXPLAINS_NOTHING`."""
+    from ehakit.estimation import EXPLAINS_NOTHING, PAPER_FIGURES, TARGET_LABELS
+
+    out = []
+    for name, ratio in ratios.items():
+        ratio = float(ratio)
+        if ratio > EXPLAINS_NOTHING:
+            out.append(
+                f"the ESMO's estimate {name} (cf. Fig. {PAPER_FIGURES[name]}) misses its target "
+                f"{TARGET_LABELS[name]} by an error rms of {ratio:.2f} x the target's rms over "
+                f"the index window (warned above {EXPLAINS_NOTHING:g}; an estimate of 0 scores 1)"
+            )
+    return out
+
+
+def run_estimate_ratios(result) -> dict[str, float]:
+    """The error ratio of each ESMO estimate over a finished run's index window
+    (``{}`` for a controller whose law does not read the ESMO)."""
+    if getattr(type(result.controller), "uses_observer", None) != "esmo":
+        return {}
+    from ehakit.estimation import error_ratios
+
+    ratios = error_ratios(
+        result, result.controller.model, result.rig.timing.sample_time, result.eval_start
+    )
+    return {name: float(value) for name, value in ratios.items()}
+
+
 def check_result(result) -> list[str]:
-    """Warnings about a finished run (a command pinned at the pump limit)."""
-    share = result.metrics().get("sat_frac")
-    if share is not None and share >= PINNED_SHARE:
-        return [
-            f"the command sat at the pump limit ({result.u_limit:g} rad/s) for "
-            f"{100 * share:.0f} % of the evaluation window: the indexes measure the pump "
-            "limit, not the controller"
-        ]
-    return []
+    """Warnings about a finished run: a command at the pump limit for more than
+    :data:`AT_LIMIT_SHARE` of the index window, an ESMO estimate that explains nothing."""
+    out = limit_warning(result.metrics().get("sat_frac"), result.u_limit)
+    return out + estimate_warnings(run_estimate_ratios(result))
 
 
 __all__ = [
+    "AT_LIMIT_SHARE",
     "MEMORY_LIMIT",
+    "PINNED_SHARE",
     "PreflightError",
     "RK4Bound",
     "check_memory",
@@ -374,6 +424,9 @@ __all__ = [
     "check_rk4",
     "check_run",
     "check_start",
+    "estimate_warnings",
+    "limit_warning",
     "rk4_bound",
     "run_bytes",
+    "run_estimate_ratios",
 ]
