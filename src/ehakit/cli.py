@@ -117,19 +117,33 @@ def reproduce(
     csv: Annotated[
         bool, typer.Option("--csv", help="Per-run logs as CSV instead of Parquet.")
     ] = False,
+    ensemble: Annotated[
+        str,
+        typer.Option(
+            "--ensemble",
+            metavar="NAME|FILE|none",
+            help="The ensemble of rigs to compare over: a shipped one's name, a Parquet file "
+            "(ehakit.evidence.save_ensemble) or none (the default rig only). Default: the "
+            "shipped joint posterior, if installed.",
+        ),
+    ] = "paper-evidence",
 ) -> None:
-    """Run the paper's comparison: 4 controllers x 3 scenarios (Tables 2-4, Figures 4-11).
+    """Run the paper's comparison: 4 controllers x 3 scenarios (Tables 2-4, Figures 4-11),
+    on the default rig and over an ensemble of rigs the paper's evidence allows.
 
-    Prints one table per scenario: simulated Me, mu, sigma beside the paper's and the ratio
-    sim/paper, max|u|, TV(u); then one verdict line per scenario.
+    Prints what the evidence allows (the ensemble's summary), per scenario the weighted
+    5-95 % band of Me, mu, sigma over the ensemble with the default rig's value and where
+    the paper's value falls, the probability of each controller having the lowest index,
+    then the default rig's tables (simulated beside the paper's, ratio sim/paper, max|u|,
+    TV(u)), the warnings and the verdicts (the ensemble first).
 
-    Writes OUT/report.html (self-contained: tables, verdicts, warnings, figures, provenance),
-    OUT/results.json, OUT/results.md, OUT/logs/SCENARIO_CONTROLLER.parquet (.csv with --csv)
-    and OUT/figures/fig4..fig11.png.
+    Writes OUT/report.html (self-contained), OUT/results.json (everything, the ensemble's
+    provenance and every member's runs included), OUT/results.md, the default rig's logs
+    OUT/logs/SCENARIO_CONTROLLER.parquet (.csv with --csv) and OUT/figures/*.png.
 
     A diverged run is reported (table and JSON) and the others go on.
     """
-    _reproduce(out, rig, seed, gains, force, csv, controllers)
+    _reproduce(out, rig, seed, gains, force, csv, controllers, ensemble)
 
 
 def _reproduce(
@@ -140,6 +154,7 @@ def _reproduce(
     force: bool,
     csv: bool = False,
     controllers: str = "esmobc,pid,pidvff,stw",
+    ensemble: str = "paper-evidence",
 ) -> None:
     from ehakit.jsonio import read_json
     from ehakit.outdir import MANIFEST, check_output, output_folder
@@ -159,6 +174,10 @@ def _reproduce(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from ehakit import report, report_html
+    from ehakit.comparison import document as ens_doc
+    from ehakit.comparison.figures import write_ensemble_figures
+    from ehakit.comparison.members import resolve_ensemble, run_ensemble
+    from ehakit.comparison.readings import rig_readings, with_readings
     from ehakit.control import make_controller
     from ehakit.params.presets import load_rig
     from ehakit.scenario import load_scenario, scenario_names
@@ -167,6 +186,8 @@ def _reproduce(
     from ehakit.tuning.gains import load_gains
 
     the_rig = load_rig(rig_name or DEFAULT_RIG)
+    readings = rig_readings(rig_name or DEFAULT_RIG)
+    members, ensemble_name, no_ensemble = resolve_ensemble(ensemble, ens_doc.DEFAULT_ENSEMBLE)
     chosen: dict[str, Any] = {}
     for item in (c.strip() for c in controllers.split(",")):
         if not item:
@@ -176,7 +197,9 @@ def _reproduce(
             raise CliError(f"--controllers: {ctrl.name!r} is listed twice")
         chosen[ctrl.name] = ctrl
     tuned = load_gains(*gains) if gains else {}  # after the plug-ins are registered
+    fixed = frozenset(name for name in chosen if tuned.get(name) is not None)
     chosen = {name: tuned.get(name) or ctrl for name, ctrl in chosen.items()}
+    on_rig = with_readings(chosen, readings, fixed)  # a --gains file wins over a reading
     scenarios = [load_scenario(name) for name in scenario_names()]
     out_con, err_con = _console(), _console(stderr=True)
     outcomes: list[report.Outcome] = []
@@ -192,7 +215,7 @@ def _reproduce(
     ) as progress:
         runs = progress.add_task("simulating", total=n_runs)
         for scenario in scenarios:
-            for name, ctrl in chosen.items():
+            for name, ctrl in on_rig.items():
                 progress.update(runs, description=f"simulating {scenario.name} / {name}")
                 case = f"{scenario.name}/{name}"
                 warnings += [f"{case}: {w}" for w in check_run(ctrl, scenario, the_rig)]
@@ -204,6 +227,16 @@ def _reproduce(
                     outcomes.append(report.Outcome(scenario, name, failure=exc))
                 progress.advance(runs)
         sim_seconds = time.perf_counter() - started
+        ensemble_runs = None
+        if members is not None:
+            task = progress.add_task(
+                f"simulating the ensemble ({len(members.members)} rigs)",
+                total=len(members.members),
+            )
+            ensemble_runs = run_ensemble(
+                members, chosen, scenarios, source=ensemble_name, fixed=fixed, seed=seed,
+                progress=lambda done: progress.update(task, completed=done),
+            )  # fmt: skip
 
         with output_folder(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS) as folder:
             logs = folder.path("logs/x").parent
@@ -214,44 +247,83 @@ def _reproduce(
                     path = logs / f"{oc.scenario.name}_{oc.controller}.{suffix}"
                     (oc.result.to_csv if csv else oc.result.to_parquet)(path)
                 progress.advance(writing)
-            drawing = progress.add_task("drawing figures", total=len(report.FIGURES))
-            figures = report.write_figures(
-                outcomes, out / "figures", lambda _: progress.advance(drawing)
-            )
             provenance = {
                 "command": " ".join(["ehakit", *sys.argv[1:]]) if sys.argv else "ehakit reproduce",
                 "rig": the_rig.name,
+                "readings": readings,
                 "gains": [str(g) for g in gains or []],
+                "ensemble": ensemble_name or None,
                 "logs": suffix,
                 "python": platform.python_version(),
                 "platform": platform.platform(),
                 "seconds": {
                     "simulation": sim_seconds,
-                    "total": time.perf_counter() - started,  # up to the report itself
+                    "ensemble": ensemble_runs.seconds if ensemble_runs else 0.0,
                 },
             }
             document = report.results_document(outcomes, the_rig, seed, provenance)
             document["warnings"] = warnings
+            document["ensemble"] = (
+                ens_doc.ensemble_section(ensemble_runs, scenarios, document["scenarios"])
+                if ensemble_runs is not None
+                else ens_doc.no_ensemble_section(no_ensemble)
+            )
+            n_figures = len(report.FIGURES) + (1 + len(scenarios) if ensemble_runs else 0)
+            drawing = progress.add_task("drawing figures", total=n_figures)
+            figures = []
+            if ensemble_runs is not None:
+                grid = {(oc.scenario.name, oc.controller): oc.result for oc in outcomes}
+                figures += write_ensemble_figures(
+                    ensemble_runs, document["ensemble"], out / "figures", grid, scenarios,
+                    on_figure=lambda _: progress.advance(drawing),
+                )  # fmt: skip
+            paths = report.write_figures(
+                outcomes, out / "figures", lambda _: progress.advance(drawing)
+            )
+            figures += [(p, report.figure_caption(p.stem, document)) for p in paths]
+            document["provenance"]["seconds"]["total"] = time.perf_counter() - started
             report.dump_json(document, out / "results.json")
-            (out / "results.md").write_text(report.results_markdown(document))
-            captions = [(p, report.FIGURE_CAPTIONS.get(p.stem, p.stem)) for p in figures]
+            (out / "results.md").write_text(
+                report.results_markdown(document)
+                + "\n"
+                + ens_doc.ensemble_markdown(document["ensemble"])
+            )
             numbers = {s.name: s.paper_table for s in scenarios}
-            report_html.write_report(document, captions, out / "report.html", numbers)
+            report_html.write_report(document, figures, out / "report.html", numbers)
 
+    section = document["ensemble"]
+    if section.get("members"):
+        out_con.print(f"What the evidence allows (ensemble {section['name']}, "
+                      f"{section['members']} rigs):")  # fmt: skip
+        for sentence in section["summary"] or ["(the ensemble carries no summary)"]:
+            out_con.print(f"  {sentence}", highlight=False, markup=False)
+        out_con.print()
+        for scenario in scenarios:
+            out_con.print(ens_doc.band_table(scenario, section, the_rig.name))
+            out_con.print()
+        out_con.print(ens_doc.ranking_table(section))
+        out_con.print()
+    else:
+        out_con.print(f"No ensemble: {section['reason']}.")
+        out_con.print()
     for scenario in scenarios:
         rows = [oc for oc in outcomes if oc.scenario.name == scenario.name]
         out_con.print(report.comparison_table(scenario, rows, the_rig.name))
         out_con.print()
-    print_warnings(warnings)
+    print_warnings(warnings + (ens_doc.warning_lines(section) if section.get("members") else []))
+    if section.get("members"):
+        for name in section["ranking"]:
+            out_con.print(ens_doc.ensemble_verdict_line(name, section), markup=False)
     for name, verdict in document["verdicts"].items():
-        out_con.print(report.verdict_line(name, verdict))
+        out_con.print(f"default rig, {report.verdict_line(name, verdict)}", markup=False)
     diverged = [f"{oc.scenario.name}/{oc.controller}" for oc in outcomes if oc.diverged]
     if diverged:
         out_con.print(f"diverged: {', '.join(diverged)} (see results.json)", style="red")
     total = time.perf_counter() - started
+    over = f", ensemble {ensemble_runs.seconds:.1f} s" if ensemble_runs else ""
     out_con.print(
         f"wrote {out}/report.html, results.json, results.md, {out}/logs/ ({suffix}), "
-        f"{out}/figures/ (simulation {sim_seconds:.1f} s, total {total:.1f} s)"
+        f"{out}/figures/ (simulation {sim_seconds:.1f} s{over}, total {total:.1f} s)"
     )
 
 

@@ -80,6 +80,12 @@ def run_entry(outcome: Outcome) -> dict[str, Any]:
     paper = paper_values(outcome.scenario, outcome.controller)
     entry["paper"] = paper
     entry["ratio"] = cell_ratios(entry, paper)
+    if outcome.result is not None:
+        from ehakit.sim.preflight import run_estimate_ratios
+
+        ratios = run_estimate_ratios(outcome.result)
+        if ratios:
+            entry["estimate_ratios"] = ratios
     return entry
 
 
@@ -525,56 +531,8 @@ def fig_errors(grid: Grid, scenario: str, controllers: list[str], number: int):
     return fig
 
 
-def fig_velocity(oc: Outcome | None):
-    """Figure 8: ESMO velocity estimate x^2 against the true velocity [rad/s]."""
-    fig, axes = _new_figure(rows=2, height=2.4)
-    if oc is None or oc.result is None:
-        _missing(axes[0], oc, "esmobc")
-    else:
-        r = oc.result
-        axes[0].plot(r.time, r["omega"], "k", lw=1.2, label="true velocity x2")
-        axes[0].plot(r.time, r["xh2"], "C1--", lw=0.9, label="ESMO estimate x̂2")
-        axes[0].legend(loc="best", fontsize="small")
-        axes[1].plot(r.time, r["xh2"] - r["omega"], "C3", lw=0.8)
-    axes[0].set(
-        ylabel="velocity [rad/s]", title="Velocity estimate, fast-light, ESMOBC (cf. Fig. 8)"
-    )
-    axes[1].set(ylabel="x̂2 - x2 [rad/s]", xlabel="time [s]")
-    return fig
-
-
-def fig_pressure_term(oc: Outcome | None):
-    """Figure 9: x^3 against x3 + d1 (what it converges to) and the true x3 = Da·PL/Ja.
-
-    The ESMO has no state for the mismatched disturbance d1, so in sliding mode x^3 settles
-    on x3 + d1 (equations.md §4), not on x3.
-    """
-    fig, axes = _new_figure(rows=2, height=2.4)
-    if oc is None or oc.result is None:
-        _missing(axes[0], oc, "esmobc")
-    else:
-        r = oc.result
-        target = r["x3"] + r["d1"]
-        axes[0].plot(r.time, r["x3"], color="0.6", lw=1.2, label="true x3 = Da·PL/Ja")
-        axes[0].plot(r.time, target, "k", lw=1.2, label="x3 + d1 (what x̂3 estimates)")
-        axes[0].plot(r.time, r["xh3"], "C1--", lw=0.9, label="ESMO estimate x̂3")
-        axes[0].legend(loc="best", fontsize="small")
-        axes[1].plot(r.time, r["xh3"] - target, "C3", lw=0.8)
-    axes[0].set(ylabel="[rad/s²]", title="Pressure-term estimate, fast-light, ESMOBC (cf. Fig. 9)")
-    axes[1].set(ylabel="x̂3 - (x3 + d1)", xlabel="time [s]")
-    return fig
-
-
-def xhe_target(result: RunResult) -> np.ndarray:
-    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + Kb·Ct·d1 [rad/s³]
-    (:func:`ehakit.estimation.estimate_targets`)."""
-    from ehakit.estimation import estimate_targets
-
-    return estimate_targets(result, result.controller.model, result.rig.timing.sample_time)["xhe"]
-
-
-#: Moving-average window of Fig. 10's error panel [s]: about one observer time constant
-#: (1/w = 8.3 ms at w = 120 rad/s), to separate the estimate's bias from sample chatter.
+#: Moving-average window of the estimate figures [s]: about one observer time constant
+#: (1/w = 8.3 ms at w = 120 rad/s), to separate what the estimate follows from sample chatter.
 AVERAGE_WINDOW = 0.01
 
 
@@ -585,40 +543,105 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(x, kernel, mode="same")
 
 
-def fig_disturbance(oc: Outcome | None):
-    """Figure 10: ESMO disturbance estimate x^e against the true matched disturbance d2.
+def xhe_target(result: RunResult) -> np.ndarray:
+    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + Kb·Ct·d1 [rad/s³]
+    (:func:`ehakit.estimation.estimate_targets`)."""
+    from ehakit.estimation import estimate_targets
 
-    Because x^3 carries d1, x^e settles on d2 + ḋ1 + f2(x3) - f2(x3 + d1) (see
-    :func:`xhe_target`), drawn too. The lower panel is the estimation error against that
-    target, raw and averaged over :data:`AVERAGE_WINDOW` (the part the observer can follow).
+    return estimate_targets(result, result.controller.model, result.rig.timing.sample_time)["xhe"]
+
+
+#: Per ESMO estimate: the figure's title, the estimate's symbol, the unit, and extra truth
+#: curves drawn beside the target (log column, label).
+ESTIMATE_FIGURES = {
+    "xh2": ("Velocity estimate", "x̂2", "rad/s", ()),
+    "xh3": ("Pressure-term estimate", "x̂3", "rad/s²", (("x3", "true x3 = Da·PL/Ja"),)),
+    "xhe": ("Disturbance estimate", "x̂e", "rad/s³", (("d2", "true d2 (matched)"),)),
+}
+
+
+def _limits(*arrays: np.ndarray, pad: float = 0.12) -> tuple[float, float]:
+    y = np.concatenate([np.asarray(a, float).ravel() for a in arrays])
+    y = y[np.isfinite(y)]
+    if y.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(y.min()), float(y.max())
+    margin = pad * max(hi - lo, 1e-9 * max(abs(lo), abs(hi), 1.0))
+    return lo - margin, hi + margin
+
+
+def fig_estimate(oc: Outcome | None, name: str):
+    """Figures 8-10: one ESMO estimate (``xh2``, ``xh3``, ``xhe``) against what it converges
+    to (:func:`ehakit.estimation.estimate_targets`), the whole run (left) and a zoom on the
+    top reversal as in Fig. 4 (right).
+
+    Upper panels: the estimate (orange) with its target drawn on top (black), on the
+    target's y-scale, so the truth stays visible however much the estimate chatters (a
+    clipped estimate is said in the panel). Lower panels: the estimation error, per sample
+    and averaged over :data:`AVERAGE_WINDOW` (the part that persists beyond sample
+    chatter). The error panel's title gives the error ratio rms(error) / rms(target) over
+    the index window (0 perfect, 1 what an estimate of 0 scores), per sample and averaged.
     """
-    fig, axes = _new_figure(rows=2, height=2.7)
-    ax, err = axes
+    from ehakit.estimation import PAPER_FIGURES, TARGET_LABELS, error_ratio, estimate_targets
+
+    title, symbol, unit, extras = ESTIMATE_FIGURES[name]
+    number = PAPER_FIGURES[name]
+    fig, axes = _two_columns(2, 2.5, sharey=False)
+    (ax, zoom), (err, err_zoom) = axes
+    where = "fast-light, ESMOBC"
     if oc is None or oc.result is None:
         _missing(ax, oc, "esmobc")
     else:
         r = oc.result
-        target = xhe_target(r)
-        ax.plot(r.time, target, "k", lw=0.4, alpha=0.35,
-                label="d2 + ḋ1 + Kb·Ct·d1 (what x̂e estimates)")  # fmt: skip
-        ax.plot(r.time, r["d2"], color="C0", lw=0.8, alpha=0.8, label="true d2 (matched)")
-        ax.plot(r.time, r["xhe"], "C1", lw=1.2, label="ESMO estimate x̂e")
-        ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
-        miss = r["xhe"] - target
+        where = f"{r.scenario.name}, {r.controller.name.upper()}"
+        target = estimate_targets(r, r.controller.model, r.rig.timing.sample_time)[name]
+        estimate = r[name]
         n = max(1, round(AVERAGE_WINDOW / r.rig.timing.sample_time))
-        smooth = _moving_average(miss, n)
-        err.plot(r.time, miss, color="C3", lw=0.4, alpha=0.35, label="per sample")
-        err.plot(r.time, smooth, color="C3", lw=1.2, label=f"{AVERAGE_WINDOW * 1e3:g} ms average")
-        err.axhline(0.0, color="k", lw=0.5)
+        miss = estimate - target
+        miss_s = _moving_average(miss, n)
         w = slice(r.eval_start, None)
-        rms = float(np.sqrt(np.mean(miss[w] ** 2)))
-        rms_s = float(np.sqrt(np.mean(smooth[w] ** 2)))
-        scale = float(np.sqrt(np.mean(target[w] ** 2)))
-        err.set_title(f"index window rms: error {rms:.3g} per sample, {rms_s:.3g} averaged; "
-                      f"target {scale:.3g} [rad/s³]", fontsize="small")  # fmt: skip
-        err.legend(loc="upper right", fontsize="small", framealpha=0.9)
-    ax.set(ylabel="[rad/s³]", title="Disturbance estimate, fast-light, ESMOBC (cf. Fig. 10)")
-    err.set(ylabel="x̂e - target [rad/s³]", xlabel="time [s]")
+        ratio = float(error_ratio(estimate[w], target[w]))
+        ratio_s = float(error_ratio(target[w] + miss_s[w], target[w]))
+        lo, hi = _reversal_window(r)
+        cut = _span(r.time, lo, hi)
+        avg = f"{AVERAGE_WINDOW * 1e3:g} ms average"
+        for panel in (ax, zoom):
+            panel.plot(r.time, estimate, color="C1", lw=0.7, label=f"ESMO {symbol}", zorder=1)
+            for column, label in extras:
+                panel.plot(r.time, r[column], color="C0", ls="--", lw=0.9, label=label, zorder=3)
+            what = f"{TARGET_LABELS[name]} (what {symbol} estimates)"
+            panel.plot(r.time, target, color="k", lw=0.9, label=what, zorder=4)
+        for panel in (err, err_zoom):
+            panel.plot(r.time, miss, color="C3", lw=0.4, alpha=0.35, label="per sample")
+            panel.plot(r.time, miss_s, color="C3", lw=1.1, label=avg)
+            panel.axhline(0.0, color="k", lw=0.5)
+        extra_cols = [r[c] for c, _ in extras]
+        ax.set_ylim(*_limits(target, *extra_cols))
+        zoom.set_ylim(*_limits(target[cut], *(x[cut] for x in extra_cols)))
+        zoom.set_xlim(lo, hi)
+        err_zoom.set_xlim(lo, hi)
+        bound = float(np.percentile(np.abs(miss[w]), 99.5)) if miss[w].size else 1.0
+        err.set_ylim(-1.15 * bound, 1.15 * bound)
+        err_zoom.set_ylim(*_limits(miss[cut]))
+        shown = ax.get_ylim()
+        if estimate[w].min() < shown[0] or estimate[w].max() > shown[1]:
+            ax.text(0.995, 0.03, f"per-sample {symbol} clipped: range {estimate[w].min():.3g} "
+                    f"to {estimate[w].max():.3g}", transform=ax.transAxes, ha="right",
+                    fontsize="x-small", color="0.3")  # fmt: skip
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.02), ncols=4, fontsize="x-small",
+                  frameon=False)  # fmt: skip
+        err.legend(loc="upper right", fontsize="x-small", framealpha=0.85)
+        err.set_title(f"error rms / target rms over the index window: {ratio:.2f} per sample, "
+                      f"{ratio_s:.2f} for the {avg} of the error (0 perfect, 1 explains "
+                      "nothing)", fontsize="small")  # fmt: skip
+        zoom.set_title(f"zoom: top reversal, t = {lo:.3g}-{hi:.3g} s", fontsize="medium")
+        _shade_window(ax, r)
+        _shade_window(err, r)
+    ax.set_ylabel(f"[{unit}]")
+    err.set_ylabel(f"{symbol} - target [{unit}]")
+    err.set_xlabel("time [s]")
+    err_zoom.set_xlabel("time [s]")
+    fig.suptitle(f"{title}, {where} (cf. Fig. {number})")
     return fig
 
 
@@ -671,11 +694,13 @@ FIGURES: dict[str, Callable[[Grid, list[str]], Any]] = {
     "fig5_errors_slow-light": lambda g, c: fig_errors(g, "slow-light", c, 5),
     "fig6_errors_slow-heavy": lambda g, c: fig_errors(g, "slow-heavy", c, 6),
     "fig7_errors_fast-light": lambda g, c: fig_errors(g, "fast-light", c, 7),
-    "fig8_velocity_fast-light": lambda g, c: fig_velocity(g.get(("fast-light", "esmobc"))),
-    "fig9_pressure_term_fast-light": lambda g, c: fig_pressure_term(
-        g.get(("fast-light", "esmobc"))
+    "fig8_velocity_fast-light": lambda g, c: fig_estimate(g.get(("fast-light", "esmobc")), "xh2"),
+    "fig9_pressure_term_fast-light": lambda g, c: fig_estimate(
+        g.get(("fast-light", "esmobc")), "xh3"
     ),
-    "fig10_disturbance_fast-light": lambda g, c: fig_disturbance(g.get(("fast-light", "esmobc"))),
+    "fig10_disturbance_fast-light": lambda g, c: fig_estimate(
+        g.get(("fast-light", "esmobc")), "xhe"
+    ),
     "fig11_control_input_fast-light": lambda g, c: fig_control_input(g, "fast-light", c),
 }
 """The paper's Figures 4-11 (Fig. 4 for every scenario), by file stem."""
@@ -688,13 +713,44 @@ FIGURE_CAPTIONS = {
     "fig5_errors_slow-light": "Fig. 5: tracking errors, slow-light, every panel on one scale.",
     "fig6_errors_slow-heavy": "Fig. 6: tracking errors, slow-heavy, every panel on one scale.",
     "fig7_errors_fast-light": "Fig. 7: tracking errors, fast-light, every panel on one scale.",
-    "fig8_velocity_fast-light": "Fig. 8: ESMO velocity estimate against the true velocity.",
-    "fig9_pressure_term_fast-light": "Fig. 9: ESMO pressure-term estimate against x3 + d1.",
-    "fig10_disturbance_fast-light": "Fig. 10: ESMO disturbance estimate and its error.",
+    "fig8_velocity_fast-light": "Fig. 8: ESMO velocity estimate x̂2 against the true velocity "
+    "x2 (black, on top), whole run and a zoom on the top reversal; below, the error.",
+    "fig9_pressure_term_fast-light": "Fig. 9: ESMO pressure-term estimate x̂3 against x3 + d1, "
+    "what it converges to (black, on top), and the true x3; below, the error.",
+    "fig10_disturbance_fast-light": "Fig. 10: ESMO disturbance estimate x̂e against "
+    "d2 + ḋ1 + Kb·Ct·d1, what it converges to (black, on top), and the true d2; below, the "
+    "error.",
     "fig11_control_input_fast-light": "Fig. 11: the pump-speed command of every controller "
     "(the paper shows ESMOBC only), one scale.",
 }
 """A caption per figure of :data:`FIGURES` (for report.html)."""
+
+#: The estimate each of Figs. 8-10 shows, and the run it comes from.
+FIGURE_ESTIMATES = {
+    "fig8_velocity_fast-light": "xh2",
+    "fig9_pressure_term_fast-light": "xh3",
+    "fig10_disturbance_fast-light": "xhe",
+}
+
+
+def figure_caption(stem: str, document: Mapping[str, Any]) -> str:
+    """:data:`FIGURE_CAPTIONS` ``[stem]``, with the error ratio of Figs. 8-10's estimate
+    (rms(error) / rms(target) over the index window, from ``document``) appended."""
+    caption = FIGURE_CAPTIONS.get(stem, stem)
+    name = FIGURE_ESTIMATES.get(stem)
+    if name is None:
+        return caption
+    entry = document.get("scenarios", {}).get("fast-light", {}).get("esmobc") or {}
+    ratio = (entry.get("estimate_ratios") or {}).get(name)
+    if ratio is None:
+        return caption + " (run not finished: no error ratio)"
+    from ehakit.estimation import EXPLAINS_NOTHING
+
+    verdict = "explains little of its target" if ratio > EXPLAINS_NOTHING else "follows its target"
+    return (
+        f"{caption} Error rms / target rms over the index window: {ratio:.2f} (0 perfect, "
+        f"1 what an estimate of 0 scores): the estimate {verdict} on this rig."
+    )
 
 
 def write_figures(

@@ -44,6 +44,19 @@ def load_rig(name_or_path: str | Path = DEFAULT_RIG) -> Rig:
     )
 
 
+def rig_file_data(name_or_path: str | Path = DEFAULT_RIG) -> tuple[dict, str]:
+    """The raw TOML data of a preset (by name or alias) or a rig file, and where it came
+    from (``"preset NAME"`` / ``"rig file PATH"``): for tables a :class:`Rig` does not keep,
+    such as ``[readings]`` (:func:`ehakit.evidence.readings_of`)."""
+    text = str(name_or_path)
+    if text in ALIASES and not Path(text).exists():
+        text = ALIASES[text]
+    candidate = _preset_dir() / f"{text}.toml"
+    if candidate.is_file():
+        return read_toml(candidate, "rig preset"), f"preset {text}"
+    return read_toml(Path(text), "rig file"), f"rig file {text}"
+
+
 def load_rig_file(path: str | Path) -> Rig:
     """Load a user's rig TOML: ``base`` (a preset name, default :data:`DEFAULT_RIG`) plus
     changes.
