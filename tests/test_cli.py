@@ -1,7 +1,8 @@
 """The ``ehakit`` command line: outputs, refusals and error handling.
 
-One full ``reproduce`` (about 8 s) is shared by the tests that read its outputs; every other
-run is shortened with ``--set scenario.duration=...`` so the file stays well under a minute.
+One full ``reproduce`` (about 8 s, plus a two-rig ensemble) is shared by the tests that read
+its outputs; every other run is shortened with ``--set scenario.duration=...`` so the file
+stays well under a minute.
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ runner = CliRunner()
 SHORT = ["--set", "scenario.duration=1.0", "--set", "scenario.eval_window=0.5"]
 INDEX_KEYS = ("Me_deg", "mu_deg", "sigma_deg", "rmse_deg", "u_max", "u_tv")
 FIGURES = [f"{stem}.png" for stem in report.FIGURES]
+ENSEMBLE_FIGURES = ["ensemble_bands.png"] + [
+    f"ensemble_errors_{s}.png" for s in ek.scenario_names()
+]
 # A rig too coarse to integrate: RK4 with one 20 ms step per sample diverges at once.
 # A short stroke (about +-29 deg): most references run into the end stop, so runs diverge
 # physically. (A coarse RK4 step would diverge too, but is refused before running.)
@@ -60,10 +64,27 @@ def digest(folder: Path) -> dict[str, str]:
     }
 
 
+def two_rigs(path: Path) -> Path:
+    """A two-member ensemble: the default rig itself, and Table 1's leakage with PID's gains
+    read deg -> rpm (weights 3 and 1)."""
+    from ehakit.evidence import Ensemble, Member, save_ensemble
+
+    members = (
+        Member("same", {"plant.Ct": 1e-14}, {"pid": "rad-rad/s"}, 3.0),
+        Member("leaky", {"plant.Ct": 4.267e-12}, {"pid": "deg-rpm"}, 1.0),
+    )
+    summary = ["Two rigs made for the test: the default rig (weight 3) and Table 1's leakage (1)."]
+    ens = Ensemble(members, base=DEFAULT_RIG, evidence="test",
+                   provenance={"summary": summary, "diagnostics": {"sampler": "none"}})  # fmt: skip
+    return save_ensemble(ens, path)
+
+
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce") / "results"
-    result = invoke("reproduce", "--out", str(out))
+    folder = tmp_path_factory.mktemp("reproduce")
+    ensemble = two_rigs(folder / "two.parquet")
+    out = folder / "results"
+    result = invoke("reproduce", "--out", str(out), "--ensemble", str(ensemble))
     assert result.exit_code == 0, result.output
     return out, result
 
@@ -105,6 +126,45 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
     assert doc["provenance"]["seconds"]["simulation"] > 0
 
 
+def test_reproduce_over_an_ensemble_reports_bands_probabilities_and_every_member(reproduced):
+    out, result = reproduced
+    doc = strict_json((out / "results.json").read_text())
+    section = doc["ensemble"]
+    assert section["members"] == 2 and section["evidence"] == "test"
+    assert section["summary"] == [
+        "Two rigs made for the test: the default rig (weight 3) and Table 1's leakage (1)."
+    ]
+    assert section["diagnostics"] == {"sampler": "none"}
+    rows = {m["member"]: m for m in section["member_runs"]}
+    assert rows["leaky"]["readings"] == {"pid": "deg-rpm"} and rows["same"]["weight"] == 0.75
+    for scenario, entries in doc["scenarios"].items():
+        for controller, entry in entries.items():
+            # the member "same" is the default rig with the default reading: equal runs
+            mine = rows["same"]["scenarios"][scenario][controller]
+            assert mine["Me_deg"] == entry["Me_deg"], (scenario, controller)
+            cell = section["cells"][scenario][controller]
+            assert cell["prediction"] == (controller == "esmobc")
+            for key in ("Me_deg", "mu_deg", "sigma_deg"):
+                c = cell[key]
+                assert c["low"] <= c["median"] <= c["high"]
+                assert c["low"] <= c["default_rig"] <= c["high"]
+                assert c["paper"] == entry["paper"][key]
+                assert c["paper_position"] in ("inside", "below", "above")
+        for short in ("Me", "mu", "sigma"):
+            probs = section["ranking"][scenario][short]["lowest"]
+            assert sum(probs.values()) == pytest.approx(1.0)
+    # the leaky rig's PID with its deg -> rpm reading is not the default rig's PID
+    leaky = rows["leaky"]["scenarios"]["slow-light"]["pid"]["Me_deg"]
+    assert leaky != doc["scenarios"]["slow-light"]["pid"]["Me_deg"]
+    # terminal: the evidence first, then the ensemble's tables, the verdicts ensemble first
+    text = result.stdout
+    assert text.index("What the evidence allows") < text.index("over the ensemble")
+    assert section["summary"][0] in text
+    assert text.index("slow-light, over 2 rigs") < text.index("default rig, slow-light")
+    assert "over the ensemble, slow-light/esmobc" in result.stderr
+    assert "Over the ensemble" in (out / "results.md").read_text()
+
+
 def test_reproduce_indexes_agree_with_the_written_logs(reproduced):
     """The JSON numbers are recomputed from the Parquet log, so neither can be made up."""
     out, _ = reproduced
@@ -133,7 +193,7 @@ def test_reproduce_writes_a_finite_parquet_log_per_run_and_the_figures(reproduce
             assert "theta [rad]" in frame.columns and "u [rad/s]" in frame.columns
             assert np.isfinite(frame.to_numpy()).all(), (scenario, controller)
     figures = sorted(p.name for p in (out / "figures").iterdir())
-    assert figures == sorted(FIGURES)
+    assert figures == sorted(FIGURES + ENSEMBLE_FIGURES)
     for name in figures:
         data = (out / "figures" / name).read_bytes()
         assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 10_000, name
@@ -191,27 +251,50 @@ def test_report_html_renders_every_table_and_figure_offline(reproduced, chromium
         assert "0.4426" in page.locator("#table-slow-light").inner_text()
         # Every figure is there and decoded (an image that failed to load has width 0).
         images = page.locator("figure img")
-        assert images.count() == len(report.FIGURES)
+        assert images.count() == len(report.FIGURES) + len(ENSEMBLE_FIGURES)
         widths = images.evaluate_all("els => els.map(e => e.complete ? e.naturalWidth : 0)")
         assert all(w > 0 for w in widths), widths
-        for section in ("verdict", "warnings", "provenance", "departures"):
+        for section in ("evidence", "verdict", "bands", "ranking", "tables", "warnings",
+                        "figures", "provenance", "departures", "members"):  # fmt: skip
             assert page.locator(f"#{section}").count() == 1, section
-        assert "none" in page.locator("#warnings + p").inner_text()
+        # The sections come in the order a reader needs them.
+        tops = [page.locator(f"#{s}").evaluate("e => e.getBoundingClientRect().top")
+                for s in ("evidence", "verdict", "bands", "ranking", "tables", "warnings",
+                          "figures", "provenance")]  # fmt: skip
+        assert tops == sorted(tops)
+        assert doc["ensemble"]["summary"][0] in page.locator("#evidence + p + ul").inner_text()
+        # The ensemble's tables: one per scenario, ESMOBC's row labelled a prediction.
+        assert page.locator("table.bands").count() == 3
+        assert "(prediction)" in page.locator("#bands-slow-light tbody tr").first.inner_text()
+        assert page.locator("#ranking-table tbody tr").count() == 3 * len(PAPER_CONTROLLERS)
+        # ESMOBC sits at the pump limit on the default rig: the warnings say so.
+        warned = page.locator("#warnings + ul").inner_text()
+        assert "pump limit" in warned and "xhe" in warned
         assert "plant.Ct" in page.locator("#departures").inner_text()
+        caption = page.locator("#fig-fig10_disturbance_fast-light figcaption").inner_text()
+        ratio = doc["scenarios"]["fast-light"]["esmobc"]["estimate_ratios"]["xhe"]
+        assert f"{ratio:.2f}" in caption
         browser.close()
     # Nothing but the file itself and its data: URIs was requested.
     assert all(u.startswith(("file:", "data:")) for u in requests), requests
 
 
-def test_reproduce_csv_keeps_csv_logs(tmp_path):
+def test_reproduce_csv_keeps_csv_logs_and_runs_without_an_installed_ensemble(tmp_path, monkeypatch):
     # A 2-ms sample (20 RK4 steps each) halves the 12 runs; runs that diverge on it
     # write no log, the others a CSV with the units header.
     rig = tmp_path / "slow.toml"
     rig.write_text('name = "ts2"\n[timing]\nsample_time = 2e-3\nsubsteps = 20\n')
     out = tmp_path / "out"
+    from ehakit.evidence import ensemble as store
+
+    monkeypatch.setattr(store, "shipped_ensembles", lambda: [])  # whatever the package ships
     result = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--csv")
     assert result.exit_code == 0, result.output
+    assert "No ensemble: no ensemble is installed" in result.stdout
     doc = strict_json((out / "results.json").read_text())
+    assert (
+        doc["ensemble"]["members"] == 0 and "no ensemble is installed" in doc["ensemble"]["reason"]
+    )
     finished = [(s, c) for s, runs in doc["scenarios"].items() for c, e in runs.items()
                 if not e["diverged"]]  # fmt: skip
     assert finished
@@ -227,7 +310,7 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     rig = tmp_path / "coarse.toml"
     rig.write_text(COARSE_RIG)
     out = tmp_path / "out"
-    result = invoke("reproduce", "--out", str(out), "--rig", str(rig))
+    result = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--ensemble", "none")
     assert result.exit_code == 0, result.output
     assert "diverged" in result.stdout
     doc = strict_json((out / "results.json").read_text())
@@ -249,7 +332,8 @@ def test_reproduce_reports_diverged_runs_as_null_and_goes_on(tmp_path):
     # --force writes into the non-empty directory; a user's own file there survives.
     mine = out / "notes.txt"
     mine.write_text("mine")
-    again = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--force")
+    again = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--force", "--ensemble",
+                   "none")  # fmt: skip
     assert again.exit_code == 0, again.output
     assert mine.read_text() == "mine"
 

@@ -91,7 +91,26 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
+    _hostile_ensembles(tmp_path)
     return tmp_path
+
+
+def _hostile_ensembles(folder: Path) -> None:
+    """Parquet files that are not usable ensembles: no ehakit metadata; a member with an
+    unknown rig key; one with a leakage outside its range; a base that is no preset."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ehakit.evidence import Ensemble, Member, save_ensemble
+
+    pq.write_table(pa.table({"member": ["a"], "weight": [1.0]}), folder / "plain.parquet")
+    for name, overrides, base in (
+        ("unknown-key", {"plant.nosuch": 1.0}, "table1"),
+        ("out-of-range", {"plant.Ct": -1.0}, "table1"),
+        ("bad-base", {"plant.Ct": 1e-13}, "nosuch-preset"),
+    ):
+        ens = Ensemble(members=(Member("m0", overrides),), base=base)
+        save_ensemble(ens, folder / f"{name}.parquet")
 
 
 BATTERY = {
@@ -106,6 +125,27 @@ BATTERY = {
     "reproduce-rig-bad-toml": ["reproduce", "--out", "new", "--rig", "bad.toml"],
     "reproduce-gains-binary": ["reproduce", "--out", "new", "--gains", "junk.toml"],
     "reproduce-bad-option": ["reproduce", "--out", "new", "--seed", "x"],
+    "reproduce-ensemble-missing": ["reproduce", "--out", "new", "--ensemble", "nosuch.parquet"],
+    "reproduce-ensemble-unknown-name": ["reproduce", "--out", "new", "--ensemble", "nosuch"],
+    "reproduce-ensemble-binary": ["reproduce", "--out", "new", "--ensemble", "junk.toml"],
+    "reproduce-ensemble-folder": ["reproduce", "--out", "new", "--ensemble", "dir.toml"],
+    "reproduce-ensemble-empty": ["reproduce", "--out", "new", "--ensemble", ""],
+    "reproduce-ensemble-no-metadata": ["reproduce", "--out", "new", "--ensemble", "plain.parquet"],
+    "reproduce-ensemble-unknown-key": [
+        "reproduce",
+        "--out",
+        "new",
+        "--ensemble",
+        "unknown-key.parquet",
+    ],
+    "reproduce-ensemble-out-of-range": [
+        "reproduce",
+        "--out",
+        "new",
+        "--ensemble",
+        "out-of-range.parquet",
+    ],
+    "reproduce-ensemble-bad-base": ["reproduce", "--out", "new", "--ensemble", "bad-base.parquet"],
     # simulate
     "simulate-memory": [*SIM, "--set", "scenario.duration=100000"],
     "simulate-rk4": [
@@ -580,11 +620,11 @@ def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(report, "write_figures", interrupted)
-    code, _, err = run_cli(capsys, "reproduce", "--out", "res")
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res", "--ensemble", "none")
     assert code == 130 and "replaces it without --force" in err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is False
     monkeypatch.setattr(report, "write_figures", real)
-    code, _, err = run_cli(capsys, "reproduce", "--out", "res")  # no --force needed
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res", "--ensemble", "none")  # no --force
     assert code == 0, err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is True
     warned = json.loads((workspace / "res" / "results.json").read_text())["warnings"]

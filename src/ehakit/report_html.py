@@ -34,7 +34,7 @@ body { font: 15px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 70em;
 h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { margin-top: 1.8em; }
 .wide { overflow-x: auto; }
 table { border-collapse: collapse; margin: 0.6em 0 1.2em; font-variant-numeric: tabular-nums; }
-table.results { font-size: 0.88em; }
+table.results { font-size: 0.88em; } table.bands { font-size: 0.82em; }
 th, td { padding: 0.25em 0.45em; border-bottom: 1px solid #ddd; text-align: right; }
 #provenance-table td { text-align: left; }
 th:first-child, td:first-child { text-align: left; }
@@ -43,7 +43,7 @@ td.paper { color: #666; } td.match { background: #dff3df; font-weight: 600; }
 td.off { background: #fbe3d6; } td.far { background: #f6c6c6; }
 td.inside { background: #dff3df; font-weight: 600; } td.outside { background: #fbe3d6; }
 tr.predicted th { font-style: italic; } table.bands td.band { white-space: nowrap; }
-.summary li { margin: 0.25em 0; }
+.summary li { margin: 0.25em 0; } td.name { text-align: left; }
 caption { caption-side: bottom; text-align: left; color: #555; font-size: 0.9em; }
 figure { margin: 1.5em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { color: #444; font-size: 0.95em; }
@@ -143,8 +143,8 @@ def band_table(scenario: str, entries: Mapping[str, Any], number: int | None) ->
     weighted 5-95 % band [median], the paper's value and its weighted quantile (green
     inside the band)."""
     head = "".join(
-        f"<th>{LABELS[k]} default</th><th>{LABELS[k]} band 5-95 % [median]</th>"
-        f"<th>{LABELS[k]} paper</th><th>{LABELS[k]} q</th>"
+        f"<th>{LABELS[k]} default</th><th>{LABELS[k]} band 5–95 % [median]</th>"
+        f"<th>{LABELS[k]} paper (q)</th>"
         for k in RANKED
     )
     rows = []
@@ -154,12 +154,15 @@ def band_table(scenario: str, entries: Mapping[str, Any], number: int | None) ->
             c = entry[key]
             where = c["paper_position"]
             css = "inside" if where == "inside" else "outside" if where else ""
-            q = "-" if c["paper_quantile"] is None else f"{c['paper_quantile']:.2f} ({where})"
+            q = (
+                ""
+                if c["paper_quantile"] is None
+                else f"<br><small>q {c['paper_quantile']:.2f}, {where}</small>"
+            )
             cells += (
-                f"<td>{_num(c['default_rig'])}</td>"
+                f"<td>{_num(c['default_rig'], 3)}</td>"
                 f"<td class='band'>{_num(c['low'], 3)}–{_num(c['high'], 3)} "
-                f"[{_num(c['median'], 3)}]</td><td class='paper'>{_num(c['paper'])}</td>"
-                f"<td class='{css}'>{q}</td>"
+                f"[{_num(c['median'], 3)}]</td><td class='{css}'>{_num(c['paper'])}{q}</td>"
             )
         label = f"{controller} (prediction)" if entry["prediction"] else controller
         css = " class='predicted'" if entry["prediction"] else ""
@@ -196,7 +199,7 @@ def ranking_table(ranking: Mapping[str, Any]) -> str:
                 else ""
             )
             tail = f"<td rowspan='{len(controllers)}'>{_num(both, 3)}</td>" if i == 0 else ""
-            rows.append(f"<tr>{first}<td>{escape(c)}</td>{cells}{tail}</tr>")
+            rows.append(f"<tr>{first}<td class='name'>{escape(c)}</td>{cells}{tail}</tr>")
     return (
         "<table id='ranking-table'><caption>Weighted share of the ensemble's rigs on which "
         "each controller has the lowest index; green: the controller the paper measured "

@@ -1,0 +1,237 @@
+"""The comparison over an ensemble of rigs: bands, probabilities, readings, warnings.
+
+The statistics are checked on numbers whose answer is known; the runs on small
+constructed ensembles (short scenarios), against single runs of the same rigs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ehakit as ek
+from ehakit.comparison import bands
+from ehakit.comparison.document import ensemble_section, ranking, warning_lines
+from ehakit.comparison.members import (
+    ENVELOPE_POINTS,
+    envelope_picks,
+    resolve_ensemble,
+    run_ensemble,
+)
+from ehakit.comparison.readings import rig_readings
+from ehakit.evidence import Ensemble, Member, apply_readings, save_ensemble
+from ehakit.params import ParameterError
+from ehakit.sim.preflight import check_result, run_estimate_ratios
+
+# --------------------------------------------------------------------------- statistics
+
+
+def test_copies_of_one_value_give_a_zero_width_band_at_that_value():
+    b = bands.band([0.7, 0.7, 0.7], [1.0, 2.0, 0.5], reference=0.7)
+    assert b.low == b.median == b.high == 0.7
+    assert b.position == "inside" and b.reference_quantile == 0.5 and b.missing == 0
+    above = bands.band([0.7, 0.7], [1, 1], reference=0.9)
+    below = bands.band([0.7, 0.7], [1, 1], reference=0.1)
+    assert (above.position, above.reference_quantile) == ("above", 1.0)
+    assert (below.position, below.reference_quantile) == ("below", 0.0)
+
+
+def test_equal_weights_give_hazens_quantiles_and_weights_shift_them_by_the_midpoint_rule():
+    rng = np.random.default_rng(3)
+    v = rng.lognormal(size=41)
+    q = [0.05, 0.5, 0.95]
+    assert np.allclose(bands.weighted_quantile(v, np.ones_like(v), q),
+                       np.quantile(v, q, method="hazen"))  # fmt: skip
+    # a weight of 0 is an absent member; scaling every weight changes nothing
+    w = rng.uniform(0.5, 2.0, v.size)
+    w[8] = 0.0
+    got = bands.weighted_quantile(v, w, q)
+    assert np.allclose(got, bands.weighted_quantile(np.delete(v, 8), np.delete(w, 8), q))
+    assert np.allclose(got, bands.weighted_quantile(v, 7 * w, q))
+    # two members, weights 3 and 1: positions 0.375 and 0.875, the median a quarter on
+    assert bands.weighted_quantile([1.0, 3.0], [3.0, 1.0], 0.5) == pytest.approx(1.5)
+    assert bands.quantile_of(v, np.ones_like(v), v.max() + 1) == 1.0
+    assert bands.quantile_of(v, np.ones_like(v), np.median(v)) == pytest.approx(0.5)
+
+
+def test_a_diverged_member_is_left_out_of_the_band_and_counted_missing():
+    b = bands.band([1.0, np.nan, 1.0, 1.0], [1, 1, 1, 1])
+    assert b.low == b.high == 1.0 and b.missing == 0.25
+    assert np.isnan(bands.band([np.nan], [1]).median)
+
+
+def test_the_probability_of_being_lowest_counts_the_weight_of_the_rigs_it_wins():
+    # rows: members; columns: controllers
+    values = np.array([[1.0, 2.0, 3.0], [1.0, 0.5, 3.0], [np.nan, 4.0, 2.0], [2.0, 2.0, 5.0]])
+    p = bands.lowest_probability(values, [1.0, 1.0, 2.0, 1.0])
+    # member 0: c0; member 1: c1; member 2: c2 (NaN never wins); member 3: tie c0/c1
+    assert p == pytest.approx(np.array([1 + 0.5, 1 + 0.5, 2]) / 5)
+    assert p.sum() == pytest.approx(1.0)
+    assert bands.order_probability(values, [1, 1, 2, 1], [0, 1, 2]) == pytest.approx(1 / 5)
+    assert bands.effective_size([1, 1, 1, 1]) == 4 and bands.effective_size([1, 0, 0]) == 1
+
+
+# --------------------------------------------------------------------------- runs
+
+
+def _short(name: str, duration: float, window: float):
+    return ek.load_scenario(name).with_overrides({"duration": duration, "eval_window": window})
+
+
+SCENARIOS = [_short("slow-light", 3.0, 1.5), _short("fast-light", 3.0, 2.0)]
+
+
+def _controllers():
+    return {c: ek.make_controller(c) for c in ("esmobc", "pid", "stw")}
+
+
+def test_copies_of_one_rig_give_zero_width_bands_equal_to_its_single_runs(tmp_path):
+    ens = Ensemble(
+        members=tuple(
+            Member(f"m{i}", {"plant.Ct": 1e-14}, weight=w) for i, w in enumerate((1.0, 2.0, 0.5))
+        ),
+        base="table1",
+    )
+    runs = run_ensemble(ens, _controllers(), SCENARIOS, chunk_members=2)
+    assert runs.problems == []
+    rig = ek.load_rig("table1-low-leak")
+    defaults = {}
+    for si, scen in enumerate(SCENARIOS):
+        for ci, c in enumerate(runs.controllers):
+            single = ek.simulate(ek.make_controller(c), scen, rig)
+            m = single.metrics()
+            defaults.setdefault(scen.name, {})[c] = m
+            for key in ("Me_deg", "mu_deg", "sigma_deg", "sat_frac"):
+                assert np.all(runs.indexes[key][:, si, ci] == m[key]), (scen.name, c, key)
+            want = np.degrees(single.error[single.eval_start :])
+            picked = want[envelope_picks(want.size)]
+            assert np.array_equal(runs.errors[(scen.name, c)][1], picked)
+            ratios = run_estimate_ratios(single)
+            for k, r in ratios.items():  # ESMOBC only: the estimate ratios from its full log
+                assert runs.estimates[k][:, si, ci] == pytest.approx([r] * 3, rel=1e-12)
+    section = ensemble_section(runs, SCENARIOS, defaults)
+    for s, entries in section["cells"].items():
+        for c, cell in entries.items():
+            me = cell["Me_deg"]
+            assert me["low"] == me["median"] == me["high"] == me["default_rig"], (s, c)
+    assert runs.errors[("slow-light", "pid")].shape == (3, ENVELOPE_POINTS)
+
+
+def test_one_controller_that_wins_on_every_rig_has_probability_one_and_a_mixed_set_its_share():
+    """On Table 1 taken literally (truth = ESMOBC's model) ESMOBC beats PID and STW by far
+    in every index (0.07 deg against several degrees); on the low-leak rig STW has the
+    lowest slow-light error. Weights 1 + 1 (table1) and 2 (low leak): P = 1/2 each."""
+    table1 = Member("t1", {"plant.Ct": 4.267e-12})
+    ens = Ensemble(members=(table1, Member("t1b", {"plant.Ct": 4.267e-12})), base="table1")
+    runs = run_ensemble(ens, _controllers(), SCENARIOS)
+    for scen in SCENARIOS:
+        rank = ranking(runs, scen)
+        for short in ("Me", "mu", "sigma"):
+            assert rank[short]["lowest"]["esmobc"] == 1.0, (scen.name, short)
+        assert rank["paper_lowest_in_all"] == {"controllers": ["esmobc"], "probability": 1.0}
+    mixed = Ensemble(
+        members=(table1, Member("t1b", {"plant.Ct": 4.267e-12}),
+                 Member("low", {"plant.Ct": 1e-14}, weight=2.0)),
+        base="table1",
+    )  # fmt: skip
+    runs = run_ensemble(mixed, _controllers(), SCENARIOS[:1])
+    low = ek.simulate(ek.make_controller("stw"), SCENARIOS[0], "table1-low-leak").metrics()
+    esmobc = ek.simulate(ek.make_controller("esmobc"), SCENARIOS[0], "table1-low-leak").metrics()
+    assert low["Me_deg"] < esmobc["Me_deg"]  # the premise: STW wins on the low-leak rig
+    rank = ranking(runs, SCENARIOS[0])
+    assert rank["Me"]["lowest"] == pytest.approx({"esmobc": 0.5, "pid": 0.0, "stw": 0.5})
+    assert rank["paper_lowest_in_all"]["probability"] == pytest.approx(0.5)
+
+
+def test_each_member_runs_the_baselines_with_its_own_reading_and_user_gains_win():
+    readings = ({"pid": "deg-rpm", "stw": "deg-rad/s"}, {"pid": "rad-rad/s", "stw": "rad-rad/s"})
+    ens = Ensemble(
+        members=tuple(Member(f"m{i}", {"plant.Ct": 1e-13}, r) for i, r in enumerate(readings)),
+        base="table1",
+    )
+    ctrls = {c: ek.make_controller(c) for c in ("pid", "stw")}
+    scen = SCENARIOS[1]
+    runs = run_ensemble(ens, ctrls, [scen])
+    rig = ens.members[0].rig("table1")
+    for i, r in enumerate(readings):
+        for ci, c in enumerate(runs.controllers):
+            single = ek.simulate(apply_readings(ctrls[c], r), scen, rig).metrics()
+            assert runs.indexes["Me_deg"][i, 0, ci] == single["Me_deg"], (i, c)
+    assert runs.indexes["Me_deg"][0, 0, 0] != runs.indexes["Me_deg"][1, 0, 0]  # it mattered
+    # A controller whose gains the user gave keeps them on every member.
+    mine = ek.make_controller("pid", Kp=5.0)
+    fixed = run_ensemble(ens, {"pid": mine}, [scen], fixed=frozenset({"pid"}))
+    want = ek.simulate(mine, scen, rig).metrics()["Me_deg"]
+    assert np.all(fixed.indexes["Me_deg"][:, 0, 0] == want)
+
+
+def test_the_ensemble_warns_the_share_of_rigs_at_the_limit_and_with_estimates_that_miss():
+    """Default rig (low leak): ESMOBC at the limit and its x^e explains nothing; Table 1
+    literally: neither. Equal weights: 50 % of the rigs."""
+    ens = Ensemble(
+        members=(Member("low", {"plant.Ct": 1e-14}), Member("t1", {"plant.Ct": 4.267e-12})),
+        base="table1",
+    )
+    scen = SCENARIOS[1]
+    runs = run_ensemble(ens, {"esmobc": ek.make_controller("esmobc")}, [scen])
+    for i, rig in enumerate(("table1-low-leak", "table1")):
+        single = ek.simulate(ek.make_controller("esmobc"), scen, rig)
+        assert bool(check_result(single)) == (i == 0)  # the premise, run by run
+    section = ensemble_section(runs, [scen], {})
+    share = section["warnings"][scen.name]["esmobc"]
+    assert share["at_limit_share"] == 0.5 and share["estimate_misses_share"]["xhe"] == 0.5
+    assert share["estimate_misses_share"]["xh2"] == 0.0
+    lines = warning_lines(section)
+    assert any("pump limit" in w and "50 % of the 2 rigs" in w for w in lines)
+    assert any("xhe" in w and "50 %" in w for w in lines) and not any("xh2" in w for w in lines)
+
+
+def test_a_member_the_pre_run_checks_refuse_is_left_out_and_reported():
+    ens = Ensemble(
+        members=(Member("ok", {"plant.Ct": 1e-14}),
+                 Member("coarse", {"plant.Ct": 1e-14, "timing.substeps": 1.0})),
+        base="table1",
+    )  # fmt: skip
+    runs = run_ensemble(ens, {"pid": ek.make_controller("pid")}, SCENARIOS[1:])
+    assert {p["member"] for p in runs.problems} == {"coarse"}
+    assert runs.problems[0]["kind"] == "refused" and "substeps" in runs.problems[0]["reason"]
+    assert np.isnan(runs.indexes["Me_deg"][1, 0, 0]) and np.isfinite(runs.indexes["Me_deg"][0])
+    cell = ensemble_section(runs, SCENARIOS[1:], {})["cells"]["fast-light"]["pid"]["Me_deg"]
+    assert cell["missing_share"] == 0.5 and cell["low"] == cell["high"]
+
+
+# --------------------------------------------------------------------------- choosing one
+
+
+def test_the_ensemble_option_resolves_none_a_file_and_a_missing_default(tmp_path, monkeypatch):
+    from ehakit.evidence import ensemble as store
+
+    path = save_ensemble(
+        Ensemble(members=(Member("a", {"plant.Ct": 1e-13}),)), tmp_path / "e.parquet"
+    )
+    ens, name, why = resolve_ensemble(str(path), "paper-evidence")
+    assert name == str(path) and why == "" and ens.members[0].name == "a"
+    assert resolve_ensemble("none", "paper-evidence")[0] is None
+    monkeypatch.setattr(store, "shipped_ensembles", lambda: [])
+    ens, name, why = resolve_ensemble("paper-evidence", "paper-evidence")
+    assert ens is None and "no ensemble is installed" in why
+    with pytest.raises(ParameterError, match="nosuch"):
+        resolve_ensemble("nosuch", "paper-evidence")
+    bad = save_ensemble(
+        Ensemble(members=(Member("b", {"plant.nosuch": 1.0}),)), tmp_path / "b.parquet"
+    )
+    with pytest.raises(ParameterError, match="member b"):
+        resolve_ensemble(str(bad), "paper-evidence")
+
+
+def test_a_rig_files_readings_or_its_bases_go_with_it(tmp_path):
+    mine = tmp_path / "mine.toml"
+    mine.write_text('base = "table1"\n[plant]\nCt = 1e-13\n[readings]\npid = "deg-rpm"\n')
+    assert rig_readings(mine) == {"pid": "deg-rpm"}
+    derived = tmp_path / "derived.toml"
+    derived.write_text('base = "table1"\n[plant]\nCt = 2e-13\n')
+    assert rig_readings(derived) == {}  # table1 has no [readings]
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text("[readings]\npid = 3\n")
+    with pytest.raises(ParameterError, match="readings"):
+        rig_readings(wrong)
