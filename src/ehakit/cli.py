@@ -157,7 +157,7 @@ def _reproduce(
     ensemble: str = "paper-evidence",
 ) -> None:
     from ehakit.jsonio import read_json
-    from ehakit.outdir import MANIFEST, check_output, output_folder
+    from ehakit.outdir import MANIFEST, check_output
 
     check_output(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS)
     set_interrupt_hint(
@@ -170,12 +170,13 @@ def _reproduce(
     )
 
     import platform
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-    from ehakit import report, report_html
+    from ehakit import report
     from ehakit.comparison import document as ens_doc
-    from ehakit.comparison.figures import write_ensemble_figures
     from ehakit.comparison.members import resolve_ensemble, run_ensemble
     from ehakit.comparison.readings import rig_readings, with_readings
     from ehakit.control import make_controller
@@ -206,90 +207,60 @@ def _reproduce(
     warnings: list[str] = []
     started = time.perf_counter()
     n_runs = len(scenarios) * len(chosen)
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=err_con,
-    ) as progress:
-        runs = progress.add_task("simulating", total=n_runs)
-        for scenario in scenarios:
-            for name, ctrl in on_rig.items():
-                progress.update(runs, description=f"simulating {scenario.name} / {name}")
-                case = f"{scenario.name}/{name}"
-                warnings += [f"{case}: {w}" for w in check_run(ctrl, scenario, the_rig)]
-                try:
-                    result = simulate(ctrl, scenario, the_rig, seed=seed)
-                    outcomes.append(report.Outcome(scenario, name, result=result))
-                    warnings += [f"{case}: {w}" for w in check_result(result)]
-                except SimulationError as exc:
-                    outcomes.append(report.Outcome(scenario, name, failure=exc))
-                progress.advance(runs)
-        sim_seconds = time.perf_counter() - started
-        ensemble_runs = None
-        if members is not None:
-            task = progress.add_task(
-                f"simulating the ensemble ({len(members.members)} rigs)",
-                total=len(members.members),
-            )
-            ensemble_runs = run_ensemble(
-                members, chosen, scenarios, source=ensemble_name, fixed=fixed, seed=seed,
-                progress=lambda done: progress.update(task, completed=done),
-            )  # fmt: skip
-
-        with output_folder(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS) as folder:
-            logs = folder.path("logs/x").parent
-            writing = progress.add_task("writing logs", total=len(outcomes))
-            suffix = "csv" if csv else "parquet"
-            for oc in outcomes:
-                if oc.result is not None:
-                    path = logs / f"{oc.scenario.name}_{oc.controller}.{suffix}"
-                    (oc.result.to_csv if csv else oc.result.to_parquet)(path)
-                progress.advance(writing)
-            provenance = {
-                "command": " ".join(["ehakit", *sys.argv[1:]]) if sys.argv else "ehakit reproduce",
-                "rig": the_rig.name,
-                "readings": readings,
-                "gains": [str(g) for g in gains or []],
-                "ensemble": ensemble_name or None,
-                "logs": suffix,
-                "python": platform.python_version(),
-                "platform": platform.platform(),
-                "seconds": {
-                    "simulation": sim_seconds,
-                    "ensemble": ensemble_runs.seconds if ensemble_runs else 0.0,
-                },
-            }
-            document = report.results_document(outcomes, the_rig, seed, provenance)
-            document["warnings"] = warnings
-            document["ensemble"] = (
-                ens_doc.ensemble_section(ensemble_runs, scenarios, document["scenarios"])
-                if ensemble_runs is not None
-                else ens_doc.no_ensemble_section(no_ensemble)
-            )
-            n_figures = len(report.FIGURES) + (1 + len(scenarios) if ensemble_runs else 0)
-            drawing = progress.add_task("drawing figures", total=n_figures)
-            figures = []
-            if ensemble_runs is not None:
-                grid = {(oc.scenario.name, oc.controller): oc.result for oc in outcomes}
-                figures += write_ensemble_figures(
-                    ensemble_runs, document["ensemble"], out / "figures", grid, scenarios,
-                    on_figure=lambda _: progress.advance(drawing),
+    # The ensemble runs on a background thread (its batch releases the GIL) while this one
+    # simulates the default rig and draws its figures; ``stop`` ends it on an error/Ctrl-C.
+    stop = threading.Event()
+    with (
+        Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=err_con,
+        ) as progress,
+        ThreadPoolExecutor(max_workers=1) as background,
+    ):
+        try:
+            pending = None
+            if members is not None:
+                task = progress.add_task(
+                    f"simulating the ensemble ({len(members.members)} rigs)",
+                    total=len(members.members),
+                )
+                pending = background.submit(
+                    run_ensemble, members, chosen, scenarios, source=ensemble_name,
+                    fixed=fixed, seed=seed, stop=stop,
+                    progress=lambda done: progress.update(task, completed=done),
                 )  # fmt: skip
-            paths = report.write_figures(
-                outcomes, out / "figures", lambda _: progress.advance(drawing)
-            )
-            figures += [(p, report.figure_caption(p.stem, document)) for p in paths]
-            document["provenance"]["seconds"]["total"] = time.perf_counter() - started
-            report.dump_json(document, out / "results.json")
-            (out / "results.md").write_text(
-                report.results_markdown(document)
-                + "\n"
-                + ens_doc.ensemble_markdown(document["ensemble"])
-            )
-            numbers = {s.name: s.paper_table for s in scenarios}
-            report_html.write_report(document, figures, out / "report.html", numbers)
+            runs = progress.add_task("simulating the default rig", total=n_runs)
+            for scenario in scenarios:
+                for name, ctrl in on_rig.items():
+                    case = f"{scenario.name}/{name}"
+                    warnings += [f"{case}: {w}" for w in check_run(ctrl, scenario, the_rig)]
+                    try:
+                        result = simulate(ctrl, scenario, the_rig, seed=seed)
+                        outcomes.append(report.Outcome(scenario, name, result=result))
+                        warnings += [f"{case}: {w}" for w in check_result(result)]
+                    except SimulationError as exc:
+                        outcomes.append(report.Outcome(scenario, name, failure=exc))
+                    progress.advance(runs)
+            sim_seconds = time.perf_counter() - started
+            document = _write_reproduce(
+                out, force, csv, outcomes, the_rig, seed, scenarios, progress, pending,
+                provenance={
+                    "command": " ".join(["ehakit", *sys.argv[1:]])
+                    if sys.argv else "ehakit reproduce",
+                    "rig": the_rig.name, "readings": readings,
+                    "gains": [str(g) for g in gains or []], "ensemble": ensemble_name or None,
+                    "logs": "csv" if csv else "parquet", "python": platform.python_version(),
+                    "platform": platform.platform(),
+                    "seconds": {"simulation": sim_seconds, "started": started},
+                },
+                warnings=warnings, no_ensemble=no_ensemble,
+            )  # fmt: skip
+        except BaseException:
+            stop.set()  # the background ensemble stops within one batch chunk
+            raise
 
     section = document["ensemble"]
     if section.get("members"):
@@ -320,11 +291,66 @@ def _reproduce(
     if diverged:
         out_con.print(f"diverged: {', '.join(diverged)} (see results.json)", style="red")
     total = time.perf_counter() - started
-    over = f", ensemble {ensemble_runs.seconds:.1f} s" if ensemble_runs else ""
+    seconds = document["provenance"]["seconds"]
+    over = f", ensemble {seconds['ensemble']:.1f} s" if section.get("members") else ""
     out_con.print(
-        f"wrote {out}/report.html, results.json, results.md, {out}/logs/ ({suffix}), "
-        f"{out}/figures/ (simulation {sim_seconds:.1f} s{over}, total {total:.1f} s)"
+        f"wrote {out}/report.html, results.json, results.md, {out}/logs/ "
+        f"({document['provenance']['logs']}), {out}/figures/ (simulation of the default rig "
+        f"{seconds['simulation']:.1f} s{over}, total {total:.1f} s)"
     )
+
+
+def _write_reproduce(
+    out, force, csv, outcomes, the_rig, seed, scenarios, progress, pending, provenance,
+    warnings, no_ensemble,
+):  # fmt: skip
+    """Write reproduce's folder: the default rig's logs and figures (while the ensemble's
+    runs, ``pending``, go on in the background), then, once they are done, the ensemble's
+    part, figures, results.json, results.md and report.html. Returns the document."""
+    from ehakit import report, report_html
+    from ehakit.comparison import document as ens_doc
+    from ehakit.comparison.figures import write_ensemble_figures
+    from ehakit.outdir import output_folder
+
+    started = provenance["seconds"].pop("started")
+    with output_folder(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS) as folder:
+        logs = folder.path("logs/x").parent
+        writing = progress.add_task("writing logs", total=len(outcomes))
+        for oc in outcomes:
+            if oc.result is not None:
+                path = logs / f"{oc.scenario.name}_{oc.controller}.{provenance['logs']}"
+                (oc.result.to_csv if csv else oc.result.to_parquet)(path)
+            progress.advance(writing)
+        document = report.results_document(outcomes, the_rig, seed, provenance)
+        document["warnings"] = warnings
+        n_figures = len(report.FIGURES) + (1 + len(scenarios) if pending is not None else 0)
+        drawing = progress.add_task("drawing figures", total=n_figures)
+        paths = report.write_figures(outcomes, out / "figures", lambda _: progress.advance(drawing))
+        figures = [(p, report.figure_caption(p.stem, document)) for p in paths]
+        ensemble_runs = pending.result() if pending is not None else None
+        if ensemble_runs is None:
+            document["ensemble"] = ens_doc.no_ensemble_section(no_ensemble)
+        else:
+            document["ensemble"] = ens_doc.ensemble_section(
+                ensemble_runs, scenarios, document["scenarios"]
+            )
+            grid = {(oc.scenario.name, oc.controller): oc.result for oc in outcomes}
+            figures = write_ensemble_figures(
+                ensemble_runs, document["ensemble"], out / "figures", grid, scenarios,
+                on_figure=lambda _: progress.advance(drawing),
+            ) + figures  # fmt: skip
+        seconds = document["provenance"]["seconds"]
+        seconds["ensemble"] = ensemble_runs.seconds if ensemble_runs is not None else 0.0
+        seconds["total"] = time.perf_counter() - started  # up to the report itself
+        report.dump_json(document, out / "results.json")
+        (out / "results.md").write_text(
+            report.results_markdown(document)
+            + "\n"
+            + ens_doc.ensemble_markdown(document["ensemble"])
+        )
+        numbers = {s.name: s.paper_table for s in scenarios}
+        report_html.write_report(document, figures, out / "report.html", numbers)
+    return document
 
 
 @app.command()

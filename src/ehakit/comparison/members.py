@@ -20,6 +20,7 @@ has NaN indexes and is listed in ``problems``; bands leave it out and say so.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -133,12 +134,15 @@ def run_ensemble(
     chunk_members: int = CHUNK_MEMBERS,
     workers: int | None = None,
     progress: Callable[[int], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> EnsembleRuns:
     """Run ``controllers`` x ``scenarios`` on every member of ``ensemble``.
 
     ``fixed`` names the controllers whose gains came from the user (no reading applied);
     ``seed`` is every run's sensor-noise seed; ``progress(members_done)`` is called after
-    each chunk. Ctrl-C stops the batch (nothing is written here).
+    each chunk. Ctrl-C stops the batch (nothing is written here); so does ``stop`` being
+    set, from another thread (:class:`KeyboardInterrupt` raised here, within one batch
+    chunk).
     """
     from ehakit.sim.preflight import PreflightError, check_relief, check_run
 
@@ -165,7 +169,12 @@ def run_ensemble(
         problems.append({"member": members[i].name, "scenario": scenarios[si].name,
                          "controller": c, "kind": kind, "reason": reason})  # fmt: skip
 
+    def check(_: int = 0) -> None:
+        if stop is not None and stop.is_set():
+            raise KeyboardInterrupt("ensemble runs stopped")
+
     for first in range(0, n_m, max(1, int(chunk_members))):
+        check()
         chunk = range(first, min(n_m, first + max(1, int(chunk_members))))
         logged: list[tuple[int, int, int, RunSpec]] = []
         windowed: list[tuple[int, int, int, RunSpec]] = []
@@ -186,8 +195,9 @@ def run_ensemble(
             if not runs:
                 continue
             batch = simulate_batch(
-                [r[3] for r in runs], workers=workers, keep_logs=full, keep_window=True
-            )
+                [r[3] for r in runs], workers=workers, keep_logs=full, keep_window=True,
+                progress=check,
+            )  # fmt: skip
             table = batch.table
             for row, (i, si, ci, spec) in enumerate(runs):
                 if bool(table["diverged"].iloc[row]):
