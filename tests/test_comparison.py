@@ -196,8 +196,30 @@ def test_a_member_the_pre_run_checks_refuse_is_left_out_and_reported():
     assert {p["member"] for p in runs.problems} == {"coarse"}
     assert runs.problems[0]["kind"] == "refused" and "substeps" in runs.problems[0]["reason"]
     assert np.isnan(runs.indexes["Me_deg"][1, 0, 0]) and np.isfinite(runs.indexes["Me_deg"][0])
-    cell = ensemble_section(runs, SCENARIOS[1:], {})["cells"]["fast-light"]["pid"]["Me_deg"]
+    section = ensemble_section(runs, SCENARIOS[1:], {})
+    cell = section["cells"]["fast-light"]["pid"]["Me_deg"]
     assert cell["missing_share"] == 0.5 and cell["low"] == cell["high"]
+
+
+def test_the_ensemble_figures_and_figs_8_to_10_render_with_runs_missing(tmp_path):
+    """A member refused on every run, and an ESMOBC run that is missing or diverged: the
+    figures are still drawn, with a note where a curve would be."""
+    from ehakit import report
+    from ehakit.comparison.figures import write_ensemble_figures
+
+    ens = Ensemble(members=(Member("coarse", {"timing.substeps": 1.0}),), base="table1")
+    scen = SCENARIOS[1]
+    runs = run_ensemble(ens, {"pid": ek.make_controller("pid")}, [scen])
+    assert runs.problems and not np.isfinite(runs.indexes["Me_deg"]).any()
+    section = ensemble_section(runs, [scen], {})
+    made = write_ensemble_figures(runs, section, tmp_path, {}, [scen])
+    assert [p.name for p, _ in made] == ["ensemble_bands.png", "ensemble_errors_fast-light.png"]
+    diverged = report.Outcome(scen, "esmobc", failure=ek.SimulationError("test", 1.5, [0] * 5))
+    for i, oc in enumerate((None, diverged)):
+        report.fig_estimate(oc, ("xh2", "xhe")[i]).savefig(tmp_path / f"est{i}.png")
+    for path in [*(p for p, _ in made), tmp_path / "est0.png", tmp_path / "est1.png"]:
+        data = path.read_bytes()
+        assert data.startswith(b"\x89PNG") and len(data) > 5_000, path.name
 
 
 # --------------------------------------------------------------------------- choosing one

@@ -22,7 +22,12 @@ from html import escape
 from pathlib import Path
 from typing import Any
 
-from ehakit.comparison.document import RANKED, ensemble_verdict_line, warning_lines
+from ehakit.comparison.document import (
+    RANKED,
+    ensemble_verdict_line,
+    probability_text,
+    warning_lines,
+)
 from ehakit.report import MATCH_BAND, PAPER_KEYS, json_safe, verdict_line
 
 INDEXES = tuple(PAPER_KEYS.values())  # Me_deg, mu_deg, sigma_deg
@@ -190,7 +195,7 @@ def ranking_table(ranking: Mapping[str, Any]) -> str:
         for i, c in enumerate(controllers):
             cells = "".join(
                 f"<td class='{'match' if rank[s].get('paper_lowest') == c else ''}'>"
-                f"{rank[s]['lowest'][c]:.2f}</td>"
+                f"{probability_text(rank[s]['lowest'][c])}</td>"
                 for s in RANKED.values()
             )
             first = (
@@ -198,7 +203,9 @@ def ranking_table(ranking: Mapping[str, Any]) -> str:
                 if i == 0
                 else ""
             )
-            tail = f"<td rowspan='{len(controllers)}'>{_num(both, 3)}</td>" if i == 0 else ""
+            tail = (
+                f"<td rowspan='{len(controllers)}'>{probability_text(both)}</td>" if i == 0 else ""
+            )
             rows.append(f"<tr>{first}<td class='name'>{escape(c)}</td>{cells}{tail}</tr>")
     return (
         "<table id='ranking-table'><caption>Weighted share of the ensemble's rigs on which "

@@ -74,15 +74,24 @@ class Band:
     position: str = ""
 
     def to_dict(self) -> dict:
+        """The band as results.json holds it (``None`` for a number no member gave)."""
         return {
-            "low": self.low,
-            "median": self.median,
-            "high": self.high,
-            "missing_share": self.missing,
+            "low": finite_or_none(self.low),
+            "median": finite_or_none(self.median),
+            "high": finite_or_none(self.high),
+            "missing_share": finite_or_none(self.missing),
             "paper": self.reference,
-            "paper_quantile": self.reference_quantile,
+            "paper_quantile": finite_or_none(self.reference_quantile),
             "paper_position": self.position,
         }
+
+
+def finite_or_none(value) -> float | None:
+    """``float(value)``, or ``None`` for a missing or non-finite number."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if np.isfinite(value) else None
 
 
 def band(values, weights, reference: float | None = None) -> Band:
@@ -160,6 +169,7 @@ __all__ = [
     "Band",
     "band",
     "effective_size",
+    "finite_or_none",
     "lowest_probability",
     "order_probability",
     "quantile_of",

@@ -17,6 +17,7 @@ from ehakit.comparison.bands import (
     LOW,
     band,
     effective_size,
+    finite_or_none,
     lowest_probability,
     order_probability,
     weighted_share,
@@ -60,16 +61,18 @@ def ranking(runs: EnsembleRuns, scenario: Scenario) -> dict[str, Any]:
     for key, short in RANKED.items():
         values = runs.indexes[key][:, si, :]
         p = lowest_probability(values, w)
-        entry: dict[str, Any] = {"lowest": dict(zip(runs.controllers, map(float, p), strict=True))}
+        entry: dict[str, Any] = {
+            "lowest": dict(zip(runs.controllers, map(finite_or_none, p), strict=True))
+        }
         paper = {c: _paper(scenario, c)[key] for c in measured}
         if paper:
             best = min(paper, key=paper.get)
             order = sorted(paper, key=paper.get)
             entry["paper_lowest"] = best
-            entry["paper_lowest_probability"] = float(p[runs.controllers.index(best)])
+            entry["paper_lowest_probability"] = finite_or_none(p[runs.controllers.index(best)])
             entry["paper_order"] = order
             cols = [runs.controllers.index(c) for c in order]
-            entry["paper_order_probability"] = order_probability(values, w, cols)
+            entry["paper_order_probability"] = finite_or_none(order_probability(values, w, cols))
             win = _winners(values[:, [runs.controllers.index(c) for c in measured]])
             joint &= win == measured.index(best)
             counted &= win >= 0
@@ -113,11 +116,13 @@ def warning_shares(runs: EnsembleRuns) -> dict[str, dict[str, Any]]:
         for ci, c in enumerate(runs.controllers):
             sat = runs.indexes["sat_frac"][:, si, ci]
             flags = np.where(np.isfinite(sat), sat > AT_LIMIT_SHARE, np.nan)
-            entry: dict[str, Any] = {"at_limit_share": weighted_share(flags, w)}
+            entry: dict[str, Any] = {"at_limit_share": finite_or_none(weighted_share(flags, w))}
             ratios = {k: runs.estimates[k][:, si, ci] for k in ESTIMATES}
             if any(np.isfinite(r).any() for r in ratios.values()):
                 entry["estimate_misses_share"] = {
-                    k: weighted_share(np.where(np.isfinite(r), r > EXPLAINS_NOTHING, np.nan), w)
+                    k: finite_or_none(
+                        weighted_share(np.where(np.isfinite(r), r > EXPLAINS_NOTHING, np.nan), w)
+                    )
                     for k, r in ratios.items()
                 }
                 entry["estimate_ratio_median"] = {
@@ -237,8 +242,9 @@ def ensemble_verdict_line(scenario: str, section: Mapping[str, Any]) -> str:
     parts = []
     for short in RANKED.values():
         probs = rank[short]["lowest"]
+        known = {c: p for c, p in probs.items() if p is not None}
         shown = ", ".join(
-            f"{c} {p:.2f}" for c, p in sorted(probs.items(), key=lambda kv: -kv[1]) if p > 0
+            f"{c} {p:.2f}" for c, p in sorted(known.items(), key=lambda kv: -kv[1]) if p > 0
         )
         parts.append(f"P(lowest {short}) {shown or 'none finished'}")
     text = f"{scenario}, over {section['members']} rigs: " + "; ".join(parts)
@@ -254,6 +260,11 @@ def ensemble_verdict_line(scenario: str, section: Mapping[str, Any]) -> str:
         inside = sum(p == "inside" for p in where)
         text += f"; the paper's {c} (predicted) is inside its band in {inside} of {len(where)}"
     return text
+
+
+def probability_text(p: float | None) -> str:
+    """A probability with two decimals, ``-`` if no member gave one."""
+    return "-" if p is None else f"{p:.2f}"
 
 
 def _f(value: float | None, digits: int = 3) -> str:
@@ -327,8 +338,8 @@ def ranking_table(section: Mapping[str, Any]):
             for short in RANKED.values():
                 p = rank[short]["lowest"][c]
                 star = "*" if rank[short].get("paper_lowest") == c else ""
-                cells_.append(f"{star}{p:.2f}")
-            table.add_row(s if first else "", c, *cells_, _f(both, 2) if first else "")
+                cells_.append(f"{star}{probability_text(p)}")
+            table.add_row(s if first else "", c, *cells_, probability_text(both) if first else "")
             first = False
         table.add_section()
     return table
@@ -371,7 +382,7 @@ def ensemble_markdown(section: Mapping[str, Any]) -> str:
             ps = []
             for short in RANKED.values():
                 star = "*" if rank[short].get("paper_lowest") == c else ""
-                ps.append(f"{star}{rank[short]['lowest'][c]:.2f}")
+                ps.append(f"{star}{probability_text(rank[short]['lowest'][c])}")
             lines.append(f"| {s} | {c} | " + " | ".join(ps) + " |")
     lines += ["", "(* the paper's lowest)", ""]
     lines += [f"- {ensemble_verdict_line(s, section)}" for s in section["ranking"]]
@@ -388,6 +399,7 @@ __all__ = [
     "ensemble_section",
     "ensemble_verdict_line",
     "no_ensemble_section",
+    "probability_text",
     "ranking",
     "ranking_table",
     "warning_lines",

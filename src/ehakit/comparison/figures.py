@@ -34,7 +34,15 @@ def fig_bands(section: Mapping[str, Any]):
     from ehakit.report import _style
 
     scenarios = list(section["cells"])
-    fig, axes = _figure(len(scenarios), len(RANKED), 11.0, 2.9 * len(scenarios) + 0.6)
+    fig, axes = _figure(len(scenarios), len(RANKED), 11.0, 2.9 * len(scenarios) + 0.8)
+    seen: set[str] = set()
+
+    def once(label: str) -> str | None:  # each kind of mark in the legend once
+        if label in seen:
+            return None
+        seen.add(label)
+        return label
+
     for row, s in zip(axes, scenarios, strict=True):
         entries = section["cells"][s]
         for ax, key in zip(row, RANKED, strict=True):
@@ -42,22 +50,24 @@ def fig_bands(section: Mapping[str, Any]):
             for x, (c, entry) in enumerate(entries.items()):
                 cell = entry[key]
                 color, _ = _style(c, x)
+                if cell["paper"] is not None:
+                    shown.append(cell["paper"])
+                    ax.plot(x + 0.3, cell["paper"], "*", color="k", ms=10, zorder=5,
+                            label=once("paper (measured)"))  # fmt: skip
                 if cell["low"] is None:
-                    ax.text(x, 1, "no run", ha="center", color="red", fontsize="small")
+                    ax.text(x, 0.5, "no run", ha="center", color="red", fontsize="small",
+                            transform=ax.get_xaxis_transform())  # fmt: skip
                     continue
                 lo, hi = cell["low"], cell["high"]
-                shown += [v for v in (lo, hi, cell["default_rig"], cell["paper"]) if v]
+                shown += [v for v in (lo, hi, cell["default_rig"]) if v]
                 ax.bar(x, max(hi - lo, 1e-12), bottom=lo, width=0.5, color=color, alpha=0.35,
                        hatch="//" if entry["prediction"] else None, edgecolor=color, lw=1.0,
-                       label="5-95 % band" if x == 0 else None)  # fmt: skip
+                       label=once("5-95 % band"))  # fmt: skip
                 ax.plot([x - 0.25, x + 0.25], [cell["median"]] * 2, color=color, lw=2,
-                        label="median" if x == 0 else None)  # fmt: skip
+                        label=once("median"))  # fmt: skip
                 if cell["default_rig"] is not None:
                     ax.plot(x, cell["default_rig"], "o", mfc="white", mec=color, mew=1.5,
-                            label="default rig" if x == 0 else None, zorder=4)  # fmt: skip
-                if cell["paper"] is not None:
-                    ax.plot(x + 0.3, cell["paper"], "*", color="k", ms=10, zorder=5,
-                            label="paper (measured)" if x == 0 else None)  # fmt: skip
+                            label=once("default rig"), zorder=4)  # fmt: skip
             ax.set_yscale("log")
             if shown:
                 ax.set_ylim(min(shown) / 1.4, max(shown) * 1.4)
@@ -70,7 +80,10 @@ def fig_bands(section: Mapping[str, Any]):
             )
             ax.set_title(f"{s}: {LABELS[key]} [deg]", fontsize="medium")
             ax.grid(True, axis="y", which="both", lw=0.3, color="0.85")
-    axes[0, 0].legend(loc="upper left", fontsize="x-small", framealpha=0.9)
+    handles = [h for ax in axes.flat for h in ax.get_legend_handles_labels()[0]]
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncols=4, fontsize="small",
+                   frameon=False)  # fmt: skip
     fig.suptitle(
         f"Each index over the ensemble ({section['members']} rigs): weighted "
         f"{100 * LOW:.0f}-{100 * HIGH:.0f} % band, median, default rig, the paper's value"
