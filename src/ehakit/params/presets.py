@@ -69,7 +69,7 @@ def load_rig_file(path: str | Path) -> Rig:
     data = read_toml(p, "rig file")
     if not data:
         raise ParameterError(
-            f"rig file {p} is empty; give at least base = \"{DEFAULT_RIG}\" or a [plant] table"
+            f'rig file {p} is empty; give at least base = "{DEFAULT_RIG}" or a [plant] table'
         )
     base_name = data.get("base", DEFAULT_RIG)
     if not isinstance(base_name, str) or base_name not in (*preset_names(), *ALIASES):
