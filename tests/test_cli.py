@@ -65,13 +65,17 @@ def digest(folder: Path) -> dict[str, str]:
 
 
 def two_rigs(path: Path) -> Path:
-    """A two-member ensemble: the default rig itself, and Table 1's leakage with PID's gains
-    read deg -> rpm (weights 3 and 1)."""
+    """A two-member ensemble: the default rig itself (its leakage and gain readings), and
+    Table 1's leakage with PID's gains read another way (weights 3 and 1)."""
+    from ehakit.comparison.readings import rig_readings
     from ehakit.evidence import Ensemble, Member, save_ensemble
 
+    own = {c: "rad-rad/s" for c in ("pid", "pidvff", "stw")} | rig_readings(DEFAULT_RIG)
+    other = {**own, "pid": "deg-rpm" if own["pid"] != "deg-rpm" else "rad-rad/s"}
+    ct = ek.load_rig(DEFAULT_RIG).plant.Ct
     members = (
-        Member("same", {"plant.Ct": 1e-14}, {"pid": "rad-rad/s"}, 3.0),
-        Member("leaky", {"plant.Ct": 4.267e-12}, {"pid": "deg-rpm"}, 1.0),
+        Member("same", {"plant.Ct": ct}, own, 3.0),
+        Member("leaky", {"plant.Ct": 4.267e-12}, other, 1.0),
     )
     summary = ["Two rigs made for the test: the default rig (weight 3) and Table 1's leakage (1)."]
     ens = Ensemble(members, base=DEFAULT_RIG, evidence="test",
@@ -136,7 +140,8 @@ def test_reproduce_over_an_ensemble_reports_bands_probabilities_and_every_member
     ]
     assert section["diagnostics"] == {"sampler": "none"}
     rows = {m["member"]: m for m in section["member_runs"]}
-    assert rows["leaky"]["readings"] == {"pid": "deg-rpm"} and rows["same"]["weight"] == 0.75
+    assert rows["leaky"]["readings"]["pid"] != rows["same"]["readings"]["pid"]
+    assert rows["same"]["weight"] == 0.75
     for scenario, entries in doc["scenarios"].items():
         for controller, entry in entries.items():
             # the member "same" is the default rig with the default reading: equal runs
@@ -153,7 +158,7 @@ def test_reproduce_over_an_ensemble_reports_bands_probabilities_and_every_member
         for short in ("Me", "mu", "sigma"):
             probs = section["ranking"][scenario][short]["lowest"]
             assert sum(probs.values()) == pytest.approx(1.0)
-    # the leaky rig's PID with its deg -> rpm reading is not the default rig's PID
+    # the leaky rig's PID with its other reading is not the default rig's PID
     leaky = rows["leaky"]["scenarios"]["slow-light"]["pid"]["Me_deg"]
     assert leaky != doc["scenarios"]["slow-light"]["pid"]["Me_deg"]
     # terminal: the evidence first, then the ensemble's tables, the verdicts ensemble first
