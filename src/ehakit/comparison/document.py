@@ -258,7 +258,7 @@ def ensemble_verdict_line(scenario: str, section: Mapping[str, Any]) -> str:
         cell = section["cells"][scenario][c]
         where = [cell[k]["paper_position"] for k in RANKED]
         inside = sum(p == "inside" for p in where)
-        text += f"; the paper's {c} (predicted) is inside its band in {inside} of {len(where)}"
+        text += f"; the paper's {c} (prediction) is inside its band in {inside} of {len(where)}"
     return text
 
 
@@ -287,7 +287,7 @@ def band_table(scenario: Scenario, section: Mapping[str, Any], rig_name: str = "
         title=f"{title} over the ensemble ({section['members']} rigs)",
         caption=f"default = rig {rig_name}; 5 %-95 %: weighted band over the ensemble, "
         "med its median; paper = measured on the real rig, q its weighted quantile in the "
-        "ensemble. Predicted: a controller whose paper cells no calibration used. Degrees.",
+        "ensemble. Prediction: a controller whose paper cells no calibration used. Degrees.",
         box=box.SIMPLE_HEAD,
         padding=0,
         pad_edge=False,
@@ -297,7 +297,7 @@ def band_table(scenario: Scenario, section: Mapping[str, Any], rig_name: str = "
                           ("q", "right"), ("where", "left")):  # fmt: skip
         table.add_column(name, justify=justify, no_wrap=True)
     for c, entry in entries.items():
-        label = f"{c} (predicted)" if entry["prediction"] else c
+        label = f"{c} (prediction)" if entry["prediction"] else c
         for key, short in RANKED.items():
             cell = entry[key]
             table.add_row(
@@ -357,7 +357,7 @@ def ensemble_markdown(section: Mapping[str, Any]) -> str:
         "",
         "Per cell: the default rig's value, the weighted 5-95 % band over the ensemble "
         "[median], the paper's measurement and its weighted quantile q in the ensemble. "
-        "Degrees. *Predicted*: cells no calibration used.",
+        "Degrees. *Prediction*: cells no calibration used.",
         "",
         "| scenario | controller | index | default rig | band 5-95 % [median] | paper | q "
         "| where |",
@@ -365,7 +365,7 @@ def ensemble_markdown(section: Mapping[str, Any]) -> str:
     ]
     for s, entries in section["cells"].items():
         for c, entry in entries.items():
-            label = f"{c} (predicted)" if entry["prediction"] else c
+            label = f"{c} (prediction)" if entry["prediction"] else c
             for key, short in RANKED.items():
                 cell = entry[key]
                 paper = "-" if cell["paper"] is None else f"{cell['paper']:.4f}"

@@ -75,7 +75,7 @@ def fig_bands(section: Mapping[str, Any]):
             ax.yaxis.set_minor_formatter(NullFormatter())
             ax.set_xticks(range(len(entries)))
             ax.set_xticklabels(
-                [f"{c}\n(predicted)" if e["prediction"] else c for c, e in entries.items()],
+                [f"{c}\n(prediction)" if e["prediction"] else c for c, e in entries.items()],
                 fontsize="small",
             )
             ax.set_title(f"{s}: {LABELS[key]} [deg]", fontsize="medium")
