@@ -287,19 +287,26 @@ def test_report_html_renders_every_table_and_figure_offline(reproduced, chromium
 def test_reproduce_csv_keeps_csv_logs_and_runs_without_an_installed_ensemble(tmp_path, monkeypatch):
     # A 2-ms sample (20 RK4 steps each) halves the 12 runs; runs that diverge on it
     # write no log, the others a CSV with the units header.
+    # The rig carries the gain readings that go with it; a --gains file wins over them.
     rig = tmp_path / "slow.toml"
-    rig.write_text('name = "ts2"\n[timing]\nsample_time = 2e-3\nsubsteps = 20\n')
+    rig.write_text('name = "ts2"\n[timing]\nsample_time = 2e-3\nsubsteps = 20\n'
+                   '[readings]\npid = "deg-rpm"\nstw = "deg-rad/s"\n')  # fmt: skip
+    gains = tmp_path / "stw.toml"
+    gains.write_text("[controllers.stw]\nl1 = 458.0\n")
     out = tmp_path / "out"
     from ehakit.evidence import ensemble as store
 
     monkeypatch.setattr(store, "shipped_ensembles", lambda: [])  # whatever the package ships
-    result = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--csv")
+    result = invoke("reproduce", "--out", str(out), "--rig", str(rig), "--csv", "--gains",
+                    str(gains))  # fmt: skip
     assert result.exit_code == 0, result.output
     assert "No ensemble: no ensemble is installed" in result.stdout
     doc = strict_json((out / "results.json").read_text())
-    assert (
-        doc["ensemble"]["members"] == 0 and "no ensemble is installed" in doc["ensemble"]["reason"]
-    )
+    assert doc["ensemble"]["members"] == 0
+    assert "no ensemble is installed" in doc["ensemble"]["reason"]
+    assert doc["provenance"]["readings"] == {"pid": "deg-rpm", "stw": "deg-rad/s"}
+    units = {c: doc["controllers"][c]["gain_units"] for c in ("pid", "pidvff", "stw")}
+    assert units == {"pid": "deg-rpm", "pidvff": "rad-rad/s", "stw": "rad-rad/s"}
     finished = [(s, c) for s, runs in doc["scenarios"].items() for c, e in runs.items()
                 if not e["diverged"]]  # fmt: skip
     assert finished
