@@ -226,7 +226,14 @@ def test_the_ensemble_figures_and_figs_8_to_10_render_with_runs_missing(tmp_path
 
 
 def test_the_ensemble_option_resolves_none_a_file_and_a_missing_default(tmp_path, monkeypatch):
+    import inspect
+
+    from ehakit import cli
+    from ehakit.comparison.document import DEFAULT_ENSEMBLE
     from ehakit.evidence import ensemble as store
+
+    # the CLI's default is the shipped joint ensemble's name
+    assert inspect.signature(cli.reproduce).parameters["ensemble"].default == DEFAULT_ENSEMBLE
 
     path = save_ensemble(
         Ensemble(members=(Member("a", {"plant.Ct": 1e-13}),)), tmp_path / "e.parquet"
