@@ -49,9 +49,10 @@ def _winners(values: np.ndarray) -> np.ndarray:
 
 
 def ranking(runs: EnsembleRuns, scenario: Scenario) -> dict[str, Any]:
-    """Per index: P(each controller is lowest) over the ensemble, the paper's lowest and
-    its probability, the paper's full order (of the controllers it measured) and its
-    probability; and the probability that the paper's lowest is lowest in all three."""
+    """Per index: P(each controller is lowest) over the ensemble (of every controller run),
+    the paper's lowest and its probability, the paper's full order (of the controllers it
+    measured) and its probability; and the probability that the paper's lowest is lowest
+    of the controllers it measured in all three indexes."""
     si = runs.scenarios.index(scenario.name)
     w = runs.weights
     out: dict[str, Any] = {}
@@ -251,8 +252,8 @@ def ensemble_verdict_line(scenario: str, section: Mapping[str, Any]) -> str:
     both = rank.get("paper_lowest_in_all") or {}
     if both.get("probability") is not None:
         text += (
-            f"; the paper's ranking ({both['controllers'][0]} lowest in Me, mu and sigma) "
-            f"has probability {both['probability']:.2f}"
+            f"; the paper's ranking ({both['controllers'][0]} lowest of the controllers it "
+            f"measured, in Me, mu and sigma) has probability {both['probability']:.2f}"
         )
     for c in section["predicted_controllers"]:
         cell = section["cells"][scenario][c]
