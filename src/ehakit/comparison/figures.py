@@ -29,7 +29,7 @@ def fig_bands(section: Mapping[str, Any]):
     """Per scenario (rows) and index (columns): each controller's weighted 5-95 % band over
     the ensemble (bar), its median (tick), the default rig's value (circle) and the paper's
     measurement (black star), on a log scale; predicted controllers' bands are hatched."""
-    from matplotlib.ticker import FuncFormatter, NullFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
     from ehakit.report import _style
 
@@ -71,15 +71,16 @@ def fig_bands(section: Mapping[str, Any]):
             ax.set_yscale("log")
             if shown:
                 ax.set_ylim(min(shown) / 1.4, max(shown) * 1.4)
+            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
             ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-            ax.yaxis.set_minor_formatter(NullFormatter())
+            ax.yaxis.set_minor_locator(NullLocator())  # minor log ticks cost 2/3 of the drawing
             ax.set_xticks(range(len(entries)))
             ax.set_xticklabels(
                 [f"{c}\n(prediction)" if e["prediction"] else c for c, e in entries.items()],
                 fontsize="small",
             )
             ax.set_title(f"{s}: {LABELS[key]} [deg]", fontsize="medium")
-            ax.grid(True, axis="y", which="both", lw=0.3, color="0.85")
+            ax.grid(True, axis="y", lw=0.3, color="0.85")
     handles = [h for ax in axes.flat for h in ax.get_legend_handles_labels()[0]]
     if handles:
         fig.legend(handles=handles, loc="outside lower center", ncols=4, fontsize="small",
