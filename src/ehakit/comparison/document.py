@@ -347,9 +347,40 @@ def ranking_table(section: Mapping[str, Any]):
 
 
 def ensemble_markdown(section: Mapping[str, Any]) -> str:
-    """The ensemble's summary, bands and ranking probabilities as Markdown."""
+    """The ensemble's summary, bands and ranking probabilities as Markdown
+    (:class:`ehakit.render.Table`)."""
+    from ehakit.render import Table
+
     if not section.get("members"):
         return f"No ensemble: {section.get('reason', '')}\n"
+    bands = Table(
+        ["scenario", "controller", "index", "default rig", "band 5-95 % [median]", "paper",
+         "q", "where"],
+        align=["left", "left", "left", "right", "left", "right", "right", "left"],
+    )  # fmt: skip
+    for s, entries in section["cells"].items():
+        for c, entry in entries.items():
+            label = f"{c} (prediction)" if entry["prediction"] else c
+            for key, short in RANKED.items():
+                cell = entry[key]
+                bands.add(
+                    s, label, short, _f(cell["default_rig"]),
+                    f"{_f(cell['low'])}-{_f(cell['high'])} [{_f(cell['median'])}]",
+                    "-" if cell["paper"] is None else f"{cell['paper']:.4f}",
+                    "-" if cell["paper_quantile"] is None else f"{cell['paper_quantile']:.2f}",
+                    cell["paper_position"] or "-",
+                )  # fmt: skip
+    ranks = Table(
+        ["scenario", "controller", "P(lowest Me)", "P(lowest mu)", "P(lowest sigma)"],
+        align=["left", "left", "right", "right", "right"],
+    )
+    for s, rank in section["ranking"].items():
+        for c in rank["Me"]["lowest"]:
+            cells = []
+            for short in RANKED.values():
+                star = "*" if rank[short].get("paper_lowest") == c else ""
+                cells.append(f"{star}{probability_text(rank[short]['lowest'][c])}")
+            ranks.add(s, c, *cells)
     lines = [
         f"## Over the ensemble `{section['name']}` ({section['members']} rigs, effective "
         f"{section['effective_members']:.1f}; evidence: {section['evidence'] or '-'})",
@@ -360,33 +391,14 @@ def ensemble_markdown(section: Mapping[str, Any]) -> str:
         "[median], the paper's measurement and its weighted quantile q in the ensemble. "
         "Degrees. *Prediction*: cells no calibration used.",
         "",
-        "| scenario | controller | index | default rig | band 5-95 % [median] | paper | q "
-        "| where |",
-        "|---|---|---|---:|---|---:|---:|---|",
+        bands.to_markdown(),
+        "",
+        ranks.to_markdown(),
+        "",
+        "(* the paper's lowest)",
+        "",
+        *(f"- {ensemble_verdict_line(s, section)}" for s in section["ranking"]),
     ]
-    for s, entries in section["cells"].items():
-        for c, entry in entries.items():
-            label = f"{c} (prediction)" if entry["prediction"] else c
-            for key, short in RANKED.items():
-                cell = entry[key]
-                paper = "-" if cell["paper"] is None else f"{cell['paper']:.4f}"
-                q = "-" if cell["paper_quantile"] is None else f"{cell['paper_quantile']:.2f}"
-                lines.append(
-                    f"| {s} | {label} | {short} | {_f(cell['default_rig'])} | "
-                    f"{_f(cell['low'])}-{_f(cell['high'])} [{_f(cell['median'])}] | {paper} | "
-                    f"{q} | {cell['paper_position'] or '-'} |"
-                )
-    lines += ["", "| scenario | controller | P(lowest Me) | P(lowest mu) | P(lowest sigma) |",
-              "|---|---|---:|---:|---:|"]  # fmt: skip
-    for s, rank in section["ranking"].items():
-        for c in rank["Me"]["lowest"]:
-            ps = []
-            for short in RANKED.values():
-                star = "*" if rank[short].get("paper_lowest") == c else ""
-                ps.append(f"{star}{probability_text(rank[short]['lowest'][c])}")
-            lines.append(f"| {s} | {c} | " + " | ".join(ps) + " |")
-    lines += ["", "(* the paper's lowest)", ""]
-    lines += [f"- {ensemble_verdict_line(s, section)}" for s in section["ranking"]]
     return "\n".join(lines) + "\n"
 
 
