@@ -18,11 +18,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
-#: The one circle left, owned by another branch: the pre-run checks take the ESMO's
-#: stability limit from the analysis, which simulates through sim/run.py (pyproject.toml,
-#: [tool.importlinter]); it goes when the ESMO's limits move into the observer.
-KNOWN_EDGES = {("ehakit.sim.preflight", "ehakit.analysis.boundary_layer")}
-
 
 def _graph() -> grimp.ImportGraph:
     return grimp.build_graph("ehakit", exclude_type_checking_imports=True, cache_dir=None)
@@ -87,17 +82,10 @@ def test_cycle_finder_finds_a_circle():
 
 
 def test_no_module_import_circle():
-    """No module imports itself through others (file by file, across the whole package)."""
-    assert _cycles(_module_edges(_graph(), KNOWN_EDGES)) == []
-
-
-def test_the_known_exception_is_the_only_circle():
-    """Without the exception there is at most the one engine -> analysis circle (none once
-    the `reliab` work lands: then delete KNOWN_EDGES and the pyproject.toml exception)."""
-    circles = _cycles(_module_edges(_graph(), set()))
-    assert len(circles) <= 1
-    for circle in circles:
-        assert {"ehakit.sim.preflight", "ehakit.analysis.boundary_layer"} <= set(circle)
+    """No module imports itself through others (file by file, across the whole package;
+    the last one, sim/preflight -> analysis/boundary_layer -> analysis/envelope ->
+    sim/run, went when the ESMO's stability limits moved into the observer)."""
+    assert _cycles(_module_edges(_graph(), set())) == []
 
 
 def _is_cli(module: str) -> bool:

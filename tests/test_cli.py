@@ -67,10 +67,10 @@ def digest(folder: Path) -> dict[str, str]:
 def two_rigs(path: Path) -> Path:
     """A two-member ensemble: the default rig itself (its leakage and gain readings), and
     Table 1's leakage with PID's gains read another way (weights 3 and 1)."""
-    from ehakit.comparison.readings import rig_readings
     from ehakit.evidence import Ensemble, Member, save_ensemble
+    from ehakit.params.presets import load_readings
 
-    own = {c: "rad-rad/s" for c in ("pid", "pidvff", "stw")} | rig_readings(DEFAULT_RIG)
+    own = {c: "rad-rad/s" for c in ("pid", "pidvff", "stw")} | load_readings(DEFAULT_RIG)
     other = {**own, "pid": "deg-rpm" if own["pid"] != "deg-rpm" else "rad-rad/s"}
     ct = ek.load_rig(DEFAULT_RIG).plant.Ct
     members = (
@@ -125,7 +125,10 @@ def test_reproduce_results_json_has_the_stated_form_with_finite_numbers(reproduc
             for key, ref in entry["paper"].items():
                 assert entry["ratio"][key] == pytest.approx(entry[key] / ref, rel=1e-12)
     # Provenance: the rig's departures from Table 1, who wins, the time taken.
-    assert {d["key"] for d in doc["departures"]} == {"plant.Ct"}
+    table1, default = ek.load_rig("table1").to_dict(), ek.load_rig(DEFAULT_RIG).to_dict()
+    changed = {f"{s}.{k}" for s in ("plant", "sensor", "timing")
+               for k, v in default[s].items() if table1[s][k] != v}  # fmt: skip
+    assert {d["key"] for d in doc["departures"]} == changed
     assert set(doc["verdicts"]) == set(ek.scenario_names())
     assert doc["provenance"]["seconds"]["simulation"] > 0
 
@@ -416,7 +419,10 @@ def test_simulate_json_parses_and_applies_every_kind_of_override():
         {"reference.amplitude_deg": 15, "duration": 1.5, "eval_window": 0.5}
     )
     rig = ek.load_rig().with_overrides({"plant.Af": 11, "sensor.counts_per_rev": 40000})
-    direct = ek.simulate(ek.make_controller("pid", Kp=3000), scen, rig).metrics()
+    from ehakit.params.presets import load_readings
+
+    units = load_readings(DEFAULT_RIG).get("pid", "rad-rad/s")  # the rig's reading applies
+    direct = ek.simulate(ek.make_controller("pid", Kp=3000, gain_units=units), scen, rig).metrics()
     for key in INDEX_KEYS:
         assert doc["metrics"][key] == pytest.approx(direct[key], rel=1e-12)
     default = strict_json(

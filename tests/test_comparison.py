@@ -18,9 +18,9 @@ from ehakit.comparison.members import (
     resolve_ensemble,
     run_ensemble,
 )
-from ehakit.comparison.readings import rig_readings
 from ehakit.evidence import Ensemble, Member, apply_readings, save_ensemble
 from ehakit.params import ParameterError
+from ehakit.params.presets import DEFAULT_RIG, load_readings
 from ehakit.sim.preflight import check_result, run_estimate_ratios
 
 # --------------------------------------------------------------------------- statistics
@@ -253,14 +253,42 @@ def test_the_ensemble_option_resolves_none_a_file_and_a_missing_default(tmp_path
         resolve_ensemble(str(bad), "paper-evidence")
 
 
+def test_the_shipped_default_ensemble_runs_each_member_with_its_own_reading():
+    """Whatever the package ships as the default ensemble (its numbers change with each
+    calibration): it resolves, and two of its members, chosen to differ in PID's reading
+    where they can, run PID with their own readings, equal to single runs."""
+    from dataclasses import replace
+
+    from ehakit.comparison.document import DEFAULT_ENSEMBLE
+    from ehakit.evidence.ensemble import shipped_ensembles
+
+    if DEFAULT_ENSEMBLE not in shipped_ensembles():
+        pytest.skip("no default ensemble installed (reproduce then says so: tested above)")
+    ens, name, why = resolve_ensemble(DEFAULT_ENSEMBLE, DEFAULT_ENSEMBLE)
+    assert ens is not None and name == DEFAULT_ENSEMBLE and why == ""
+    first = ens.members[0]
+    other = next((m for m in ens.members[1:] if m.readings.get("pid") != first.readings.get("pid")),
+                 ens.members[-1])  # fmt: skip
+    pair = replace(ens, members=(first, other) if other is not first else (first,))
+    scen = SCENARIOS[1]
+    runs = run_ensemble(pair, {"pid": ek.make_controller("pid")}, [scen])
+    for i, m in enumerate(pair.members):
+        single = ek.simulate(apply_readings(ek.make_controller("pid"), m.readings), scen,
+                             m.rig(pair.base)).metrics()  # fmt: skip
+        assert runs.indexes["Me_deg"][i, 0, 0] == single["Me_deg"], m.name
+
+
 def test_a_rig_files_readings_or_its_bases_go_with_it(tmp_path):
     mine = tmp_path / "mine.toml"
     mine.write_text('base = "table1"\n[plant]\nCt = 1e-13\n[readings]\npid = "deg-rpm"\n')
-    assert rig_readings(mine) == {"pid": "deg-rpm"}
+    assert load_readings(mine) == {"pid": "deg-rpm"}
     derived = tmp_path / "derived.toml"
     derived.write_text('base = "table1"\n[plant]\nCt = 2e-13\n')
-    assert rig_readings(derived) == {}  # table1 has no [readings]
+    assert load_readings(derived) == {}  # table1 has no [readings]
+    plain = tmp_path / "plain.toml"  # no base: the default rig's, readings included
+    plain.write_text("[plant]\nCt = 2e-13\n")
+    assert load_readings(plain) == load_readings(DEFAULT_RIG)
     wrong = tmp_path / "wrong.toml"
     wrong.write_text("[readings]\npid = 3\n")
     with pytest.raises(ParameterError, match="readings"):
-        rig_readings(wrong)
+        load_readings(wrong)

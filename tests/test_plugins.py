@@ -56,7 +56,9 @@ def test_the_tutorial_has_a_controller_and_a_study():
 
 
 def test_user_controller_runs_alike_in_simulate_batch_and_the_real_time_dry_run(pdff, short):
-    rig = ek.load_rig("default-rig").with_overrides({"sensor.noise_std": 0.0})
+    # table1-low-leak (the default until issue 19): SimulatedHardware has no delay line, so
+    # a rig with sensor.delay_samples > 0 (the default's 2) runs differently in the dry run.
+    rig = ek.load_rig("table1-low-leak").with_overrides({"sensor.noise_std": 0.0})
     run = ek.simulate(pdff, short, rig)
     assert run.controller.name == "pdff"
     batch = simulate_batch([RunSpec(pdff, short, rig)], keep_logs=True, workers=1)
@@ -206,7 +208,7 @@ def test_truth_reaches_a_simulator_only_controller(short):
         simulator_only: ClassVar[bool] = True
         step = staticmethod(oracle_step)
 
-    rig = ek.load_rig("default-rig")
+    rig = ek.load_rig("table1-low-leak")  # measured there (the default until issue 19)
     run = ek.simulate(Oracle(), short, rig)
     assert run.metrics()["Me_deg"] < ek.simulate(CompiledPFF(), short, rig).metrics()["Me_deg"]
     # On a rig (Controller.update without truth) the truth is NaN.
@@ -251,8 +253,8 @@ def _untyped(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
     [
         ("bad-args", _too_few, r"controller 'bad-args': step takes 3 arguments"),
         ("bad-nan", _nan, r"controller 'bad-nan': its step returned nan"),
-        ("bad-write", _writes_past, r"controller 'bad-write' writes past its memory"),
-        ("bad-read", _reads_past, r"controller 'bad-read' reads past its memory"),
+        ("bad-write", _writes_past, r"controller 'bad-write': its step wrote memory\[2\]"),
+        ("bad-read", _reads_past, r"controller 'bad-read': its step read memory\[1\]"),
         ("bad-types", _untyped, r"controller 'bad-types': step does not compile"),
     ],
 )
@@ -466,7 +468,8 @@ def test_analysis_sweep_counts_a_period_that_breaks_the_plant_as_unstable(pdff):
 
     from ehakit.analysis.operating import radii_at, sample_time_sweep
 
-    rig, angle, rate = ek.load_rig(), math.radians(25.0), 1.0966
+    # 2.4 ms measured on table1-low-leak, the default rig until issue 19
+    rig, angle, rate = ek.load_rig("table1-low-leak"), math.radians(25.0), 1.0966
     assert radii_at(pdff, rig, angle, rate, 1.0, 0.02) == (math.inf, math.inf)
     grid = np.array([2e-4, 1e-3, 2e-2])
     sweep = sample_time_sweep(pdff, rig, angle, rate, 1.0, ts_grid=grid)

@@ -7,22 +7,23 @@ folder (the user's notes, subfolders, files) before and after: nothing lost or c
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import os
 import re
 import shlex
 import tracemalloc
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
 
 import ehakit as ek
+from core_helpers import tree_hash
 from ehakit.cli import main
-from ehakit.outdir import MANIFEST, OutputFolderError, check_output, output_folder
+from ehakit.outdir import MANIFEST, OutputFolderError, check_output, output_folder, write_text
 from ehakit.params.presets import load_rig
 from ehakit.scenario import load_scenario
 from ehakit.sim.preflight import (
@@ -53,18 +54,6 @@ SIM = ["simulate", "-c", "pid", "-s", "fast-light"]
 RUN = ["run", "-c", "pid", "-s", "fast-light", "--hardware", "udp://127.0.0.1:9"]
 
 
-def tree_hash(root: Path) -> dict[str, str]:
-    """Relative path -> sha256 of every file (and "dir" for every folder) under ``root``."""
-    out = {}
-    for dirpath, dirs, files in os.walk(root):
-        for d in dirs:
-            out[str(Path(dirpath, d).relative_to(root))] = "dir"
-        for f in files:
-            p = Path(dirpath, f)
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
-
 def run_cli(capsys, *args: str) -> tuple[int, str, str]:
     """Exit code, stdout, stderr of ``ehakit ARGS`` through the console-script entry point."""
     with pytest.raises(SystemExit) as info:
@@ -74,8 +63,112 @@ def run_cli(capsys, *args: str) -> tuple[int, str, str]:
     return (0 if code is None else int(code)), captured.out, captured.err
 
 
+ROGUE = '''\
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+
+
+def rogue_step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    memory[0] += 1.0
+    u = settings[1] * (r - y) + settings[2] * rd
+    if settings[4] > 0.0 and memory[0] > settings[5]:
+        slot = 2 + int(settings[4])  # settings[4] slots past the last one
+        if settings[3] > 0.5:
+            u += memory[slot]  # reads past
+        else:
+            memory[slot] = y  # writes past
+    memory[1] = u
+    return min(max(u, -settings[0]), settings[0])
+
+
+@dataclass(frozen=True)
+class Rogue(ek.Controller):
+    """P + feed-forward that can index past its memory (a test plug-in)."""
+
+    name: ClassVar[str] = "rogue"
+    memory_size: ClassVar[int] = 3
+    step = staticmethod(rogue_step)
+    observer: ek.Observer | None = None
+    Kp: float = ek.spec(2.25e3, 0, 1e7, "1/s", "angle gain")
+    Kv: float = ek.spec(115.0, 0, 1e5, "-", "rate feed-forward gain")
+    read: float = ek.spec(0.0, 0, 1, "-", "1: read past instead of writing")
+    past: float = ek.spec(0.0, 0, 1e4, "-", "slots past the last memory slot (0: none)")
+    after: float = ek.spec(100.0, 0, 1e9, "-", "samples before it does")
+'''
+# Steps that raise, return None or break the plain-Python contract (exit 2, never 3).
+BAD_STEPS = {
+    "raises.py": ("raise RuntimeError('lost')", "its step raised RuntimeError: lost"),
+    "returns_none.py": ("return None", "returns None on some path"),
+}
+PLUGIN = '''\
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+
+
+def step(settings, model, memory, estimate, truth, y, r, rd, rdd, ts, v):
+    if y > 0.2:
+        BODY
+    return 2000.0 * (r - y)
+
+
+@dataclass(frozen=True)
+class Bad(ek.Controller):
+    """A test plug-in."""
+
+    name: ClassVar[str] = "NAME"
+    step = staticmethod(step)
+    observer: ek.Observer | None = None
+'''
+PYTHON_PLUGIN = '''\
+from dataclasses import dataclass
+from typing import ClassVar
+
+import ehakit as ek
+
+
+@dataclass(frozen=True)
+class Proto(ek.PythonController):
+    """A plain-Python test controller."""
+
+    name: ClassVar[str] = "proto"
+
+    def init(self, y0):
+        return 0.0
+
+    def update(self, state, y, ref, ts):  # no truth: the engine passes five arguments
+        return 2000.0 * (ref[0] - y), state
+'''
+
+
+NYQUIST = {
+    "tone700.toml": 'kind = "multisine"\nfrequencies_hz = [0.1, 700.0]\n'
+    "amplitudes_deg = [5.0, 0.1]\nphases = [0.0, 0.0]\n",
+    "chirp.toml": 'kind = "chirp"\nf0_hz = 1.0\nf1_hz = 400.0\nsweep_s = 1.0\n',  # 799 Hz at 2 s
+    "steps.toml": 'kind = "prbs"\ntimes_s = [0.5]\nlevels_deg = [5.0]\ntransition_s = 5e-4\n',
+}
+
+
+@pytest.fixture(scope="session")
+def plugin_files(tmp_path_factory) -> Path:
+    """The test plug-ins, written once: a plug-in's identity is its resolved file, so every
+    workspace links to these (two files declaring one name would be a name clash)."""
+    root = tmp_path_factory.mktemp("plugins")
+    (root / "rogue.py").write_text(ROGUE)
+    for name, (body, _) in BAD_STEPS.items():
+        (root / name).write_text(
+            PLUGIN.replace("BODY", body).replace("NAME", name[:-3].replace("_", "-"))
+        )
+    (root / "proto.py").write_text(PYTHON_PLUGIN)
+    (root / "clash.py").write_text(PLUGIN.replace("BODY", "pass").replace("NAME", "adrc"))
+    return root
+
+
 @pytest.fixture
-def workspace(tmp_path, monkeypatch):
+def workspace(tmp_path, monkeypatch, plugin_files):
     """A working folder with a user's results folder, a plain file and hostile inputs."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
@@ -92,6 +185,11 @@ def workspace(tmp_path, monkeypatch):
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
     _hostile_ensembles(tmp_path)
+    # References above the controller's Nyquist frequency (1/(2 Ts) = 500 Hz), every kind.
+    for name, ref in NYQUIST.items():
+        (tmp_path / name).write_text(f"duration = 2.0\neval_window = 1.0\n[reference]\n{ref}")
+    for plugin in plugin_files.iterdir():
+        (tmp_path / plugin.name).symlink_to(plugin)
     return tmp_path
 
 
@@ -231,7 +329,12 @@ BATTERY = {
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],
     "calibrate-out-not-empty": ["calibrate", "--out", "user"],
     "calibrate-budget": ["calibrate", "--out", "new", "--budget", "huge"],
-    "calibrate-readings": ["calibrate", "--out", "new", "--readings", "furlongs"],
+    "calibrate-evidence": ["calibrate", "--out", "new", "--evidence", "hearsay"],
+    "calibrate-evidence-twice": ["calibrate", "--out", "new", "--evidence", "text,text"],
+    "calibrate-evidence-empty": ["calibrate", "--out", "new", "--evidence", ","],
+    "calibrate-seed-negative": ["calibrate", "--out", "new", "--seed", "-1"],
+    "calibrate-resume-and-force": ["calibrate", "--out", "new", "--resume", "--force"],
+    "calibrate-params-twice": ["calibrate", "--out", "new", "--params", "plant.Ct,plant.Ct"],
     "calibrate-params": [
         "calibrate",
         "--out",
@@ -242,6 +345,49 @@ BATTERY = {
         "plant.nosuch",
     ],
 }
+
+
+# Every command that writes refuses `/`, a system folder and an unwritable place before any
+# work (reproduce used to run its 12 simulations, then fail without naming --out).
+WRITERS = {
+    "reproduce": lambda out: ["reproduce", "--out", out],
+    "reproduce-force": lambda out: ["reproduce", "--out", out, "--force"],
+    "simulate-csv": lambda out: [*SIM, "--csv", f"{out}/log.csv"],
+    "analyze": lambda out: ["analyze", "--out", out],
+    "montecarlo": lambda out: ["montecarlo", "spec.toml", "--out", out],
+    "sweep": lambda out: ["sweep", "spec.toml", "--out", out],
+    "tune": lambda out: ["tune", "-c", "pid", "--out", out],
+    "calibrate": lambda out: ["calibrate", "--out", out],
+    "identify": lambda out: ["identify", "file.txt", "--out", out],
+    "excite": lambda out: ["excite", "--out", f"{out}/e.toml"],
+    "run": lambda out: [*RUN, "--out", out],
+}
+for _cmd, _args in WRITERS.items():
+    for _where in ("/", "/proc/x", "/usr/ehakit-out"):
+        BATTERY[f"{_cmd}-out-{_where.strip('/').split('/')[0] or 'root'}"] = _args(_where)
+BATTERY["calibrate-resume-empty"] = ["calibrate", "--out", "user/sub", "--resume"]
+# Inputs that passed: every reference kind against Nyquist; an evaluation window of no
+# sample; an empty scenario file (ran the default scenario); a held-out set checked only
+# after the whole search.
+for _name in NYQUIST:
+    BATTERY[f"nyquist-{_name[:-5]}"] = ["simulate", "-c", "pid", "-s", _name]
+BATTERY["excite-f-max-nyquist"] = ["excite", "--out", "e.toml", "--f-max", "600"]
+BATTERY["simulate-eval-window-tiny"] = [*SIM, "--set", "scenario.eval_window=1e-6"]
+BATTERY["simulate-scenario-empty"] = ["simulate", "-c", "pid", "-s", "empty.toml"]
+BATTERY["tune-holdout-huge"] = ["tune", "-c", "pid", "--out", "new", "--holdout", "1000000000"]
+# Plug-ins: a step that indexes outside its memory (1, 5, 8 and 1000 slots past; a read),
+# raises, returns None; a plain-Python update of the wrong shape; a name clash with an
+# installed plug-in (the file's class says name = "adrc").
+SHORT = ["--set", "scenario.duration=1", "--set", "scenario.eval_window=0.5"]
+ROGUE_SIM = ["simulate", "-c", "rogue.py:Rogue", "-s", "fast-light", *SHORT]
+for _past in (1, 5, 8, 1000):
+    BATTERY[f"plugin-writes-{_past}-past"] = [*ROGUE_SIM, "--set", f"controller.past={_past}"]
+BATTERY["plugin-reads-past"] = [*ROGUE_SIM, "--set", "controller.past=5",
+                                "--set", "controller.read=1"]  # fmt: skip
+for _name in BAD_STEPS:
+    BATTERY[f"plugin-{_name[:-3]}"] = ["simulate", "-c", f"{_name}:Bad", "-s", "fast-light", *SHORT]
+BATTERY["plugin-python-signature"] = ["simulate", "-c", "proto.py:Proto", "-s", "fast-light"]
+BATTERY["plugin-name-clash"] = ["simulate", "-c", "clash.py:Bad", "-s", "fast-light"]
 
 
 @pytest.mark.parametrize("case", sorted(BATTERY))
@@ -255,12 +401,144 @@ def test_bad_input_gives_one_error_line_exit_2_and_changes_nothing(case, workspa
     assert tree_hash(workspace) == before  # nothing created, lost or changed
 
 
+@pytest.mark.parametrize("past", [1, 5, 8, 1000])
+def test_a_plugin_cannot_index_past_its_memory_and_the_error_names_the_slot(
+    past, workspace, capsys
+):
+    """It ran silently 5-6 slots past, segfaulted (exit 139) or exited 0 at 8: the NaN
+    canaries covered 4 slots. Now numba's bounds check stops it at the first index out of
+    range; the message names the plug-in, the array, the slot and the time."""
+    for read in (0, 1):
+        code, _, err = run_cli(
+            capsys, *ROGUE_SIM, "--set", f"controller.past={past}",
+            "--set", f"controller.read={read}",
+        )  # fmt: skip
+        verb = "read" if read else "wrote"
+        assert code == 2, err
+        assert f"controller 'rogue': its step {verb} memory[{2 + past}] at t = 0.1000 s" in err
+        assert "memory_size = 3" in err and "Traceback" not in err
+
+
+def test_a_plugin_fault_in_a_batch_leaves_the_other_lanes_bit_identical(workspace):
+    """Two lane groups of the same plug-in; run 3 writes 8 slots past (its neighbours in
+    the group are runs 2 and 4), run 12 reads 1000 past. The other runs' logs equal their
+    single runs bit for bit; the faulting runs are named (or the batch raises)."""
+    from ehakit.sim.batch import PLUGIN_FAULT, RunSpec, simulate_batch
+
+    scen = load_scenario("fast-light").with_overrides({"duration": 1.0, "eval_window": 0.5})
+    rig = load_rig("default-rig")
+    runs = []
+    for i in range(16):
+        s = {"Kp": 2000.0 + 10 * i, "after": 100.0 + i}
+        s.update({3: {"past": 8}, 12: {"past": 1000, "read": 1}}.get(i, {}))
+        runs.append(RunSpec(ek.make_controller("rogue.py:Rogue", **s), scen, rig))
+    res = simulate_batch(runs, keep_logs=True, on_plugin_fault="flag")
+    assert sorted(res.faults) == [3, 12] and PLUGIN_FAULT < 0
+    assert "wrote memory[10] at t = 0.1030 s" in res.faults[3]
+    assert "read memory[1002] at t = 0.1120 s" in res.faults[12]
+    assert res.table["diverged"].tolist() == [i in (3, 12) for i in range(16)]
+    for i in (0, 2, 4, 7, 8, 11, 13, 15):
+        alone = ek.simulate(runs[i].controller, scen, rig).log
+        np.testing.assert_array_equal(res.logs[i], alone)  # bit for bit (NaN = NaN)
+    with pytest.raises(ek.PluginError, match=r"run 3 \(rogue, fast-light\).*memory\[10\]"):
+        simulate_batch(runs)
+
+
+def test_a_plugin_fault_on_a_rig_sample_names_the_slot(workspace):
+    """Controller.update (the real-time loop's sample) maps the bounds check the same way,
+    replaying that one sample in Python; the state passed in is left as it was."""
+    rogue = ek.make_controller("rogue.py:Rogue", past=1000, after=0)
+    state = rogue.init(0.1)
+    before = state.memory.copy()
+    with pytest.raises(ek.PluginError, match=r"its step wrote memory\[1002\], outside"):
+        rogue.update(state, 0.1, (0.2, 0.0, 0.0), 1e-3)
+    np.testing.assert_array_equal(state.memory, before)
+
+
+@pytest.mark.parametrize("name", sorted(BAD_STEPS))
+def test_a_step_that_raises_or_returns_none_is_the_plugins_error(name, workspace, capsys):
+    code, _, err = run_cli(capsys, "simulate", "-c", f"{name}:Bad", "-s", "fast-light", *SHORT)
+    assert code == 2 and BAD_STEPS[name][1] in err, err
+    assert "internal error" not in err and "please report" not in err
+
+
+def test_plain_python_controllers_are_checked_on_load(workspace, capsys):
+    code, _, err = run_cli(capsys, "simulate", "-c", "proto.py:Proto", "-s", "fast-light")
+    assert code == 2 and "update(self, state, y, ref, ts)" in err and "truth" in err, err
+    with pytest.raises(ek.PluginError, match=r"\(u, state\)"):
+
+        @dataclass(frozen=True)
+        class Shape(ek.PythonController):
+            """Returns the command alone."""
+
+            name: ClassVar[str] = "shape-test"
+
+            def init(self, y0):
+                return None
+
+            def update(self, state, y, ref, ts, truth=None):
+                return 1.0
+
+        ek.register_controller(Shape)
+        tiny = load_scenario("fast-light").with_overrides({"duration": 0.01, "eval_window": 0.005})
+        ek.simulate(Shape(), tiny)
+
+
+def test_a_file_plugin_and_an_installed_one_of_the_same_name_is_an_error(workspace, capsys):
+    """The file's class (name "adrc") used to win silently over the installed adrc, while
+    registering it after the entry points raised. One rule now: installed first, then an
+    error naming both."""
+    code, _, err = run_cli(capsys, "simulate", "-c", "clash.py:Bad", "-s", "fast-light")
+    assert code == 2 and "name clash: 'adrc'" in err, err
+    assert "installed plug-in 'adrc'" in err and "clash.py" in err
+
+
 def test_dask_address_from_the_environment_is_checked(workspace, capsys, monkeypatch):
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "junk")
     before = tree_hash(workspace)
     code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "new")
     assert code == 2 and "$DASK_SCHEDULER_ADDRESS" in err and "Traceback" not in err
     assert tree_hash(workspace) == before
+
+
+def _command_paths() -> list[list[str]]:
+    """Every leaf command of the ``ehakit`` CLI (``["rig", "serve"]`` included)."""
+    import typer.main
+
+    from ehakit.cli import app
+
+    paths = []
+
+    def walk(group, path):
+        for name, cmd in sorted(group.commands.items()):
+            (walk(cmd, [*path, name]) if getattr(cmd, "commands", None) else
+             paths.append([*path, name]))  # fmt: skip
+
+    walk(typer.main.get_command(app), [])
+    return paths
+
+
+def _declared_help(path: list[str]) -> list[str]:
+    import typer.main
+
+    from ehakit.cli import app
+
+    cmd = typer.main.get_command(app)
+    for name in path:
+        cmd = cmd.commands[name]
+    return [cmd.help or ""] + [getattr(p, "help", None) or "" for p in cmd.params]
+
+
+@pytest.mark.parametrize("path", _command_paths(), ids=" ".join)
+def test_every_commands_help_shows_each_declared_unit(path, capsys):
+    """Rich markup read "[s]", "[kg]", "[deg]", "[ms]", "[rad/s²]" as style tags and deleted
+    them ("Length .") in excite, run, rig serve and identify; every flag showed <bool>."""
+    code, out, _ = run_cli(capsys, *path, "--help")
+    assert code == 0
+    shown = " ".join(out.split())
+    units = {u for text in _declared_help(path) for u in re.findall(r"\[[^\[\]]+\]", text)}
+    assert [u for u in sorted(units) if " ".join(u.split()) not in shown] == []
+    assert "<bool>" not in out
 
 
 def test_version_and_exit_codes_in_help(capsys):
@@ -286,16 +564,16 @@ def test_file_errors_name_the_file(workspace, capsys):
 
 def test_force_replaces_only_what_ehakit_wrote(tmp_path):
     out = tmp_path / "o"
-    with output_folder(out, "demo", planned=("a.txt", "figs")) as f:
-        (out / "a.txt").write_text("1")
-        f.path("figs/x.png").write_bytes(b"png")
+    with output_folder(out, "demo", planned=("a.txt", "figs")):
+        write_text(out / "a.txt", "1")
+        write_text(out / "figs" / "x.png", "png")
     (out / "notes.txt").write_text("mine")
     (out / "mine").mkdir()
     (out / "mine" / "k.txt").write_text("k")
     with pytest.raises(OutputFolderError, match="not empty"):
         check_output(out, "demo", planned=("a.txt", "figs"))
     with output_folder(out, "demo", force=True, planned=("a.txt", "figs")):
-        (out / "a.txt").write_text("2")
+        write_text(out / "a.txt", "2")
     assert (out / "a.txt").read_text() == "2" and not (out / "figs" / "x.png").exists()
     assert (out / "notes.txt").read_text() == "mine" and (out / "mine" / "k.txt").exists()
     # A user's file inside a folder ehakit writes is named and kept, even with --force.
@@ -305,7 +583,7 @@ def test_force_replaces_only_what_ehakit_wrote(tmp_path):
         check_output(out, "demo", force=True, planned=("a.txt", "figs"))
     assert (out / "figs" / "my-sketch.png").read_bytes() == b"sketch"
     manifest = json.loads((out / MANIFEST).read_text())
-    assert manifest["files"] == ["a.txt"] and manifest["complete"] is True
+    assert list(manifest["files"]) == ["a.txt"] and manifest["complete"] is True
 
 
 def test_a_file_ehakit_did_not_write_is_never_replaced(tmp_path):
@@ -320,11 +598,11 @@ def test_a_file_ehakit_did_not_write_is_never_replaced(tmp_path):
 def test_an_interrupted_run_is_replaced_without_force(tmp_path):
     out = tmp_path / "o"
     with pytest.raises(KeyboardInterrupt), output_folder(out, "demo", planned=("r.json",)):
-        (out / "r.json").write_text("half")
+        write_text(out / "r.json", "half")
         raise KeyboardInterrupt
     assert json.loads((out / MANIFEST).read_text())["complete"] is False
     with output_folder(out, "demo", planned=("r.json",)):  # no --force needed
-        (out / "r.json").write_text("whole")
+        write_text(out / "r.json", "whole")
     assert (out / "r.json").read_text() == "whole"
     with pytest.raises(OutputFolderError, match="not empty"):  # a finished run needs --force
         check_output(out, "demo", planned=("r.json",))
@@ -356,7 +634,50 @@ def test_montecarlo_force_keeps_the_users_notes_and_subfolder(workspace, capsys)
     assert (mc / "summary.json").is_file()
 
 
-def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypatch):
+def test_an_interrupted_reproduce_never_deletes_or_overwrites_the_users_files(
+    workspace, capsys, monkeypatch
+):
+    """The issue's case: `reproduce --out rp7` stopped after writing its logs; the user
+    then writes report.html, logs/my.txt and figures/a.png; the next reproduce (without
+    and with --force) overwrote report.html and deleted the other two (exit 0)."""
+    from ehakit import report
+
+    real = report.write_figures
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_figures", interrupted)
+    args = ["reproduce", "--out", "rp7", "--controllers", "pid"]
+    code, _, err = run_cli(capsys, *args)
+    assert code == 130, err
+    rp7 = workspace / "rp7"
+    assert sorted(p.name for p in (rp7 / "logs").iterdir())  # the run wrote its logs
+    monkeypatch.setattr(report, "write_figures", real)
+    (rp7 / "report.html").write_text("x")
+    (rp7 / "logs" / "my.txt").write_text("x")
+    (rp7 / "figures").mkdir()
+    (rp7 / "figures" / "a.png").write_text("x")
+    before = tree_hash(workspace)
+    for extra in ([], ["--force"]):
+        code, out, err = run_cli(capsys, *args, *extra)
+        assert code == 2 and "was not written by ehakit" in err, err
+        assert len([ln for ln in err.splitlines() if ln.startswith("error:")]) == 1
+        assert "Traceback" not in out + err and err.startswith("error:")  # no progress line
+        assert tree_hash(workspace) == before
+    # Moved away, the next run replaces only its own files (its logs) without --force.
+    for rel in ("report.html", "logs/my.txt", "figures/a.png"):
+        (rp7 / rel).rename(workspace / rel.replace("/", "_"))
+    (rp7 / "notes.txt").write_text("mine")
+    code, _, err = run_cli(capsys, *args)
+    assert code == 0, err
+    assert (rp7 / "notes.txt").read_text() == "mine"
+    assert json.loads((rp7 / MANIFEST).read_text())["complete"] is True
+
+
+def ctrl_c_at_the_second_chunk(monkeypatch):
+    """Make a study's second chunk write raise KeyboardInterrupt (Ctrl-C); returns the
+    function that puts the real writer back."""
     from ehakit.study import store
 
     real = store.StudyFolder.write_chunk
@@ -369,6 +690,49 @@ def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypa
         return real(self, chunk, table)
 
     monkeypatch.setattr(store.StudyFolder, "write_chunk", interrupted)
+    return lambda: monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+
+
+def test_an_interrupted_montecarlo_keeps_its_chunks_and_the_users_files(
+    workspace, capsys, monkeypatch
+):
+    """The issue's case: interrupt a study, add figures/mine.png, chunks/mine.txt and a
+    summary.csv of one's own, then run another spec into the folder (no --resume, no
+    --force): all three and the finished chunks were deleted, exit 0."""
+    restore = ctrl_c_at_the_second_chunk(monkeypatch)
+    code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "mci", "--no-figures")
+    assert code == 130, err
+    restore()
+    mci = workspace / "mci"
+    assert [p.name for p in (mci / "chunks").glob("chunk-*.parquet")] == ["chunk-000000.parquet"]
+    (workspace / "other.toml").write_text(SPEC.replace("seed = 1", "seed = 2"))
+    (mci / "figures").mkdir()
+    (mci / "figures" / "mine.png").write_text("x")
+    (mci / "chunks" / "mine.txt").write_text("x")
+    (mci / "summary.csv").write_text("my,own\n")
+    before = tree_hash(workspace)
+    code, _, err = run_cli(capsys, "montecarlo", "other.toml", "--out", "mci")
+    assert code == 2 and "interrupted" in err and "--resume" in err and "--force" in err, err
+    assert tree_hash(workspace) == before
+    for extra in (["--force"], ["--resume"]):  # --resume: a different study, or user files
+        code, _, err = run_cli(capsys, "montecarlo", "other.toml", "--out", "mci", *extra)
+        assert code == 2, err
+        assert tree_hash(workspace) == before
+    code, _, err = run_cli(capsys, "montecarlo", "spec.toml", "--out", "mci", "--resume")
+    assert code == 2 and "not written by ehakit" in err, err  # its summary.csv is the user's
+    assert tree_hash(workspace) == before
+    # Moved away (a file inside a folder ehakit writes is in its way too), the study
+    # resumes with its finished chunk.
+    for rel in ("summary.csv", "figures/mine.png", "chunks/mine.txt"):
+        (mci / rel).rename(workspace / rel.replace("/", "_"))
+    code, out, err = run_cli(
+        capsys, "montecarlo", "spec.toml", "--out", "mci", "--resume", "--no-figures"
+    )
+    assert code == 0 and "already done 1" in out, err
+
+
+def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypatch):
+    restore = ctrl_c_at_the_second_chunk(monkeypatch)
     code, _, err = run_cli(
         capsys, "montecarlo", "spec.toml", "--out", "my mc", "--no-figures", "--force"
     )
@@ -377,7 +741,7 @@ def test_ctrl_c_during_montecarlo_says_how_to_resume(workspace, capsys, monkeypa
     # space quoted) and it works as printed.
     hint = err.strip().splitlines()[-1].split("continue with: ")[1]
     assert hint == "ehakit montecarlo spec.toml --out 'my mc' --no-figures --resume"
-    monkeypatch.setattr(store.StudyFolder, "write_chunk", real)
+    restore()
     code, out, err = run_cli(capsys, *shlex.split(hint)[1:])
     assert code == 0, err
     assert "already done 1" in out
@@ -406,7 +770,7 @@ def test_the_resume_command_keeps_the_users_options():
 
 
 def test_memory_guard_refuses_before_allocating():
-    rig = load_rig("default-rig")
+    rig = load_rig("table1-low-leak")  # 19.x GiB measured there (noise-free: no noise array)
     scen = load_scenario("slow-light").with_overrides({"duration": 100000.0})
     tracemalloc.start()
     with pytest.raises(PreflightError, match=r"19\.\d GiB"):
@@ -431,7 +795,8 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
     # A run that opens a relief valve is checked there, on its log: a valve part-way open
     # is the plant's stiffest mode. At beta = 1e10 ESMOBC's saturated command reaches it
     # and 10 substeps are unstable there (Me was 0.51 deg against 0.19-0.25 at 20-80).
-    stiff_default = load_rig("default-rig").with_overrides({"plant.beta": 1e10})
+    # Measured on table1-low-leak, the default rig until issue 19.
+    stiff_default = load_rig("table1-low-leak").with_overrides({"plant.beta": 1e10})
     with pytest.raises(PreflightError, match=r"relief valve.*timing\.substeps >= (\d+)") as info:
         ek.simulate(ek.make_controller("esmobc"), "slow-light", stiff_default)
     need = int(re.search(r"substeps >= (\d+)", str(info.value)).group(1))
@@ -441,12 +806,13 @@ def test_rk4_bound_refuses_a_stiff_plant_and_the_refused_answer_is_wrong():
         load_scenario("slow-light").with_overrides({"duration": 2.0, "eval_window": 1.0}),
         stiff_default.with_overrides({"timing.substeps": need}),
     )
-    assert rk4_bound(load_rig("default-rig"), scen).min_substeps <= 10  # the presets pass
+    for preset in ("default-rig", "table1-low-leak"):  # the presets pass
+        assert rk4_bound(load_rig(preset), scen).min_substeps <= 10
 
     # What the refusal prevents: the unchecked engine at 1 substep gives an answer 25x off
-    # (ESMOBC, default rig); at the bound it is within 10 % of the fine step (measured:
+    # (ESMOBC, table1-low-leak); at the bound it is within 10 % of the fine step (measured:
     # the bound is necessary, not sufficient, docs/reliability.md).
-    rig = load_rig("default-rig")
+    rig = load_rig("table1-low-leak")
     short = scen.with_overrides({"duration": 12.0, "eval_window": 5.0})
     ctrl = ek.make_controller("esmobc")
     with pytest.raises(PreflightError):
@@ -503,6 +869,18 @@ def test_nyquist_refused_and_observer_warned(capsys):
     assert code == 0, err
     assert "warning: observer eta/eps" in err
     assert any("Hurwitz" in w for w in json.loads(out)["warnings"])
+
+
+def test_an_unstable_observer_update_is_warned_before_the_run_for_a_monitor_too():
+    """PID at Ts = 3.5 ms ended with NaN at 6.2 s (exit 1) and no word before: its ESMO
+    monitor's one Euler step a sample is unstable above 1.49 ms (L = 250 1/s)."""
+    rig = load_rig("default-rig").with_overrides({"timing.sample_time": 3.5e-3})
+    warns = check_run(ek.make_controller("pid"), load_scenario("fast-light"), rig)
+    assert any("forward-Euler" in w and "substeps >= 3" in w and "monitor" in w for w in warns)
+    esmo = ek.make_controller("pid").observer
+    assert esmo.euler_stable(1.4e-3) and not esmo.euler_stable(1.6e-3)
+    assert esmo.stable_substeps(3.5e-3) == 3 and esmo.euler_stable(3.5e-3, 3)
+    assert check_run(ek.make_controller("pid"), load_scenario("fast-light"), load_rig()) == []
 
 
 def test_a_command_pinned_at_the_pump_limit_is_warned(capsys):

@@ -23,22 +23,20 @@ from ehakit.cli_common import (
     RigOption,
     guarded,
     print_warnings,
+    progress_bar,
     set_interrupt_hint,
+    typer_app,
 )
 from ehakit.overrides import SET_HELP, Settings, apply_settings, check_setting, parse_settings
 from ehakit.params.presets import DEFAULT_RIG
 
 __all__ = ["Settings", "app", "apply_settings", "check_setting", "main", "parse_settings"]
 
-app = typer.Typer(
+app = typer_app(
     name="ehakit",
     help="Simulate and control electro-hydrostatic actuators (Nguyen & Ahn 2023).\n\n"
     "Exit status: 0 ok, 1 a simulation diverged, 2 bad input (one `error:` line), "
     "3 internal error, 130 interrupted.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 
@@ -173,21 +171,21 @@ def _reproduce(
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
     from ehakit import report
     from ehakit.comparison import document as ens_doc
     from ehakit.comparison.members import resolve_ensemble, run_ensemble
-    from ehakit.comparison.readings import rig_readings, with_readings
+    from ehakit.comparison.readings import with_readings
     from ehakit.control import make_controller
-    from ehakit.params.presets import load_rig
+    from ehakit.params.presets import load_readings, load_rig
     from ehakit.scenario import load_scenario, scenario_names
     from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError, simulate
     from ehakit.tuning.gains import load_gains
 
     the_rig = load_rig(rig_name or DEFAULT_RIG)
-    readings = rig_readings(rig_name or DEFAULT_RIG)
+    readings = load_readings(rig_name or DEFAULT_RIG)  # how the baselines' gains are read
     members, ensemble_name, no_ensemble = resolve_ensemble(ensemble, ens_doc.DEFAULT_ENSEMBLE)
     chosen: dict[str, Any] = {}
     for item in (c.strip() for c in controllers.split(",")):
@@ -211,7 +209,7 @@ def _reproduce(
     # simulates the default rig and draws its figures; ``stop`` ends it on an error/Ctrl-C.
     stop = threading.Event()
     with (
-        Progress(
+        progress_bar(
             "[progress.description]{task.description}",
             BarColumn(),
             MofNCompleteColumn(),
@@ -235,6 +233,7 @@ def _reproduce(
             runs = progress.add_task("simulating the default rig", total=n_runs)
             for scenario in scenarios:
                 for name, ctrl in on_rig.items():
+                    progress.update(runs, description=f"simulating {scenario.name} / {name}")
                     case = f"{scenario.name}/{name}"
                     warnings += [f"{case}: {w}" for w in check_run(ctrl, scenario, the_rig)]
                     try:
@@ -310,7 +309,7 @@ def _write_reproduce(
     from ehakit import report, report_html
     from ehakit.comparison import document as ens_doc
     from ehakit.comparison.figures import write_ensemble_figures
-    from ehakit.outdir import output_folder
+    from ehakit.outdir import output_folder, write_text
 
     started = provenance["seconds"].pop("started")
     with output_folder(out, "reproduce", force=force, planned=REPRODUCE_OUTPUTS) as folder:
@@ -343,10 +342,11 @@ def _write_reproduce(
         seconds["ensemble"] = ensemble_runs.seconds if ensemble_runs is not None else 0.0
         seconds["total"] = time.perf_counter() - started  # up to the report itself
         report.dump_json(document, out / "results.json")
-        (out / "results.md").write_text(
+        write_text(
+            out / "results.md",
             report.results_markdown(document)
             + "\n"
-            + ens_doc.ensemble_markdown(document["ensemble"])
+            + ens_doc.ensemble_markdown(document["ensemble"]),
         )
         numbers = {s.name: s.paper_table for s in scenarios}
         report_html.write_report(document, figures, out / "report.html", numbers)
@@ -413,25 +413,32 @@ def _simulate(
 
     from ehakit import __version__, report
     from ehakit.control import make_controller
-    from ehakit.params.presets import load_rig
+    from ehakit.evidence.ensemble import apply_readings
+    from ehakit.params.presets import load_readings, load_rig
     from ehakit.scenario import load_scenario
     from ehakit.sim.preflight import check_result, check_run
     from ehakit.sim.run import SimulationError
     from ehakit.sim.run import simulate as run
-    from ehakit.tuning.gains import controller_from_gains
 
-    base = controller_from_gains(controller, *gains) if gains else make_controller(controller)
+    if gains:
+        from ehakit.tuning.gains import controller_from_gains
+
+        base = controller_from_gains(controller, *gains)
+    else:
+        base = make_controller(controller)
+    the_rig = load_rig(rig_name or DEFAULT_RIG)
+    # A calibrated rig says how the baselines' gains are read on it; a gain file or
+    # --set controller.gain_units wins.
+    readings = {} if gains else load_readings(rig_name or DEFAULT_RIG)
     the_rig, ctrl, scen = apply_settings(
-        parsed,
-        load_rig(rig_name or DEFAULT_RIG),
-        base,
-        load_scenario(scenario),
+        parsed, the_rig, apply_readings(base, readings), load_scenario(scenario)
     )
     head = {
         "version": __version__,
         "controller": ctrl.name,
         "scenario": scen.name,
         "rig": the_rig.name,
+        "gain_units": getattr(ctrl, "gain_units", None),
         "seed": seed,
         "settings": {item.partition("=")[0]: item.partition("=")[2] for item in items or []},
     }
@@ -617,7 +624,7 @@ def _print_params(con) -> None:
 def _register_subsystems() -> None:
     """Commands that live with their subsystem; each module imports its heavy parts lazily."""
     from ehakit.analysis.cli import analyze_command
-    from ehakit.calibration.cli import calibrate_command
+    from ehakit.evidence.cli import calibrate_command
     from ehakit.ident.cli import excite_command, identify_command
     from ehakit.runtime.cli import rig_app, run_command
     from ehakit.study.cli import montecarlo_command, sweep_command
@@ -646,6 +653,12 @@ def main(argv: list[str] | None = None) -> None:
 
     args = sys.argv[1:] if argv is None else list(argv)
     record_command_line(args)
+    if args and not {"-h", "--help", "--version"} & set(args):
+        # A command that computes: load numpy and numba here, at a shallow call depth.
+        # Imported inside the command, ~40 frames deep in typer, CPython 3.11 allocated and
+        # freed its 16-KiB frame-stack chunk some 12 000 times while numba's modules were
+        # executed (strace: 12 694 mmap calls against 988), 0.05-0.1 s of system time.
+        import ehakit._jit  # noqa: F401
     for i, a in enumerate(args):  # `--out $UNSET` would mean the current folder
         opt, eq, value = a.partition("=")
         if a == "" or (eq and opt.startswith("--") and not value):
@@ -668,5 +681,36 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
+def console() -> None:
+    """The ``ehakit`` console script: :func:`main`, then a prompt exit.
+
+    After the command has finished (its files closed, its output flushed), the
+    interpreter's teardown of the loaded compiled code costs about 0.25 s of CPU on every
+    run (measured on ``simulate``: 1.42 s against 1.10 s with a prompt exit); the exit
+    handlers still run and the standard streams are flushed before the process ends with
+    the command's status. ehakit closes every file it writes before that; a plug-in that
+    keeps a file open in a global is not flushed (close it). Called from Python, use
+    :func:`main`.
+    """
+    import atexit
+
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    if not isinstance(code, int):
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = 0 if code is None else 1
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more to say
+            code = code or 1
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    console()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -42,12 +41,11 @@ def dumps(obj: Any, indent: int | None = 2, sort_keys: bool = False) -> str:
 
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> Path:
-    """Write ``obj`` to ``path`` atomically (temporary file, then rename); returns the path."""
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    tmp.write_text(dumps(obj, indent))
-    os.replace(tmp, p)
-    return p
+    """Write ``obj`` to ``path`` atomically (temporary file, then rename; recorded by the
+    open output folder it lies in, :func:`ehakit.outdir.atomic_path`); returns the path."""
+    from ehakit.outdir import write_text
+
+    return write_text(path, dumps(obj, indent))
 
 
 def _restore(obj: Any) -> Any:

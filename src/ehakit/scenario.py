@@ -6,8 +6,12 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from ehakit.params.spec import ParameterError, read_toml, replace_checked, spec, validate
 from ehakit.reference import REFERENCE_KINDS, Reference, Sine
+
+ZERO_TIME = np.zeros(1)
 
 
 @dataclass(frozen=True)
@@ -71,7 +75,9 @@ class Scenario:
     @property
     def start_angle(self) -> float:
         """Reference angle at t = 0 [rad]: the rig starts at rest there."""
-        return float(self.reference(0.0)[0])
+        # At a one-sample time array: the compiled reference evaluation every caller of a
+        # run uses (a 0-d time would load a second specialisation at start-up).
+        return float(self.reference(ZERO_TIME)[0][0])
 
 
 def _scenario_dir() -> Path:
@@ -92,5 +98,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = Path(text)
         if not (path.suffix == ".toml" or path.exists()):
             raise ParameterError(f"unknown scenario {text!r}; known: {', '.join(scenario_names())}")
-        return Scenario.from_dict(read_toml(path, "scenario file"), source=str(path))
+        data = read_toml(path, "scenario file")
+        if not data:  # it would silently mean the default scenario
+            raise ParameterError(
+                f"scenario file {path} is empty; give at least duration, eval_window and a "
+                "[reference] table (ehakit excite writes one)"
+            )
+        return Scenario.from_dict(data, source=str(path))
     return Scenario.from_dict(read_toml(path), source=str(path.name))

@@ -1,12 +1,13 @@
-"""A virtual twin of the paper's rig, calibrated on the model-free baselines.
+"""The pieces the posterior calibration (:mod:`ehakit.evidence`) builds on.
 
-The truth plant's doubtful values (pump displacement, leakage, friction, air, motor lag,
-deadband) are fitted so that PID, PIDVFF and STW reproduce the paper's Tables 2 and 4;
-Table 3 is held out and ESMOBC is predicted. ``ehakit calibrate`` runs it::
+- :mod:`ehakit.calibration.targets`: the paper's 36 table cells, each with its role (the
+  27 baseline cells are fitted, ESMOBC's nine are the held-out prediction);
+- :mod:`ehakit.calibration.space`: rig parameters with argued bounds and unit-cube maps;
+- :mod:`ehakit.calibration.objective`: J, the squared log-ratio misfit of the cells.
 
-    from ehakit.calibration import calibrate
-    doc = calibrate("calib", seed=1, budget="quick")
-    print(doc["objective"], doc["gain_units"])
+``ehakit calibrate`` (:mod:`ehakit.evidence.cli`) samples the rigs the paper's evidence
+allows; the CMA-ES point fit that produced the ``paper-rig`` preset was superseded by it
+(issue 19) and ``paper-rig`` stays a study preset.
 """
 
 from __future__ import annotations
@@ -16,23 +17,16 @@ from typing import TYPE_CHECKING
 from ehakit._lazy import lazy_exports
 
 if TYPE_CHECKING:
-    from ehakit.calibration.driver import BUDGETS as BUDGETS
-    from ehakit.calibration.driver import Budget as Budget
-    from ehakit.calibration.driver import CalibrationSetup as CalibrationSetup
-    from ehakit.calibration.driver import ResumeError as ResumeError
-    from ehakit.calibration.driver import run_search as run_search
     from ehakit.calibration.objective import PENALTY_RATIO as PENALTY_RATIO
-    from ehakit.calibration.objective import Evaluation as Evaluation
-    from ehakit.calibration.objective import Objective as Objective
     from ehakit.calibration.objective import log_ratio as log_ratio
     from ehakit.calibration.objective import score as score
-    from ehakit.calibration.pipeline import calibrate as calibrate
     from ehakit.calibration.space import CATALOGUE as CATALOGUE
     from ehakit.calibration.space import DEFAULT_FIT as DEFAULT_FIT
     from ehakit.calibration.space import FIXED as FIXED
     from ehakit.calibration.space import Parameter as Parameter
     from ehakit.calibration.space import ParameterSpace as ParameterSpace
     from ehakit.calibration.targets import Cell as Cell
+    from ehakit.calibration.targets import baseline_cells as baseline_cells
     from ehakit.calibration.targets import fit_cells as fit_cells
     from ehakit.calibration.targets import paper_cells as paper_cells
 

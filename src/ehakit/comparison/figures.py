@@ -163,15 +163,16 @@ def write_ensemble_figures(
     paper's Me on the envelopes); ``on_figure(stem)`` is called after each file."""
     from pathlib import Path
 
+    from ehakit.outdir import atomic_path
     from ehakit.report import paper_values
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     n = section["members"]
     made = []
     fig = fig_bands(section)
     path = out_dir / "ensemble_bands.png"
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
+        fig.savefig(tmp, dpi=110)
     if on_figure is not None:
         on_figure(path.stem)
     made.append((path, f"Each index over the ensemble of {n} rigs: the weighted 5-95 % band "
@@ -185,7 +186,8 @@ def write_ensemble_figures(
         mine = {c: defaults.get((scen.name, c)) for c in runs.controllers}
         fig = fig_envelopes(runs, scen.name, mine, paper)
         path = out_dir / f"ensemble_errors_{scen.name}.png"
-        fig.savefig(path, dpi=110)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
         if on_figure is not None:
             on_figure(path.stem)
         made.append((path, f"Tracking error over the ensemble, {scen.name}: the weighted "

@@ -11,8 +11,8 @@ each chunk is reduced before the next starts, so no more than one chunk's logs a
   index window (:func:`ehakit.estimation.error_ratios`, from the run's full log; only
   these runs keep full logs, and their relief-valve check runs on them);
 - the tracking error over the index window at :data:`ENVELOPE_POINTS` instants, for the
-  envelopes of :mod:`ehakit.comparison.figures` (from the engine's index window, which
-  costs no simulation).
+  envelopes of :mod:`ehakit.comparison.figures` (a ``simulate_batch(reduce=...)``
+  reduction of the engine's index window, which costs no simulation).
 
 A member run that the pre-run checks refuse (:mod:`ehakit.sim.preflight`) or that diverges
 has NaN indexes and is listed in ``problems``; bands leave it out and say so.
@@ -34,7 +34,7 @@ from ehakit.evidence.ensemble import Ensemble
 from ehakit.metrics import INDEXES
 from ehakit.params.spec import ParameterError
 from ehakit.scenario import Scenario
-from ehakit.sim.batch import RunSpec, simulate_batch
+from ehakit.sim.batch import RunSpec, Window, simulate_batch
 from ehakit.sim.kernel import COL
 
 #: Members simulated (and reduced) at a time: bounds the memory of the kept full logs
@@ -123,6 +123,26 @@ def envelope_picks(n_window: int) -> np.ndarray:
     return np.linspace(0, n_window - 1, ENVELOPE_POINTS).round().astype(int)
 
 
+#: The batch-table columns of the envelope's samples (:func:`envelope_reduction`).
+ENVELOPE_COLUMNS = tuple(f"e1_deg_{k}" for k in range(ENVELOPE_POINTS))
+
+
+def envelope_reduction(window: Window) -> dict[str, np.ndarray]:
+    """A ``simulate_batch(reduce=...)`` reduction: each run's tracking error e1 [deg] at
+    the :data:`ENVELOPE_POINTS` instants of :func:`envelope_picks` over its index window,
+    one table column per instant (:data:`ENVELOPE_COLUMNS`). Works on the lean window
+    (``e1`` column) and on full logs (``theta - ref`` from the index window's start)."""
+    if "e1" in window.columns:
+        e1 = window.columns["e1"]
+    else:
+        e1 = window.columns["theta"] - window.columns["ref"]
+    start = window.runs[0].scenario.eval_start(window.sample_time) - int(window.first_sample[0])
+    # A chunk's runs share their sample count and index window (simulate_batch's lanes).
+    e1 = e1[:, start:]
+    picked = np.degrees(e1[:, envelope_picks(e1.shape[1])])
+    return {name: picked[:, k] for k, name in enumerate(ENVELOPE_COLUMNS)}
+
+
 def run_ensemble(
     ensemble: Ensemble,
     controllers: Mapping[str, Controller],
@@ -195,10 +215,11 @@ def run_ensemble(
             if not runs:
                 continue
             batch = simulate_batch(
-                [r[3] for r in runs], workers=workers, keep_logs=full, keep_window=True,
-                progress=check,
+                [r[3] for r in runs], workers=workers, keep_logs=full, progress=check,
+                reduce=envelope_reduction,
             )  # fmt: skip
             table = batch.table
+            envelope = table[list(ENVELOPE_COLUMNS)].to_numpy()
             for row, (i, si, ci, spec) in enumerate(runs):
                 if bool(table["diverged"].iloc[row]):
                     at = float(table["diverge_time"].iloc[row])
@@ -220,8 +241,7 @@ def run_ensemble(
                         estimates[k][i, si, ci] = float(ratios[k])
                 for k in INDEXES:
                     indexes[k][i, si, ci] = float(table[k].iloc[row])
-                e1 = batch.windows[row][:, 0]
-                errors[(spec.scenario.name, names[ci])][i] = np.degrees(e1[envelope_picks(e1.size)])
+                errors[(spec.scenario.name, names[ci])][i] = envelope[row]
             del batch
         if progress is not None:
             progress(chunk.stop)
@@ -242,9 +262,11 @@ def run_ensemble(
 
 __all__ = [
     "CHUNK_MEMBERS",
+    "ENVELOPE_COLUMNS",
     "ENVELOPE_POINTS",
     "EnsembleRuns",
     "envelope_picks",
+    "envelope_reduction",
     "resolve_ensemble",
     "run_ensemble",
 ]

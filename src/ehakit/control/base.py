@@ -198,17 +198,24 @@ class Controller:
         memory = state.memory.copy()
         estimate = state.estimate.copy()
         t = TRUTH_ON_RIG if truth is None else np.ascontiguousarray(truth, dtype=np.float64)
-        u, _ = update_sample(
-            *self._kernel_vectors,
-            memory,
-            estimate,
-            t,
-            float(y),
-            float(ref[0]),
-            float(ref[1]),
-            float(ref[2]),
-            float(ts),
-        )
+        try:
+            u, _ = update_sample(
+                *self._kernel_vectors,
+                memory,
+                estimate,
+                t,
+                float(y),
+                float(ref[0]),
+                float(ref[1]),
+                float(ref[2]),
+                float(ts),
+            )
+        except Exception as exc:  # a plug-in's step indexed outside its arrays, or raised
+            from ehakit.control.guard import Parts, update_failure
+
+            if not Parts.of(self).any_plugin:
+                raise
+            raise update_failure(self, exc, state, truth, y, ref, ts) from None
         return float(u), ControllerState(memory, estimate)
 
     # ----- settings ----------------------------------------------------------------------
@@ -246,11 +253,12 @@ class Controller:
 
 @functools.cache
 def _compiled_step(cls):
-    from ehakit.control.interface import STEP_ARGS, STEP_SIGNATURE, compile_part
+    from ehakit.control.interface import STEP_ARGS, STEP_SIGNATURE, compile_part, is_builtin
 
     step = getattr(cls, "step", None)
     if step is None:
         from ehakit.control.interface import PluginError
 
         raise PluginError(f"controller {cls.name!r} declares no step")
-    return compile_part(step, STEP_SIGNATURE, STEP_ARGS, f"controller {cls.name!r}: step")
+    label = f"controller {cls.name!r}: step"
+    return compile_part(step, STEP_SIGNATURE, STEP_ARGS, label, builtin=is_builtin(cls))

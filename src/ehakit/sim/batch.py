@@ -7,25 +7,33 @@ the controllers run lane by lane, the plant's RK4 runs on all lanes in one vecto
 loop, and the groups are spread over the cores. Every lane does the single-run arithmetic,
 so each log and index equals :func:`~ehakit.simulate`'s bit for bit. Runs that diverge are
 flagged in the table, never raised.
+
+A plug-in controller cannot corrupt another run: its step is compiled with numba's bounds
+check (:mod:`ehakit.control.guard`), so an index outside its arrays raises instead of
+writing into the next lane's memory. The lane group of a run that faults is run again one
+run at a time (each lane's log is the single run's, bit for bit): the runs that fault are
+named, the others finish as if alone.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import cast
 
 import numpy as np
 import pandas as pd
 
 from ehakit.control.base import Controller
+from ehakit.control.guard import PartFailed, describe
+from ehakit.control.interface import PluginError
 from ehakit.metrics import INDEXES, all_indexes
 from ehakit.params.rig import Rig
 from ehakit.scenario import Scenario
 from ehakit.sim.kernel import COL, FULL_COLUMNS, LANES, METRIC_COLUMNS, closed_loop_lanes
-from ehakit.sim.run import LoopInputs, failure_message, prepare
+from ehakit.sim.run import LoopInputs, diagnose_fault, failure_message, prepare, run_compiled
 
 # Bytes of log one chunk may hold, and lane groups per thread in a chunk; chunks set how
 # often ``progress`` is called.
@@ -48,13 +56,41 @@ class RunSpec:
     >>> run = ek.RunSpec(ek.make_controller("pid"), ek.load_scenario("fast-light"),
     ...                  ek.load_rig(), seed=1)
     >>> run.controller.name, run.scenario.name, run.rig.name
-    ('pid', 'fast-light', 'table1-low-leak')
+    ('pid', 'fast-light', 'paper-evidence')
     """
 
     controller: Controller
     scenario: Scenario
     rig: Rig
     seed: int = 0
+
+
+#: ``status`` of a run whose plug-in faulted (its message is in ``BatchResult.faults``).
+PLUGIN_FAULT = -1
+
+
+@dataclass(frozen=True)
+class Window:
+    """What a batch reduction (``simulate_batch(reduce=...)``) sees of one chunk of runs.
+
+    ``columns`` maps a log column name to a ``(runs, samples)`` array: ``e1``, ``u``,
+    ``u_drive`` over each run's evaluation window, or every name of
+    :data:`~ehakit.sim.kernel.FULL_COLUMNS` over the whole run when the batch keeps logs.
+    ``first_sample`` [-] is the sample index of column 0 (the window's start, or 0),
+    ``sample_time`` [s] the period shared by the chunk, ``finished`` which runs did not
+    diverge (a diverged run's samples after its failure are zeros).
+    """
+
+    runs: Sequence[RunSpec]
+    columns: Mapping[str, np.ndarray]
+    first_sample: np.ndarray
+    sample_time: float
+    finished: np.ndarray
+
+    def times(self) -> np.ndarray:
+        """Time [s] of every sample of ``columns``, one row per run."""
+        n = next(iter(self.columns.values())).shape[1]
+        return (self.first_sample[:, None] + np.arange(n)[None, :]) * self.sample_time
 
 
 @dataclass(frozen=True)
@@ -67,9 +103,9 @@ class BatchResult:
     :data:`ehakit.metrics.INDEXES` over the scenario's evaluation window (NaN if diverged).
     ``logs`` holds each run's full log (:data:`~ehakit.sim.kernel.FULL_COLUMNS`) if asked
     for, else None; a diverged run's log ends with the last sample before the failure.
-    ``windows`` holds, if asked for, each finished run's index window as an (n, 3) array of
-    :data:`~ehakit.sim.kernel.METRIC_COLUMNS` (e1 [rad], u, u_drive [rad/s]; None for a
-    diverged run): what the indexes were computed from, at no extra simulation cost.
+    ``faults`` maps a run whose plug-in faulted (``on_plugin_fault="flag"``) to the message
+    naming the plug-in, the slot and the time; that run's row is flagged ``diverged`` with
+    the message as ``reason``, its log (if kept) is empty.
 
     Examples
     --------
@@ -86,7 +122,7 @@ class BatchResult:
 
     table: pd.DataFrame
     logs: list[np.ndarray] | None
-    windows: list[np.ndarray | None] | None = None
+    faults: dict[int, str] = field(default_factory=dict)
 
 
 def _submit_lanes(
@@ -124,7 +160,10 @@ def _execute_python(inputs: list[LoopInputs], full: bool):
     k_end = np.zeros(len(inputs), dtype=np.int64)
     fail = np.zeros(inputs[0].x0.shape[0])
     for j, p in enumerate(inputs):
-        status[j], k_end[j] = python_loop(p.python, p, full, logs[j], fail)
+        try:
+            status[j], k_end[j] = python_loop(p.python, p, full, logs[j], fail)
+        except PartFailed as failed:
+            raise PluginError(describe(failed, {})) from None
     return logs, status, k_end
 
 
@@ -168,6 +207,20 @@ def _start_chunk(pool, inputs: list[LoopInputs], full: bool):
     return logs, status, k_end, futures
 
 
+def _isolate(chunk, lanes, full, logs, status, k_end, idx, faults) -> None:
+    """Run a lane group whose plug-in raised again one run at a time, each on its own
+    arrays; a run that faults gets :data:`PLUGIN_FAULT` and its message in ``faults``."""
+    for j in lanes:
+        p = chunk[j]
+        logs[j] = 0.0
+        try:
+            status[j], k_end[j] = run_compiled(p, 0 if full else p.eval_start, full, logs[j],
+                                            np.zeros_like(p.x0))  # fmt: skip
+        except Exception as exc:
+            status[j], k_end[j] = PLUGIN_FAULT, 0
+            faults[idx[j]] = diagnose_fault(p, exc)
+
+
 def _stack(rows: list[np.ndarray]) -> np.ndarray:
     """Stack equal-length vectors into a C-contiguous (n, width) matrix (width may be 0)."""
     return np.ascontiguousarray(np.stack(rows).reshape(len(rows), -1))
@@ -183,8 +236,9 @@ def simulate_batch(
     *,
     workers: int | None = None,
     keep_logs: bool = False,
-    keep_window: bool = False,
     progress: Callable[[int], None] | None = None,
+    reduce: Callable[[Window], Mapping[str, np.ndarray]] | None = None,
+    on_plugin_fault: str = "raise",
 ) -> BatchResult:
     """Simulate many closed-loop runs on ``workers`` threads (None: all cores).
 
@@ -199,11 +253,17 @@ def simulate_batch(
     keep_logs : bool
         Also return each run's full log (23 float64 columns per sample: memory grows as
         runs x samples x 184 bytes).
-    keep_window : bool
-        Also return each run's index window (e1, u, u_drive: 24 bytes per sample), which
-        the engine computes anyway; far cheaper than ``keep_logs``.
     progress : callable, optional
         Called with the number of runs finished so far, after each chunk.
+    reduce : callable, optional
+        Extra per-run scalars: called once per chunk with its :class:`Window`, returns
+        ``{name: array of one value per run}``; each name becomes a table column (NaN for
+        a diverged run). The logs it reads are dropped with the chunk unless
+        ``keep_logs``, so a reduction costs no memory beyond one chunk.
+    on_plugin_fault : {"raise", "flag"}
+        A plug-in whose step indexes outside its arrays or raises: ``"raise"`` a
+        :class:`~ehakit.PluginError` naming the run, the plug-in and the slot (default);
+        ``"flag"`` the run in the table (and ``faults``) and finish the others.
 
     Returns
     -------
@@ -229,15 +289,18 @@ def simulate_batch(
     >>> bool(table["Me_deg"][0] == single)      # a batch row equals the single run, bit for bit
     True
     """
+    if on_plugin_fault not in ("raise", "flag"):
+        raise ValueError(f"on_plugin_fault = {on_plugin_fault!r}: 'raise' or 'flag'")
     runs = list(runs)
     inputs = [prepare(r.controller, r.scenario, r.rig, r.seed) for r in runs]
+    faults: dict[int, str] = {}
     n = len(runs)
     values = {name: np.full(n, np.nan) for name in INDEXES}
     diverged = np.zeros(n, dtype=bool)
     t_div = np.full(n, np.nan)
     reason = [""] * n
     logs: list[np.ndarray | None] = [None] * n
-    windows: list[np.ndarray | None] = [None] * n
+    extra: dict[str, np.ndarray] = {}
 
     # Group runs that can share lanes: same controller step and observer (the compiled
     # parts, with equal vector sizes), same sample count, period and substeps, and index
@@ -266,9 +329,20 @@ def simulate_batch(
         """Wait for a started chunk; fill its rows of the table (and its logs)."""
         nonlocal done
         out, status, k_end, futures = started
-        for f in futures:
-            f.result()
         chunk = [inputs[i] for i in idx]
+        for g, f in enumerate(futures):
+            try:
+                f.result()
+            except Exception:
+                lanes = range(g * LANES, min((g + 1) * LANES, len(idx)))
+                if chunk[lanes[0]].guard is None:
+                    raise  # ehakit's own parts: a bug of ehakit's
+                _isolate(chunk, lanes, keep_logs, out, status, k_end, idx, faults)
+                if on_plugin_fault == "raise":
+                    i = min(faults)
+                    raise PluginError(
+                        f"run {i} ({runs[i].controller.name}, {runs[i].scenario.name}): {faults[i]}"
+                    ) from None
         ok = status == 0
         if keep_logs:
             w = slice(n_steps - n_eval, None)
@@ -278,12 +352,25 @@ def simulate_batch(
         else:
             e1, u, ud = out[:, :, 0], out[:, :, 1], out[:, :, 2]
         got = _indexes(e1, u, ud, [p.u_limit for p in chunk])
-        if keep_window:  # out holds METRIC_COLUMNS already unless it holds full logs
-            window = np.stack([e1, u, ud], axis=-1) if keep_logs else out
+        if reduce is not None:
+            names = FULL_COLUMNS if keep_logs else METRIC_COLUMNS
+            window = Window(
+                runs=[runs[i] for i in idx],
+                columns={name: out[:, :, c] for c, name in enumerate(names)},
+                first_sample=np.array([0 if keep_logs else p.eval_start for p in chunk]),
+                sample_time=chunk[0].sample_time,
+                finished=ok,
+            )
+            for name, column in reduce(window).items():
+                target = extra.setdefault(name, np.full(n, np.nan))
+                target[idx] = np.where(ok, np.asarray(column, dtype=float), np.nan)
         for j, i in enumerate(idx):
             if ok[j]:
                 for name in INDEXES:
                     values[name][i] = got[name][j]
+            elif status[j] == PLUGIN_FAULT:
+                diverged[i] = True
+                reason[i] = faults[i]
             else:
                 diverged[i] = True
                 t_div[i] = k_end[j] * chunk[j].sample_time
@@ -293,8 +380,6 @@ def simulate_batch(
                 # integration broke the state).
                 keep = chunk[j].n_steps if ok[j] else int(k_end[j])
                 logs[i] = out[j, :keep].copy()
-            if keep_window and ok[j]:
-                windows[i] = window[j].copy()
         done += len(idx)
         if progress is not None:
             progress(done)
@@ -327,13 +412,14 @@ def simulate_batch(
             "diverge_time": t_div,
             "reason": reason,
             **values,
+            **extra,
         }
     )
     return BatchResult(
         table=table,
         logs=cast(list[np.ndarray], logs) if keep_logs else None,
-        windows=windows if keep_window else None,
+        faults=faults,
     )
 
 
-__all__ = ["BatchResult", "RunSpec", "simulate_batch"]
+__all__ = ["PLUGIN_FAULT", "BatchResult", "RunSpec", "Window", "simulate_batch"]
