@@ -874,7 +874,11 @@ def test_nyquist_refused_and_observer_warned(capsys):
 def test_an_unstable_observer_update_is_warned_before_the_run_for_a_monitor_too():
     """PID at Ts = 3.5 ms ended with NaN at 6.2 s (exit 1) and no word before: its ESMO
     monitor's one Euler step a sample is unstable above 1.49 ms (L = 250 1/s)."""
-    rig = load_rig("default-rig").with_overrides({"timing.sample_time": 3.5e-3})
+    # Enough RK4 substeps for the plant at 3.5 ms (the default rig's stiffest mode needs 22),
+    # so what is left to warn about is the observer's update.
+    rig = load_rig("default-rig").with_overrides(
+        {"timing.sample_time": 3.5e-3, "timing.substeps": 30}
+    )
     warns = check_run(ek.make_controller("pid"), load_scenario("fast-light"), rig)
     assert any("forward-Euler" in w and "substeps >= 3" in w and "monitor" in w for w in warns)
     esmo = ek.make_controller("pid").observer
