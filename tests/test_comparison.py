@@ -165,6 +165,39 @@ def test_each_member_runs_the_baselines_with_its_own_reading_and_user_gains_win(
     assert np.all(fixed.indexes["Me_deg"][:, 0, 0] == want)
 
 
+def test_a_run_that_several_members_share_is_simulated_once_and_copied(monkeypatch):
+    """Three members on one rig, two readings of PID: ESMOBC runs once (no reading
+    changes it), PID twice; every member's cells equal its own single runs."""
+    from ehakit.comparison import members as ens_members
+
+    rig = {"plant.Ct": 1e-14}
+    ens = Ensemble(
+        members=(Member("a", rig, {"pid": "deg-rpm"}), Member("b", rig, {"pid": "rad-rad/s"}),
+                 Member("c", rig, {"pid": "deg-rpm"})),
+        base="table1",
+    )  # fmt: skip
+    simulated = []
+
+    def counting(runs, **options):
+        simulated.extend(runs)
+        return ek.simulate_batch(runs, **options)
+
+    monkeypatch.setattr(ens_members, "simulate_batch", counting)
+    ctrls = {c: ek.make_controller(c) for c in ("esmobc", "pid")}
+    scen = SCENARIOS[1]
+    runs = run_ensemble(ens, ctrls, [scen])
+    units = sorted((r.controller.name, getattr(r.controller, "gain_units", "")) for r in simulated)
+    esmobc_units = getattr(ctrls["esmobc"], "gain_units", "")
+    assert units == [("esmobc", esmobc_units), ("pid", "deg-rpm"), ("pid", "rad-rad/s")]
+    one = ens.members[0].rig("table1")
+    for i, m in enumerate(ens.members):
+        for ci, c in enumerate(runs.controllers):
+            single = ek.simulate(apply_readings(ctrls[c], m.readings), scen, one).metrics()
+            assert runs.indexes["Me_deg"][i, 0, ci] == single["Me_deg"], (m.name, c)
+    assert np.array_equal(runs.errors[(scen.name, "pid")][0], runs.errors[(scen.name, "pid")][2])
+    assert np.all(np.isfinite(runs.estimates["xhe"][:, 0, 0]))
+
+
 def test_the_ensemble_warns_the_share_of_rigs_at_the_limit_and_with_estimates_that_miss():
     """Default rig (low leak): ESMOBC at the limit and its x^e explains nothing; Table 1
     literally: neither. Equal weights: 50 % of the rigs."""

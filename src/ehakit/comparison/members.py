@@ -193,56 +193,84 @@ def run_ensemble(
         if stop is not None and stop.is_set():
             raise KeyboardInterrupt("ensemble runs stopped")
 
+    # Runs that are the same run (the same rig overrides, controller and gain reading: MCMC
+    # ensembles repeat rigs under other readings, and a reading changes only the baselines)
+    # are simulated once; ``outcome[key]`` is what it gave, copied to every twin.
+    outcome: dict[tuple, tuple] = {}
+
+    def fill(i: int, si: int, ci: int, got: tuple) -> None:
+        if got[0] != "ok":
+            note(i, si, names[ci], got[0], got[1])
+            return
+        _, values, ratios, envelope = got
+        for k in INDEXES:
+            indexes[k][i, si, ci] = values[k]
+        for k in ratios:
+            estimates[k][i, si, ci] = ratios[k]
+        errors[(scenarios[si].name, names[ci])][i] = envelope
+
     for first in range(0, n_m, max(1, int(chunk_members))):
         check()
         chunk = range(first, min(n_m, first + max(1, int(chunk_members))))
-        logged: list[tuple[int, int, int, RunSpec]] = []
-        windowed: list[tuple[int, int, int, RunSpec]] = []
+        logged: list[tuple[tuple, RunSpec]] = []
+        windowed: list[tuple[tuple, RunSpec]] = []
+        twins: dict[tuple, list[tuple[int, int, int]]] = {}
         for i in chunk:
             rig = members[i].rig(ensemble.base)
             mine = with_readings(controllers, members[i].readings, fixed)
+            rig_key = tuple(sorted(members[i].overrides.items()))  # the rig is base + these
             for si, scen in enumerate(scenarios):
                 for ci, c in enumerate(names):
                     ctrl = mine[c]
+                    key = (rig_key, si, ci, getattr(ctrl, "gain_units", None))
+                    if key in outcome:
+                        fill(i, si, ci, outcome[key])
+                        continue
+                    if key in twins:
+                        twins[key].append((i, si, ci))
+                        continue
+                    twins[key] = [(i, si, ci)]
                     try:
                         check_run(ctrl, scen, rig)  # refusals only; warnings are the default's
                     except (PreflightError, ParameterError, ValueError) as exc:
-                        note(i, si, c, "refused", str(exc))
+                        outcome[key] = ("refused", str(exc))
                         continue
                     spec = RunSpec(ctrl, scen, rig, seed)
-                    (logged if uses_esmo[c] else windowed).append((i, si, ci, spec))
+                    (logged if uses_esmo[c] else windowed).append((key, spec))
         for runs, full in ((logged, True), (windowed, False)):
             if not runs:
                 continue
             batch = simulate_batch(
-                [r[3] for r in runs], workers=workers, keep_logs=full, progress=check,
+                [r[1] for r in runs], workers=workers, keep_logs=full, progress=check,
                 reduce=envelope_reduction,
             )  # fmt: skip
             table = batch.table
             envelope = table[list(ENVELOPE_COLUMNS)].to_numpy()
-            for row, (i, si, ci, spec) in enumerate(runs):
+            for row, (key, spec) in enumerate(runs):
                 if bool(table["diverged"].iloc[row]):
                     at = float(table["diverge_time"].iloc[row])
                     why = table["reason"].iloc[row]
-                    note(i, si, names[ci], "diverged", f"at t = {at:.4g} s: {why}")
+                    outcome[key] = ("diverged", f"at t = {at:.4g} s: {why}")
                     continue
+                ratios: dict[str, float] = {}
                 if full:
                     log = batch.logs[row]
                     try:
                         check_relief(spec.rig, spec.scenario, log)
                     except PreflightError as exc:
-                        note(i, si, names[ci], "refused", str(exc))
+                        outcome[key] = ("refused", str(exc))
                         continue
                     columns = {k: log[:, COL[k]] for k in COL}
                     start = spec.scenario.eval_start(spec.rig.timing.sample_time)
-                    ratios = error_ratios(columns, spec.controller.model,
-                                          spec.rig.timing.sample_time, start)  # fmt: skip
-                    for k in ESTIMATES:
-                        estimates[k][i, si, ci] = float(ratios[k])
-                for k in INDEXES:
-                    indexes[k][i, si, ci] = float(table[k].iloc[row])
-                errors[(spec.scenario.name, names[ci])][i] = envelope[row]
+                    got = error_ratios(columns, spec.controller.model,
+                                       spec.rig.timing.sample_time, start)  # fmt: skip
+                    ratios = {k: float(got[k]) for k in ESTIMATES}
+                values = {k: float(table[k].iloc[row]) for k in INDEXES}
+                outcome[key] = ("ok", values, ratios, envelope[row])
             del batch
+        for key, places in twins.items():
+            for i, si, ci in places:
+                fill(i, si, ci, outcome[key])
         if progress is not None:
             progress(chunk.stop)
     return EnsembleRuns(
