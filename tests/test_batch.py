@@ -8,7 +8,7 @@ import pytest
 import ehakit as ek
 from ehakit.metrics import INDEXES
 from ehakit.sim.batch import BatchResult, RunSpec, simulate_batch
-from ehakit.sim.kernel import FULL_COLUMNS, LANES
+from ehakit.sim.kernel import COL, FULL_COLUMNS, LANES
 
 COLUMNS = ["run", "controller", "scenario", "seed", "diverged", "diverge_time", "reason"]
 
@@ -96,6 +96,44 @@ def test_indexes_without_logs_equal_those_with_logs(batch, mixed_runs):
     assert lean.logs is None
     for name in INDEXES:
         assert np.array_equal(lean.table[name].to_numpy(), batch.table[name].to_numpy())
+
+
+def test_a_reduction_sees_the_logs_index_window_in_both_modes(batch, mixed_runs):
+    """reduce= sees what the indexes reduce: e1, u, u_drive over the index window (lean),
+    or the full log from sample 0 (keep_logs); the same numbers either way."""
+    from ehakit.comparison.members import ENVELOPE_COLUMNS, envelope_picks, envelope_reduction
+
+    seen: dict[int, np.ndarray] = {}  # id(spec) -> its index window, per batch
+
+    def window_of_each_run(window):
+        for j, spec in enumerate(window.runs):
+            start = spec.scenario.eval_start(window.sample_time) - int(window.first_sample[j])
+            if "e1" in window.columns:
+                cols = [window.columns[k][j, start:] for k in ("e1", "u", "u_drive")]
+            else:
+                c = window.columns
+                cols = [c["theta"][j, start:] - c["ref"][j, start:], c["u"][j, start:],
+                        c["u_drive"][j, start:]]  # fmt: skip
+            seen[id(spec)] = np.stack(cols, axis=-1)
+        return {"first": window.columns["u"][:, 0]}
+
+    lean = simulate_batch(mixed_runs, reduce=window_of_each_run)
+    from_lean = dict(seen)
+    both = simulate_batch(mixed_runs[:3], keep_logs=True, reduce=window_of_each_run)
+    assert lean.logs is None and "first" in lean.table and "first" in both.table
+    env = simulate_batch(mixed_runs, reduce=envelope_reduction).table[list(ENVELOPE_COLUMNS)]
+    for i, spec in enumerate(mixed_runs):
+        log = batch.logs[i]
+        start = spec.scenario.eval_start(spec.rig.timing.sample_time)
+        want = np.stack(
+            [log[start:, COL["theta"]] - log[start:, COL["ref"]], log[start:, COL["u"]],
+             log[start:, COL["u_drive"]]], axis=-1,
+        )  # fmt: skip
+        assert np.array_equal(from_lean[id(spec)], want), f"run {i}"
+        if i < 3:
+            assert np.array_equal(seen[id(spec)], want), f"run {i} (full logs)"
+        e1_deg = np.degrees(want[envelope_picks(want.shape[0]), 0])
+        assert np.array_equal(env.iloc[i].to_numpy(), e1_deg), f"run {i}"
 
 
 def test_a_diverging_run_is_flagged_with_its_time_and_reason_not_raised():

@@ -184,12 +184,31 @@ def workspace(tmp_path, monkeypatch, plugin_files):
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
+    _hostile_ensembles(tmp_path)
     # References above the controller's Nyquist frequency (1/(2 Ts) = 500 Hz), every kind.
     for name, ref in NYQUIST.items():
         (tmp_path / name).write_text(f"duration = 2.0\neval_window = 1.0\n[reference]\n{ref}")
     for plugin in plugin_files.iterdir():
         (tmp_path / plugin.name).symlink_to(plugin)
     return tmp_path
+
+
+def _hostile_ensembles(folder: Path) -> None:
+    """Parquet files that are not usable ensembles: no ehakit metadata; a member with an
+    unknown rig key; one with a leakage outside its range; a base that is no preset."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ehakit.evidence import Ensemble, Member, save_ensemble
+
+    pq.write_table(pa.table({"member": ["a"], "weight": [1.0]}), folder / "plain.parquet")
+    for name, overrides, base in (
+        ("unknown-key", {"plant.nosuch": 1.0}, "table1"),
+        ("out-of-range", {"plant.Ct": -1.0}, "table1"),
+        ("bad-base", {"plant.Ct": 1e-13}, "nosuch-preset"),
+    ):
+        ens = Ensemble(members=(Member("m0", overrides),), base=base)
+        save_ensemble(ens, folder / f"{name}.parquet")
 
 
 BATTERY = {
@@ -204,6 +223,27 @@ BATTERY = {
     "reproduce-rig-bad-toml": ["reproduce", "--out", "new", "--rig", "bad.toml"],
     "reproduce-gains-binary": ["reproduce", "--out", "new", "--gains", "junk.toml"],
     "reproduce-bad-option": ["reproduce", "--out", "new", "--seed", "x"],
+    "reproduce-ensemble-missing": ["reproduce", "--out", "new", "--ensemble", "nosuch.parquet"],
+    "reproduce-ensemble-unknown-name": ["reproduce", "--out", "new", "--ensemble", "nosuch"],
+    "reproduce-ensemble-binary": ["reproduce", "--out", "new", "--ensemble", "junk.toml"],
+    "reproduce-ensemble-folder": ["reproduce", "--out", "new", "--ensemble", "dir.toml"],
+    "reproduce-ensemble-empty": ["reproduce", "--out", "new", "--ensemble", ""],
+    "reproduce-ensemble-no-metadata": ["reproduce", "--out", "new", "--ensemble", "plain.parquet"],
+    "reproduce-ensemble-unknown-key": [
+        "reproduce",
+        "--out",
+        "new",
+        "--ensemble",
+        "unknown-key.parquet",
+    ],
+    "reproduce-ensemble-out-of-range": [
+        "reproduce",
+        "--out",
+        "new",
+        "--ensemble",
+        "out-of-range.parquet",
+    ],
+    "reproduce-ensemble-bad-base": ["reproduce", "--out", "new", "--ensemble", "bad-base.parquet"],
     # simulate
     "simulate-memory": [*SIM, "--set", "scenario.duration=100000"],
     "simulate-rk4": [
@@ -863,6 +903,48 @@ def test_a_command_pinned_at_the_pump_limit_is_warned(capsys):
     assert any("pump limit" in w for w in doc["warnings"]) and "warning:" in err
 
 
+def test_a_command_at_the_limit_and_estimates_that_explain_nothing_are_warned(capsys):
+    """ESMOBC on the default rig: at the pump limit ~37 % of the window (more than 5 %),
+    and its x3 and disturbance estimates miss their targets by more than half their rms.
+    simulate --json shows the same warnings check_result gives reproduce."""
+    from ehakit.sim.preflight import check_result, run_estimate_ratios
+
+    short = ["--set", "scenario.duration=4", "--set", "scenario.eval_window=2"]
+    code, out, err = run_cli(capsys, "simulate", "-c", "esmobc", "-s", "fast-light", "--json",
+                             *short)  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert 0.05 < doc["metrics"]["sat_frac"] < 0.95
+    limit = [w for w in doc["warnings"] if "pump limit" in w]
+    assert len(limit) == 1 and f"{100 * doc['metrics']['sat_frac']:.0f} %" in limit[0]
+    missed = [w for w in doc["warnings"] if "estimate" in w]
+    assert any("xhe" in w for w in missed) and not any("xh2" in w for w in missed)
+    assert err.count("warning:") == len(doc["warnings"])
+    scen = load_scenario("fast-light").with_overrides({"duration": 4.0, "eval_window": 2.0})
+    result = ek.simulate(ek.make_controller("esmobc"), scen)
+    assert check_result(result) == doc["warnings"]
+    ratios = run_estimate_ratios(result)
+    assert ratios["xhe"] > 0.5 > ratios["xh2"]
+    # The matched rig (truth = ESMOBC's model): never at the limit, estimates follow: quiet.
+    matched = ek.simulate(ek.make_controller("esmobc"), scen, "table1")
+    assert matched.metrics()["sat_frac"] == 0
+    assert max(run_estimate_ratios(matched).values()) < 0.5
+    assert check_result(matched) == []
+    # A baseline has no ESMO to judge.
+    assert run_estimate_ratios(ek.simulate(ek.make_controller("pid"), scen)) == {}
+
+
+def test_the_limit_warning_starts_above_five_percent():
+    from ehakit.sim.preflight import estimate_warnings, limit_warning
+
+    assert limit_warning(0.05, 2000.0) == [] and limit_warning(None, 2000.0) == []
+    assert "6 %" in limit_warning(0.06, 2000.0)[0]
+    assert "not the controller" in limit_warning(0.97, 2000.0)[0]
+    assert estimate_warnings({"xh2": 0.5, "xh3": 0.2}) == []
+    (only,) = estimate_warnings({"xh2": 0.1, "xhe": 1.0})
+    assert "xhe" in only and "1.00 x" in only
+
+
 # --- margins: ehakit's against python-control's, decided by closed-loop eigenvalues ----------
 
 
@@ -918,14 +1000,15 @@ def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(report, "write_figures", interrupted)
-    code, _, err = run_cli(capsys, "reproduce", "--out", "res")
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res", "--ensemble", "none")
     assert code == 130 and "replaces it without --force" in err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is False
     monkeypatch.setattr(report, "write_figures", real)
-    code, _, err = run_cli(capsys, "reproduce", "--out", "res")  # no --force needed
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res", "--ensemble", "none")  # no --force
     assert code == 0, err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is True
-    assert json.loads((workspace / "res" / "results.json").read_text())["warnings"] == []
+    warned = json.loads((workspace / "res" / "results.json").read_text())["warnings"]
+    assert warned and all("esmobc" in w for w in warned)  # ESMOBC at the pump limit
 
 
 def test_analyze_on_a_controller_that_reads_the_truth_is_a_note_not_a_crash():

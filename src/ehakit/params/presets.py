@@ -64,7 +64,8 @@ def load_readings(name_or_path: str | Path = DEFAULT_RIG) -> dict[str, str]:
     """The ``[readings]`` of a preset or rig file: ``{controller: gain_units}`` that go with
     the rig (a calibrated preset records how the paper's baseline gains were read on it;
     ``ehakit.evidence``). A rig without one, or a file that inherits one from its ``base``
-    preset, gives the nearest table found; ``{}`` if none."""
+    preset (a rig file's default base is :data:`DEFAULT_RIG`), gives the nearest table
+    found; ``{}`` if none."""
     text = str(name_or_path)
     if text in ALIASES and not Path(text).exists():
         text = ALIASES[text]
@@ -72,7 +73,9 @@ def load_readings(name_or_path: str | Path = DEFAULT_RIG) -> dict[str, str]:
     path = candidate if candidate.is_file() else Path(text)
     data = read_toml(path, "rig preset" if candidate.is_file() else "rig file")
     found = readings_of(data, str(path))
-    base = data.get("base")
+    # A rig file without ``base`` is based on the default rig (load_rig_file): so are its
+    # readings.
+    base = data.get("base", None if candidate.is_file() else DEFAULT_RIG)
     if not found and isinstance(base, str) and base != text and base in (*preset_names(), *ALIASES):
         return load_readings(base)
     return found
