@@ -164,7 +164,7 @@ def run_ensemble(
     set, from another thread (:class:`KeyboardInterrupt` raised here, within one batch
     chunk).
     """
-    from ehakit.sim.preflight import PreflightError, check_relief, check_run
+    from ehakit.sim.preflight import PreflightError, check_relief, check_rig_scenario
 
     started = time.perf_counter()
     members = ensemble.members
@@ -197,6 +197,18 @@ def run_ensemble(
     # ensembles repeat rigs under other readings, and a reading changes only the baselines)
     # are simulated once; ``outcome[key]`` is what it gave, copied to every twin.
     outcome: dict[tuple, tuple] = {}
+    # The pre-run refusals (start inside the stroke, Nyquist, RK4 stability) depend on the
+    # rig and the scenario only: checked once per pair, not once per controller and reading.
+    refusal: dict[tuple, str | None] = {}
+
+    def refused(rig_key: tuple, si: int, rig) -> str | None:
+        if (rig_key, si) not in refusal:
+            try:
+                check_rig_scenario(rig, scenarios[si])
+                refusal[(rig_key, si)] = None
+            except (PreflightError, ParameterError, ValueError) as exc:
+                refusal[(rig_key, si)] = str(exc)
+        return refusal[(rig_key, si)]
 
     def fill(i: int, si: int, ci: int, got: tuple) -> None:
         if got[0] != "ok":
@@ -230,10 +242,9 @@ def run_ensemble(
                         twins[key].append((i, si, ci))
                         continue
                     twins[key] = [(i, si, ci)]
-                    try:
-                        check_run(ctrl, scen, rig)  # refusals only; warnings are the default's
-                    except (PreflightError, ParameterError, ValueError) as exc:
-                        outcome[key] = ("refused", str(exc))
+                    why = refused(rig_key, si, rig)  # refusals only; warnings are the default's
+                    if why is not None:
+                        outcome[key] = ("refused", why)
                         continue
                     spec = RunSpec(ctrl, scen, rig, seed)
                     (logged if uses_esmo[c] else windowed).append((key, spec))

@@ -298,14 +298,20 @@ def check_start(plant, scenario) -> None:
         )
 
 
-def check_run(controller, scenario, rig) -> list[str]:
-    """Every check that needs no simulation: raises :class:`PreflightError` for a
-    refusal, returns the warnings."""
+def check_rig_scenario(rig, scenario) -> list[str]:
+    """The checks that depend on the rig and the scenario only (the start inside the
+    stroke, Nyquist, RK4 stability): raises for a refusal, returns the warnings. A batch of
+    controllers and gain readings on one rig and scenario needs them once."""
     check_start(rig.plant, scenario)
     warnings = check_nyquist(rig, scenario)
     check_rk4(rig, scenario)
-    warnings += check_observer(controller, rig)
     return warnings
+
+
+def check_run(controller, scenario, rig) -> list[str]:
+    """Every check that needs no simulation: raises :class:`PreflightError` for a
+    refusal, returns the warnings."""
+    return check_rig_scenario(rig, scenario) + check_observer(controller, rig)
 
 
 def check_relief(rig, scenario, log: np.ndarray, max_substeps: int = 10000) -> None:
@@ -417,6 +423,7 @@ __all__ = [
     "check_observer",
     "check_relief",
     "check_result",
+    "check_rig_scenario",
     "check_rk4",
     "check_run",
     "check_start",
