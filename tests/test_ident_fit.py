@@ -345,9 +345,10 @@ def test_angle_only_from_a_start_100x_away_in_leakage(tmp_path):
     says the model does not explain the log.
 
     The issue's aim, the leakage among the identifiable, is not met yet (xfail below):
-    measured on this log (load 7-10), the global stage lands in the friction-leakage
-    trade-off basin (Ct 3e-13, Ba 70, Af 58; truth 1e-12, 20, 20; angle residual 26x the
-    noise), whose parameters are then all flagged and kept at the base values."""
+    measured twice on this log, Ct's estimate ends at 1.4e-11 (truth 1e-12) with an
+    interval of x/÷20.7, correlated with Af (-0.93), and is flagged; on a log of the same
+    design written by a script, the global stage landed in the friction-leakage basin
+    (Ct 3e-13, Ba 71, Af 59; angle residual 26x the noise), all three flagged and kept."""
     base = ek.load_rig("table1-low-leak")
     truth = base.with_overrides({"plant.Ct": 1e-12, "plant.Ba": 20.0, "plant.Af": 20.0})
     scen = excite(tmp_path, "far", "--duration", "30", "--f-min", "0.1", "--rig",

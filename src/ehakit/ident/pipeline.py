@@ -222,7 +222,7 @@ def identify(
     prob.sigma = reweight(prob, r1.state)
     fitter = Fitter(prob, progress=say)
     r1 = fitter.run(r1.state.ln, r1.state.x0, max_iter=15, refine=3)
-    converged = r1.converged  # of the fit the values come from
+    converged = r1.converged  # every fit the values and the held set come from
     iterations += r1.iterations
     evaluations += fitter.evaluations
     unc1 = analyse(fitter, r1)
@@ -296,7 +296,7 @@ def identify(
                     "parameters at the base rig's values the replay breaks from every start"
                 )
         final_fitter, r2 = refit
-        converged = r2.converged
+        converged = converged and r2.converged
         final_prob, final_state, unc_final = final_fitter.prob, r2.state, analyse(*refit)
         estimates.update(zip([p.name for p in current], np.exp(r2.state.ln), strict=True))
         iterations += r2.iterations
@@ -399,9 +399,9 @@ def identify(
         check.adequate = False
         check.findings.insert(
             0,
-            "the search stopped at its iteration limit before converging (the values are "
-            "not a minimum of the fit: start from a base rig closer to yours, --base, or "
-            "fit fewer parameters)",
+            "the search stopped at its iteration limit before converging (the values, "
+            "and which parameters count as determined, do not come from a minimum of the "
+            "fit: start from a base rig closer to yours, --base, or fit fewer parameters)",
         )
     if not check.adequate:
         say("warning: " + check.message())

@@ -91,7 +91,8 @@ class Uncertainty:
         if len(idx) < 2:
             return []
         scale = np.where(self.sigma_ln > 0, self.sigma_used / np.maximum(self.sigma_ln, 1e-300), 1)
-        cov = self.cov * np.outer(scale, scale)
+        with np.errstate(invalid="ignore"):  # a flat direction's inf × 0: not finite, below
+            cov = self.cov * np.outer(scale, scale)
         block = cov[np.ix_(idx, idx)]
         if not np.all(np.isfinite(block)):
             return []
