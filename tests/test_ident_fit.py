@@ -345,7 +345,7 @@ def test_angle_only_from_a_start_100x_away_in_leakage(tmp_path):
     says the model does not explain the log.
 
     The issue's aim, the leakage among the identifiable, is not met yet (xfail below):
-    measured twice on this log, Ct's estimate ends at 1.4e-11 (truth 1e-12) with an
+    measured in three runs on this log, Ct's estimate ends at 1.4e-11 (truth 1e-12) with an
     interval of x/÷20.7, correlated with Af (-0.93), and is flagged; on a log of the same
     design written by a script, the global stage landed in the friction-leakage basin
     (Ct 3e-13, Ba 71, Af 59; angle residual 26x the noise), all three flagged and kept."""
