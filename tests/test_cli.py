@@ -25,6 +25,7 @@ from ehakit import report
 from ehakit.cli import app
 from ehakit.control import PAPER_CONTROLLERS
 from ehakit.params.presets import DEFAULT_RIG
+from ehakit.render import compact
 
 runner = CliRunner()
 SHORT = ["--set", "scenario.duration=1.0", "--set", "scenario.eval_window=0.5"]
@@ -216,7 +217,7 @@ def test_reproduce_prints_tables_2_to_4_with_the_paper_beside(reproduced):
         assert controller in result.stdout
     assert "0.4426" in result.stdout  # the paper's ESMOBC Me, slow-light (Table 2)
     me = doc["scenarios"]["slow-light"]["esmobc"]["Me_deg"]
-    assert report._fmt(me, 3) in result.stdout  # the simulated value, beside it
+    assert compact(me, 3) in result.stdout  # the simulated value, beside it
 
 
 def test_reproduce_refuses_a_non_empty_dir_without_force_and_leaves_it_untouched(reproduced):

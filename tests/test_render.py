@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from ehakit.render import Document, Table, number, save_png
+from ehakit.render import Cell, Document, Table, compact, number, save_png
 
 
 def test_number_has_one_rule_for_missing_and_infinite_values():
@@ -67,3 +67,49 @@ def test_document_renders_markdown_and_a_self_contained_html_page(tmp_path):
     assert "<code>pid</code>" in page and "<strong>Verdict.</strong> PID &lt;is&gt; slower." in page
     assert "data:image/png;base64," in page and "figures/line.png" not in page
     assert "http://" not in page and "https://" not in page  # opens offline
+
+
+def test_compact_numbers_keep_significant_figures_and_a_short_exponent():
+    assert compact(1.0912e6) == "1.091e6" and compact(2.5e-7, 3) == "2.5e-7"
+    assert compact(0.44261, 3) == "0.443" and compact(None) == "-" and compact(math.inf) == "inf"
+
+
+def test_cells_keep_their_class_spans_and_row_header_in_html_and_blank_elsewhere():
+    t = Table(["scenario", "controller", "P", "all"], id="ranking", css="bands")
+    t.add(Cell("slow", header=True, rowspan=2), "pid", Cell("0.75", css="match"),
+          Cell("0.50", rowspan=2))  # fmt: skip
+    t.add("stw", "0.25")
+    t.add(Cell("fast", header=True), Cell("diverged at 1.5 s", span=3, style="red"))
+    html = t.to_html()
+    assert '<table id="ranking" class="bands">' in html
+    assert '<th scope="row" rowspan="2">slow</th>' in html and '<td class="match">0.75</td>' in html
+    assert "<tr><td>stw</td><td>0.25</td></tr>" in html and 'colspan="3"' in html
+    assert t.to_markdown().splitlines()[2:] == [
+        "| slow | pid | 0.75 | 0.50 |",
+        "|  | stw | 0.25 |  |",
+        "| fast | diverged at 1.5 s |  |  |",
+    ]
+    t.add(Cell("x", rowspan=2), "a", "b", "c")
+    with pytest.raises(ValueError, match="5 cells for 4 columns"):
+        t.add("a", "b", "c", "d")  # the first column is covered by x: three cells, not four
+    t.add("a", "b", "c")
+    from rich.console import Console
+
+    console = Console(width=80, record=True)
+    t.section()
+    console.print(t.to_rich(compact=True))
+    assert "diverged at 1.5 s" in console.export_text()
+
+
+def test_document_blocks_carry_ids_classes_and_folded_details():
+    doc = Document("", style="p.note{color:#555}")
+    doc.heading("Warnings", id="warnings").bullets(["pump limit"], css="summary")
+    doc.paragraph("none", id="no-warning", css="note")
+    doc.details("Settings", pre='{"k1": 91.2} <raw>', table=Table(["a"], [["1"]], id="t"))
+    page = doc.to_html()
+    assert '<h2 id="warnings">Warnings</h2><ul class="summary">' in page.replace("\n", "")
+    assert '<p id="no-warning" class="note">none</p>' in page and "p.note{color:#555}" in page
+    assert '<details><summary>Settings</summary><pre>{"k1": 91.2} &lt;raw&gt;</pre>' in page
+    md = doc.to_markdown()
+    assert md.startswith("## Warnings\n\n- pump limit")  # no title: part of a larger file
+    assert '**Settings**\n\n```\n{"k1": 91.2} <raw>\n```\n\n| a |' in md

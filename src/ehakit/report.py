@@ -19,6 +19,7 @@ import numpy as np
 from ehakit import __version__, jsonio
 from ehakit.metrics import INDEX_UNITS
 from ehakit.params.rig import Rig
+from ehakit.render import Cell, Document, Table, compact, number, save_png
 from ehakit.result import RunResult
 from ehakit.scenario import Scenario
 from ehakit.sim.run import SimulationError
@@ -212,54 +213,44 @@ def verdict_line(scenario: str, verdict: Mapping[str, Any]) -> str:
 # ---------------------------------------------------------------------------------------
 
 
+def _sim_paper(e: Mapping[str, Any], key: str) -> str:
+    """A Markdown cell: the simulated value, and the paper's with the ratio in brackets."""
+    paper, ratio = e.get("paper") or {}, e.get("ratio") or {}
+    sim = number(e[key], ".3f")
+    return (
+        f"{sim} ({number(paper[key], '.3f')}, ×{number(ratio[key], '.2f')})"
+        if key in paper
+        else sim
+    )
+
+
 def results_markdown(document: Mapping[str, Any]) -> str:
     """Tables 2–4 as Markdown from a :func:`results_document`: simulated beside the paper."""
-    lines = [
+    table = Table(
+        ["scenario", "controller", "Me sim (paper)", "mu_e sim (paper)", "sigma_e sim (paper)",
+         "RMSE", "max abs u [rad/s]", "u_tv"],
+        align=["left"] * 5 + ["right"] * 3,
+    )  # fmt: skip
+    for scenario, entries in document["scenarios"].items():
+        for controller, e in entries.items():
+            if e.get("diverged"):
+                cells = [f"diverged at {number(e.get('diverged_at_s', 0), '.2f')} s"] * 3
+                cells += ["", "", ""]
+            else:
+                cells = [_sim_paper(e, k) for k in ("Me_deg", "mu_deg", "sigma_deg")]
+                cells += [number(e["rmse_deg"], ".3f"), number(e["u_max"], ".0f"),
+                          number(e["u_tv"], ".3g")]  # fmt: skip
+            table.add(scenario, controller, *cells)
+    doc = Document("")
+    doc.paragraph(
         f"Rig `{document['plant']['name']}`, ehakit {document['version']}. Me / mu_e / sigma_e "
         "in degrees over the last reference period: simulated, then (in brackets) the paper's "
         "measurement on the real rig and the ratio sim/paper. u_tv: total variation of u "
-        "[rad/s].",
-        "",
-        "| scenario | controller | Me sim (paper) | mu_e sim (paper) | sigma_e sim (paper) "
-        "| RMSE | max abs u [rad/s] | u_tv |",
-        "|---|---|---|---|---|---:|---:|---:|",
-    ]
-    for scenario, entries in document["scenarios"].items():
-        for controller, e in entries.items():
-            paper = e.get("paper") or {}
-            if e.get("diverged"):
-                cells = [f"diverged at {e.get('diverged_at_s', 0):.2f} s"] * 3 + ["", "", ""]
-            else:
-                ratio = e.get("ratio") or {}
-                cells = [
-                    f"{e[k]:.3f} ({paper[k]:.3f}, ×{ratio[k]:.2f})" if k in paper else f"{e[k]:.3f}"
-                    for k in ("Me_deg", "mu_deg", "sigma_deg")
-                ] + [f"{e['rmse_deg']:.3f}", f"{e['u_max']:.0f}", f"{e['u_tv']:.3g}"]
-            lines.append(f"| {scenario} | {controller} | " + " | ".join(cells) + " |")
-    verdict = document.get("verdicts") or {}
-    if verdict:
-        lines += ["", *(f"- {verdict_line(s, v)}" for s, v in verdict.items())]
-    return "\n".join(lines) + "\n"
-
-
-def _fmt(value: float | None, digits: int = 4) -> str:
-    """Compact number: ``digits`` significant figures, ``1.09e6`` style above 1e5."""
-    if value is None:
-        return "-"
-    text = f"{value:.{digits}g}"
-    if "e" in text:
-        mantissa, exponent = text.split("e")
-        text = f"{mantissa}e{int(exponent)}"
-    return text
-
-
-def _paper(value: float | None) -> str:
-    """A paper value with the four decimals the paper prints."""
-    return "-" if value is None else f"{value:.4f}"
-
-
-def _ratio(value: float | None) -> str:
-    return "-" if value is None else f"{value:.2f}"
+        "[rad/s]."
+    )
+    doc.table(table)
+    doc.bullets([verdict_line(s, v) for s, v in (document.get("verdicts") or {}).items()])
+    return doc.to_markdown()
 
 
 def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: str = ""):
@@ -269,71 +260,60 @@ def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: 
     bold where it is within ±:data:`MATCH_BAND`), max|u| and total variation of u [rad/s]
     (RMSE is in results.json); a diverged run shows the time it diverged. Fits 80 columns.
     """
-    from rich import box
-    from rich.table import Table
-
-    number = scenario.paper_table
-    title = f"Table {number} · {scenario.name}" if number else scenario.name
-    on = f" on rig {rig_name}" if rig_name else ""
-    table = Table(
-        title=f"{title}: {scenario.description}",
-        caption=f"sim = this simulation{on}; paper = measured on the real rig; ×: sim/paper. "
-        f"Me, mu, sigma in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
-        box=box.SIMPLE_HEAD,
-        padding=0,  # the box puts one space between columns: 75 characters wide
-        pad_edge=False,
+    title = (
+        f"Table {scenario.paper_table} · {scenario.name}" if scenario.paper_table else scenario.name
     )
-    outcomes = list(outcomes)
-    names = [oc.controller for oc in outcomes]
-    table.add_column("", no_wrap=True, min_width=max([6, *map(len, names)]))
+    on = f" on rig {rig_name}" if rig_name else ""
+    columns, styles = [""], [""]
     for name in ("Me", "mu", "sigma"):
-        table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
-        table.add_column(f"{name}\npaper", justify="right", no_wrap=True, style="dim")
-        table.add_column("\n×", justify="right", no_wrap=True)
-    for name in ("u_max", "u_tv"):
-        table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
+        columns += [f"{name}\nsim", f"{name}\npaper", "\n×"]
+        styles += ["", "dim", ""]
+    columns += ["u_max\nsim", "u_tv\nsim"]
+    table = Table(
+        columns,
+        align=["left"] + ["right"] * (len(columns) - 1),
+        styles=[*styles, "", ""],
+        caption=f"{title}: {scenario.description}",
+        note=f"sim = this simulation{on}; paper = measured on the real rig; ×: sim/paper. "
+        f"Me, mu, sigma in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
+    )
     for oc in outcomes:
         paper = paper_values(scenario, oc.controller) or {}
-        cells = []
         if oc.failure is not None:
             sim = {"Me_deg": "diverged", "mu_deg": f"t={oc.failure.time:.3g}s"}
+            cells = [oc.controller]
             for key in ("Me_deg", "mu_deg", "sigma_deg"):
-                cells += [sim.get(key, ""), _paper(paper.get(key)), ""]
-            table.add_row(oc.controller, *cells, "", "", style="red")
+                cells += [sim.get(key, ""), number(paper.get(key), ".4f", "-"), ""]
+            table.add(*(Cell(c, style="red") for c in [*cells, "", ""]))
             continue
         m = oc.metrics()
         ratios = cell_ratios(m, paper) or {}
+        cells: list[Any] = [oc.controller]
         for key in ("Me_deg", "mu_deg", "sigma_deg"):
             r = ratios.get(key)
-            text = _ratio(r)
-            if r is not None and abs(r - 1) <= MATCH_BAND:
-                text = f"[bold]{text}[/bold]"
-            cells += [_fmt(m[key], 3), _paper(paper.get(key)), text]
-        cells += [_fmt(m["u_max"]), _fmt(m["u_tv"], 3)]
-        table.add_row(oc.controller, *cells)
-    return table
+            within = r is not None and abs(r - 1) <= MATCH_BAND
+            ratio = Cell(number(r, ".2f", "-"), style="bold" if within else "")
+            cells += [compact(m[key], 3), number(paper.get(key), ".4f", "-"), ratio]
+        table.add(*cells, compact(m["u_max"]), compact(m["u_tv"], 3))
+    return table.to_rich(compact=True)
 
 
 def metrics_table(result: RunResult, rig_name: str = ""):
     """A two-column :class:`rich.table.Table` of one run's indexes, with the paper's beside."""
-    from rich import box
-    from rich.table import Table
-
     paper = paper_values(result.scenario, result.controller.name) or {}
     on = f" on rig {rig_name}" if rig_name else ""
     table = Table(
-        title=f"{result.controller.name} · {result.scenario.name}{on}",
-        caption=f"indexes over the last {result.scenario.eval_window:g} s; "
+        ["index", "sim", "paper", "unit"],
+        align=["left", "right", "right", "left"],
+        styles=["", "", "dim", ""],
+        caption=f"{result.controller.name} · {result.scenario.name}{on}",
+        note=f"indexes over the last {result.scenario.eval_window:g} s; "
         "paper = measured on the real rig",
-        box=box.SIMPLE_HEAD,
     )
-    table.add_column("index")
-    table.add_column("sim", justify="right")
-    table.add_column("paper", justify="right", style="dim")
-    table.add_column("unit")
     for key, value in result.metrics().items():
-        table.add_row(key, _fmt(value, 6), _paper(paper.get(key)), INDEX_UNITS.get(key, ""))
-    return table
+        table.add(key, compact(value, 6), number(paper.get(key), ".4f", "-"),
+                  INDEX_UNITS.get(key, ""))  # fmt: skip
+    return table.to_rich()
 
 
 # ---------------------------------------------------------------------------------------
@@ -778,10 +758,9 @@ def write_figures(
     out_dir = Path(out_dir)
     paths = []
     for stem, draw in FIGURES.items():
-        fig = draw(grid, controllers)
         path = out_dir / f"{stem}.png"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=120)
+        with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
+            save_png(draw(grid, controllers), tmp)
         paths.append(path)
         if on_figure is not None:
             on_figure(stem)

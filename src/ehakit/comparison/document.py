@@ -2,7 +2,8 @@
 
 Built from :class:`~ehakit.comparison.members.EnsembleRuns` and the scenarios' paper values;
 the default rig's values (:func:`ehakit.report.results_document`) are printed beside.
-Rendering (``report.html``) lives in :mod:`ehakit.report_html`.
+Formatting is :mod:`ehakit.render`'s; ``report.html`` is put together in
+:mod:`ehakit.report_html`.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from ehakit.comparison.bands import (
 from ehakit.comparison.members import EnsembleRuns
 from ehakit.estimation import ESTIMATES, EXPLAINS_NOTHING, PAPER_FIGURES, TARGET_LABELS
 from ehakit.metrics import INDEXES
+from ehakit.render import Cell, Table, compact, number
 from ehakit.scenario import Scenario
 
 #: The paper's three indexes, as results.json names them, and their short names.
@@ -265,92 +267,73 @@ def ensemble_verdict_line(scenario: str, section: Mapping[str, Any]) -> str:
 
 def probability_text(p: float | None) -> str:
     """A probability with two decimals, ``-`` if no member gave one."""
-    return "-" if p is None else f"{p:.2f}"
+    return number(p, ".2f", "-")
 
 
 def _f(value: float | None, digits: int = 3) -> str:
-    from ehakit.report import _fmt
+    return compact(value, digits)
 
-    return _fmt(value, digits)
+
+def _paper_cell(cell: Mapping[str, Any]) -> tuple[str, str]:
+    """The paper's value (four decimals, as the paper prints) and its quantile q."""
+    q = cell["paper_quantile"]
+    return number(cell["paper"], ".4f", "-"), number(q, ".2f", "-")
 
 
 def band_table(scenario: Scenario, section: Mapping[str, Any], rig_name: str = ""):
     """A :class:`rich.table.Table` of one scenario over the ensemble: per controller and
     index the default rig's value, the 5-95 % band and median, the paper's value, its
     weighted quantile in the band and whether it lies inside. Fits 80 columns."""
-    from rich import box
-    from rich.table import Table
-
     entries = section["cells"][scenario.name]
-    number = scenario.paper_table
-    title = f"Table {number} · {scenario.name}" if number else scenario.name
+    number_ = scenario.paper_table
+    title = f"Table {number_} · {scenario.name}" if number_ else scenario.name
     table = Table(
-        title=f"{title} over the ensemble ({section['members']} rigs)",
-        caption=f"default = rig {rig_name}; 5 %-95 %: weighted band over the ensemble, "
+        ["", "", "default", "5 %", "med", "95 %", "paper", "q", "where"],
+        align=["left", "left"] + ["right"] * 6 + ["left"],
+        caption=f"{title} over the ensemble ({section['members']} rigs)",
+        note=f"default = rig {rig_name}; 5 %-95 %: weighted band over the ensemble, "
         "med its median; paper = measured on the real rig, q its weighted quantile in the "
         "ensemble. Prediction: a controller whose paper cells no calibration used. Degrees.",
-        box=box.SIMPLE_HEAD,
-        padding=0,
-        pad_edge=False,
     )
-    for name, justify in (("", "left"), ("", "left"), ("default", "right"), ("5 %", "right"),
-                          ("med", "right"), ("95 %", "right"), ("paper", "right"),
-                          ("q", "right"), ("where", "left")):  # fmt: skip
-        table.add_column(name, justify=justify, no_wrap=True)
     for c, entry in entries.items():
         label = f"{c} (prediction)" if entry["prediction"] else c
         for key, short in RANKED.items():
             cell = entry[key]
-            table.add_row(
-                label if short == "Me" else "",
-                short,
-                _f(cell["default_rig"]),
-                _f(cell["low"]),
-                _f(cell["median"]),
-                _f(cell["high"]),
-                "-" if cell["paper"] is None else f"{cell['paper']:.4f}",
-                "-" if cell["paper_quantile"] is None else f"{cell['paper_quantile']:.2f}",
-                cell["paper_position"] or "-",
-                style="bold" if cell["paper_position"] == "inside" else None,
-            )
-        table.add_section()
-    return table
+            style = "bold" if cell["paper_position"] == "inside" else ""
+            row = [label if short == "Me" else "", short, _f(cell["default_rig"]),
+                   _f(cell["low"]), _f(cell["median"]), _f(cell["high"]), *_paper_cell(cell),
+                   cell["paper_position"] or "-"]  # fmt: skip
+            table.add(*(Cell(text, style=style) for text in row))
+        table.section()
+    return table.to_rich(compact=True)
 
 
 def ranking_table(section: Mapping[str, Any]):
     """A :class:`rich.table.Table`: per scenario and controller, the probability over the
     ensemble of the lowest Me, mu and sigma; * marks the paper's lowest."""
-    from rich import box
-    from rich.table import Table
-
     table = Table(
-        title=f"Who is lowest, over the ensemble ({section['members']} rigs)",
-        caption="P(lowest): weighted share of rigs on which the controller has the lowest "
+        ["scenario", "controller", "P(Me)", "P(mu)", "P(sigma)", "P(paper's, all)"],
+        align=["left", "left", "right", "right", "right", "right"],
+        caption=f"Who is lowest, over the ensemble ({section['members']} rigs)",
+        note="P(lowest): weighted share of rigs on which the controller has the lowest "
         "index; * the paper's lowest. Last column: P(the paper's lowest is lowest in all three).",
-        box=box.SIMPLE_HEAD,
     )
-    for name in ("scenario", "controller", "P(Me)", "P(mu)", "P(sigma)", "P(paper's, all)"):
-        table.add_column(name, justify="left" if name in ("scenario", "controller") else "right")
     for s, rank in section["ranking"].items():
-        first = True
         both = (rank.get("paper_lowest_in_all") or {}).get("probability")
-        for c in rank["Me"]["lowest"]:
+        for i, c in enumerate(rank["Me"]["lowest"]):
             cells_ = []
             for short in RANKED.values():
                 p = rank[short]["lowest"][c]
                 star = "*" if rank[short].get("paper_lowest") == c else ""
                 cells_.append(f"{star}{probability_text(p)}")
-            table.add_row(s if first else "", c, *cells_, probability_text(both) if first else "")
-            first = False
-        table.add_section()
-    return table
+            table.add(s if i == 0 else "", c, *cells_, probability_text(both) if i == 0 else "")
+        table.section()
+    return table.to_rich()
 
 
 def ensemble_markdown(section: Mapping[str, Any]) -> str:
     """The ensemble's summary, bands and ranking probabilities as Markdown
     (:class:`ehakit.render.Table`)."""
-    from ehakit.render import Table
-
     if not section.get("members"):
         return f"No ensemble: {section.get('reason', '')}\n"
     bands = Table(
@@ -366,9 +349,7 @@ def ensemble_markdown(section: Mapping[str, Any]) -> str:
                 bands.add(
                     s, label, short, _f(cell["default_rig"]),
                     f"{_f(cell['low'])}-{_f(cell['high'])} [{_f(cell['median'])}]",
-                    "-" if cell["paper"] is None else f"{cell['paper']:.4f}",
-                    "-" if cell["paper_quantile"] is None else f"{cell['paper_quantile']:.2f}",
-                    cell["paper_position"] or "-",
+                    *_paper_cell(cell), cell["paper_position"] or "-",
                 )  # fmt: skip
     ranks = Table(
         ["scenario", "controller", "P(lowest Me)", "P(lowest mu)", "P(lowest sigma)"],

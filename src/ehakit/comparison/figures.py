@@ -164,15 +164,15 @@ def write_ensemble_figures(
     from pathlib import Path
 
     from ehakit.outdir import atomic_path
+    from ehakit.render import save_png
     from ehakit.report import paper_values
 
     out_dir = Path(out_dir)
     n = section["members"]
     made = []
-    fig = fig_bands(section)
     path = out_dir / "ensemble_bands.png"
     with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
-        fig.savefig(tmp, dpi=110)
+        save_png(fig_bands(section), tmp)
     if on_figure is not None:
         on_figure(path.stem)
     made.append((path, f"Each index over the ensemble of {n} rigs: the weighted 5-95 % band "
@@ -184,10 +184,9 @@ def write_ensemble_figures(
         paper = {c: (paper_values(scen, c) or {}).get("Me_deg") for c in runs.controllers}
         paper = {c: v for c, v in paper.items() if v is not None}
         mine = {c: defaults.get((scen.name, c)) for c in runs.controllers}
-        fig = fig_envelopes(runs, scen.name, mine, paper)
         path = out_dir / f"ensemble_errors_{scen.name}.png"
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110)
+            save_png(fig_envelopes(runs, scen.name, mine, paper), tmp)
         if on_figure is not None:
             on_figure(path.stem)
         made.append((path, f"Tracking error over the ensemble, {scen.name}: the weighted "

@@ -27,6 +27,6 @@ Reports on it: ``ehakit.analysis.report``, ``ehakit.tuning.report``.
 
 from ehakit.render.document import Document
 from ehakit.render.figure import save_png
-from ehakit.render.table import Table, number
+from ehakit.render.table import Cell, Table, compact, number
 
-__all__ = ["Document", "Table", "number", "save_png"]
+__all__ = ["Cell", "Document", "Table", "compact", "number", "save_png"]
