@@ -21,8 +21,8 @@ import pytest
 from typer.testing import CliRunner
 
 import ehakit as ek
-from ehakit import report
 from ehakit.cli import app
+from ehakit.comparison import report
 from ehakit.control import PAPER_CONTROLLERS
 from ehakit.params.presets import DEFAULT_RIG
 from ehakit.render import compact

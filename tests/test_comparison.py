@@ -237,7 +237,7 @@ def test_a_member_the_pre_run_checks_refuse_is_left_out_and_reported():
 def test_the_ensemble_figures_and_figs_8_to_10_render_with_runs_missing(tmp_path):
     """A member refused on every run, and an ESMOBC run that is missing or diverged: the
     figures are still drawn, with a note where a curve would be."""
-    from ehakit import report
+    from ehakit.comparison import report
     from ehakit.comparison.figures import write_ensemble_figures
 
     ens = Ensemble(members=(Member("coarse", {"timing.substeps": 1.0}),), base="table1")

@@ -640,7 +640,7 @@ def test_an_interrupted_reproduce_never_deletes_or_overwrites_the_users_files(
     """The issue's case: `reproduce --out rp7` stopped after writing its logs; the user
     then writes report.html, logs/my.txt and figures/a.png; the next reproduce (without
     and with --force) overwrote report.html and deleted the other two (exit 0)."""
-    from ehakit import report
+    from ehakit.comparison import report
 
     real = report.write_figures
 
@@ -992,7 +992,7 @@ def test_margins_agree_with_python_control_and_the_perturbed_closed_loop():
 def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
     workspace, capsys, monkeypatch
 ):
-    from ehakit import report
+    from ehakit.comparison import report
 
     real = report.write_figures
 

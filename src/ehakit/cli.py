@@ -173,8 +173,8 @@ def _reproduce(
 
     from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
-    from ehakit import report
     from ehakit.comparison import document as ens_doc
+    from ehakit.comparison import report
     from ehakit.comparison.members import resolve_ensemble, run_ensemble
     from ehakit.comparison.readings import with_readings
     from ehakit.control import make_controller
@@ -306,8 +306,8 @@ def _write_reproduce(
     """Write reproduce's folder: the default rig's logs and figures (while the ensemble's
     runs, ``pending``, go on in the background), then, once they are done, the ensemble's
     part, figures, results.json, results.md and report.html. Returns the document."""
-    from ehakit import report, report_html
     from ehakit.comparison import document as ens_doc
+    from ehakit.comparison import report, report_html
     from ehakit.comparison.figures import write_ensemble_figures
     from ehakit.outdir import output_folder, write_text
 
@@ -411,7 +411,8 @@ def _simulate(
     if csv is not None:
         _check_csv(csv, force)
 
-    from ehakit import __version__, report
+    from ehakit import __version__
+    from ehakit.comparison import report
     from ehakit.control import make_controller
     from ehakit.evidence.ensemble import apply_readings
     from ehakit.params.presets import load_readings, load_rig

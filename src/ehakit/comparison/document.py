@@ -1,9 +1,9 @@
 """The ``ensemble`` part of ``results.json``, its verdicts and its tables (terminal, Markdown).
 
 Built from :class:`~ehakit.comparison.members.EnsembleRuns` and the scenarios' paper values;
-the default rig's values (:func:`ehakit.report.results_document`) are printed beside.
+the default rig's values (:func:`ehakit.comparison.report.results_document`) are printed beside.
 Formatting is :mod:`ehakit.render`'s; ``report.html`` is put together in
-:mod:`ehakit.report_html`.
+:mod:`ehakit.comparison.report_html`.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ DEFAULT_ENSEMBLE = "paper-evidence"
 
 
 def _paper(scenario: Scenario, controller: str) -> dict[str, float]:
-    from ehakit.report import paper_values
+    from ehakit.comparison.report import paper_values
 
     return paper_values(scenario, controller) or {}
 

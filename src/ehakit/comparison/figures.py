@@ -1,5 +1,6 @@
 """Figures over the ensemble: each cell's band against the paper's value, and the
-tracking-error envelopes. Drawn on Agg figures (no pyplot state), like :mod:`ehakit.report`.
+tracking-error envelopes. Drawn on Agg figures (no pyplot state), like
+:mod:`ehakit.comparison.report`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def fig_bands(section: Mapping[str, Any]):
     measurement (black star), on a log scale; predicted controllers' bands are hatched."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
-    from ehakit.report import _style
+    from ehakit.comparison.report import _style
 
     scenarios = list(section["cells"])
     fig, axes = _figure(len(scenarios), len(RANKED), 11.0, 2.9 * len(scenarios) + 0.8)
@@ -111,7 +112,7 @@ def fig_envelopes(
     weighted 5-95 % envelope over the ensemble and its median, the default rig's e1 on top
     (``defaults[controller]``: a :class:`~ehakit.result.RunResult`), and ± the paper's Me
     (``paper[controller]``) dotted. Each panel has its own scale."""
-    from ehakit.report import _style
+    from ehakit.comparison.report import _style
 
     names = list(runs.controllers)
     fig, axes = _figure(len(names), 1, 9.0, 1.8 * len(names) + 0.8, sharex=True)
@@ -163,9 +164,9 @@ def write_ensemble_figures(
     paper's Me on the envelopes); ``on_figure(stem)`` is called after each file."""
     from pathlib import Path
 
+    from ehakit.comparison.report import paper_values
     from ehakit.outdir import atomic_path
     from ehakit.render import save_png
-    from ehakit.report import paper_values
 
     out_dir = Path(out_dir)
     n = section["members"]

@@ -157,16 +157,19 @@ class Table:
         )
 
     def to_rich(self, compact: bool = False):
-        """A :class:`rich.table.Table` for the terminal. ``compact``: a rule under the
-        header only, one space between columns and no wrapping (wide tables in 80 columns).
-        Cell text is printed as it is (no rich markup)."""
+        """A :class:`rich.table.Table` for the terminal (a rule under the header).
+        ``compact``: one space between columns, none at the edges, no wrapping (wide tables
+        in 80 columns). Cell text is printed as it is (no rich markup)."""
         from rich import box
         from rich.table import Table as RichTable
         from rich.text import Text
 
-        extra = {"padding": 0, "pad_edge": False} if compact else {}
         out = RichTable(
-            title=self.caption or None, caption=self.note or None, box=box.SIMPLE_HEAD, **extra
+            title=self.caption or None,
+            caption=self.note or None,
+            box=box.SIMPLE_HEAD,
+            padding=0 if compact else (0, 1),
+            pad_edge=not compact,
         )
         styles = list(self.styles) if self.styles is not None else [""] * len(self.columns)
         for name, a, s in zip(self.columns, self._aligns(), styles, strict=True):

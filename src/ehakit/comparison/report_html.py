@@ -2,7 +2,7 @@
 
 What the page says, not how it is formatted (that is :mod:`ehakit.render`'s
 :class:`~ehakit.render.Document` and :class:`~ehakit.render.Table`): everything it shows
-comes from the :func:`ehakit.report.results_document`
+comes from the :func:`ehakit.comparison.report.results_document`
 (the same data as ``results.json``, with its ``ensemble`` part from
 :func:`ehakit.comparison.document.ensemble_section`) and the PNG files of the figures,
 which are embedded as base64 ``data:`` URIs. No script, no stylesheet or font from the
@@ -28,9 +28,9 @@ from ehakit.comparison.document import (
     probability_text,
     warning_lines,
 )
+from ehakit.comparison.report import MATCH_BAND, PAPER_KEYS, json_safe, verdict_line
 from ehakit.outdir import write_text
 from ehakit.render import Cell, Document, Table, number
-from ehakit.report import MATCH_BAND, PAPER_KEYS, json_safe, verdict_line
 
 INDEXES = tuple(PAPER_KEYS.values())  # Me_deg, mu_deg, sigma_deg
 LABELS = {"Me_deg": "Me", "mu_deg": "μe", "sigma_deg": "σe"}
