@@ -10,10 +10,12 @@ measured figures) only if the loop missed so many deadlines that the log is refu
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
 import sys
+from statistics import NormalDist
 
 import numpy as np
 import pytest
@@ -79,11 +81,17 @@ def test_a_runtime_log_identifies_the_served_rig(tmp_path):
                                  str(out), "--params", FITTED, "--base", BASE])  # fmt: skip
     assert result.exit_code == 0, result.output
     found = json.loads((out / "identification.json").read_text())["parameters"]
+    # One check of all the served parameters at once: three 95 % intervals all holding in
+    # one run fail about 1 run in 7 even when they are exact, so each is widened (in log
+    # space, where they are built) to the Bonferroni level of a 99 % family-wise check.
+    per_parameter = 1 - 0.01 / len(SERVED)
+    widen = NormalDist().inv_cdf(1 - (1 - per_parameter) / 2) / NormalDist().inv_cdf(0.975)
     for name, true in SERVED.items():
         r = found[name]
         assert r["identifiable"], (name, r)
         lo, hi = r["ci95_robust"]
-        assert lo <= true <= hi, (name, true, r)
+        centre, half = math.sqrt(lo * hi), math.log(hi / lo) / 2 * widen
+        assert abs(math.log(true / centre)) <= half, (name, true, r)
     # The rig has an ideal motor: with the delay modelled, no lag is needed to explain it.
     lag = found["motor_time_constant"]
     assert not lag["identifiable"] and lag["value"] == 0.0, lag
