@@ -20,10 +20,10 @@ from ehakit.cli import app
 from ehakit.ident.fit import build_problem, fit_percent, states_only
 from ehakit.ident.logs import Log, read_log
 from ehakit.ident.pipeline import identify
-from ehakit.ident.replay import replay_segments
+from ehakit.ident.replay import Replayer
 from ehakit.ident.space import parse_params
 from ehakit.ident.uncertainty import Z95
-from ehakit.plant import pack_plant
+from ehakit.plant import initial_state, pack_plant
 from ehakit.reference import Sine
 from ehakit.scenario import load_scenario
 
@@ -66,27 +66,50 @@ def record(scen, rig, seed, pressures=True, res=None) -> Log:
 
 
 def test_replay_is_the_simulator_bit_for_bit(default_rig):
+    """One segment over the whole run, replayed in lanes (with other jobs beside it),
+    equals the simulator's log; so does the split step at zero actuation delay."""
     res = ek.simulate(ek.make_controller("pid"), "fast-light", default_rig)
     p = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0))
     x0 = np.array([[res[c][0] for c in ("theta", "omega", "p1", "p2", "pump_speed")]])
     n = len(res["t"])
-    out = np.zeros((n, 3))
-    status = np.zeros(1, dtype=np.int64)
-    x_end = np.zeros((1, 5))
-    replay_segments(
-        p, res["u"][:-1].copy(), np.array([0]), np.array([n - 1]), x0, 1e-3, 10, out, status,
-        x_end,
-    )  # fmt: skip
-    assert status[0] == 0
+    u = res["u"][:-1].copy()
+    r = Replayer(u, np.r_[0.0, u[:-1]], np.zeros(n - 1), np.array([0]), np.array([n - 1]),
+                 1e-3, 10, workers=2)  # fmt: skip
+    other = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0, Ba=12.0))
+    rep = r.run(np.stack([p, other, p]), x0, d_job=np.array([0.0, 0.0, 1e-9]))
+    assert rep.ok.all()
     # The state after the last replayed sample is the simulator's next row (the ideal
     # motor's pump speed is set from the next command, so it is left out).
-    assert np.array_equal(x_end[0, :4], [res[c][-1] for c in ("theta", "omega", "p1", "p2")])
-    out = np.zeros((n, 3))
-    replay_segments(
-        p, res["u"].copy(), np.array([0]), np.array([n]), x0, 1e-3, 10, out, status, x_end
-    )
-    assert status[0] == 0
-    assert np.array_equal(out[:, 0], res["theta"]) and np.array_equal(out[:, 2], res["p2"])
+    assert np.array_equal(rep.x_end[0, 0, :4], [res[c][-1] for c in ("theta", "omega", "p1", "p2")])
+    assert np.array_equal(rep.out[0, :, 0], res["theta"][:-1])
+    assert np.array_equal(rep.out[0, :, 2], res["p2"][:-1])
+    assert not np.array_equal(rep.out[1, :, 0], rep.out[0, :, 0])  # its own plant
+    # A delay of 1 ns (the split step: one step of 1 ns, then ten of h) moves the angle by
+    # about the command's change times 1 ns, far below anything measured.
+    assert np.max(np.abs(rep.out[2, :, 0] - res["theta"][:-1])) < 1e-8
+
+
+def test_actuation_delay_applies_the_command_late(default_rig):
+    """With a delay d every sample starts on the previous command: a step of u at sample
+    k reaches the pump d later; the replay with d equals a replay at 10x the sample rate
+    whose command switches at the right sub-sample."""
+    p = pack_plant(dataclasses.replace(default_rig.plant, mass=1.0))
+    n = 400
+    u = np.where(np.arange(n) >= 100, 400.0, 100.0)
+    x0 = initial_state(default_rig.plant, 0.6)[None]
+    d = 3e-4
+    coarse = Replayer(u, np.r_[u[0], u[:-1]], np.zeros(n), np.array([0]), np.array([n]),
+                      1e-3, 10).run(p[None], x0, d_job=np.array([d]))  # fmt: skip
+    fine_u = np.repeat(u, 10)
+    shift = 3  # 0.3 ms in 0.1-ms samples: each command starts 3 fine samples late
+    fine_u = np.r_[np.full(shift, u[0]), fine_u[:-shift]]
+    fine = Replayer(fine_u, np.r_[u[0], fine_u[:-1]], np.zeros(10 * n), np.array([0]),
+                    np.array([10 * n]), 1e-4, 1).run(p[None], x0)  # fmt: skip
+    np.testing.assert_allclose(coarse.out[0, :, 0], fine.out[0, ::10, 0], rtol=0, atol=1e-9)
+    undelayed = Replayer(u, u, np.zeros(n), np.array([0]), np.array([n]), 1e-3, 10).run(p[None], x0)
+    # ... and differs from the replay without delay (2.2e-6 rad here: the shaft is slow
+    # to follow the step, so the 0.3 ms shift is a small share of its motion).
+    assert np.max(np.abs(undelayed.out[0, :, 0] - coarse.out[0, :, 0])) > 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -106,6 +129,8 @@ def test_identifiable_parameters_within_10_percent(recovered):
     ident, rig, _ = recovered
     found = {r.name: r for r in ident.params}
     assert all(r.identifiable for r in found.values()), [(r.name, r.reason) for r in found.values()]
+    # The model is the truth's: the adequacy check must not fire (no false alarm).
+    assert ident.adequacy.adequate, ident.adequacy.message()
     for name, r in found.items():
         true = getattr(rig.plant, name)
         assert abs(r.value / true - 1) < 0.10, (name, r.value, true)
@@ -166,10 +191,17 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "identification.json").read_text())
-    assert set(doc) == {"parameters", "fit", "holdout", "correlations"}
+    assert set(doc) == {
+        "parameters", "fit", "holdout", "correlations", "adequacy", "combinations",
+        "trustworthy",
+    }  # fmt: skip
     assert set(doc["parameters"]) == {"Dp", "Ct"}
     for entry in doc["parameters"].values():
-        assert set(entry) == {"value", "ci95", "identifiable", "unit"}
+        assert set(entry) == {
+            "value", "ci95", "ci95_robust", "identifiable", "unit", "estimate", "base",
+            "reason", "of",
+        }  # fmt: skip
+    assert doc["adequacy"]["adequate"] is True and doc["trustworthy"] is True
     assert set(doc["fit"]) == {"rmse_deg", "fit_percent"} and doc["holdout"] is None
     assert np.array(doc["correlations"]).shape == (2, 2)
     twin = ek.load_rig(out / "identified.toml")
@@ -192,6 +224,57 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     result = runner.invoke(app, [*args[:out_arg], str(mine), *args[out_arg + 1 :], "--force"])
     assert result.exit_code == 2 and "not written by ehakit" in result.output
     assert (mine / "report.md").read_text() == "my notes"
+
+
+# An effect the fitted model lacks: a 2 ms motor lag (the base rig's motor is ideal, and
+# motor_time_constant is not among the parameters fitted).
+MODEL_ERROR = {"plant.motor_time_constant": 2e-3}
+
+
+def coverage_under_model_error(tmp_path, seeds):
+    """Per parameter: (robust intervals holding the truth, noise-only ones holding it,
+    times identifiable) over seeded 12-s logs of the hidden rig with MODEL_ERROR, and how
+    often the adequacy check fired."""
+    rig = truth_rig().with_overrides(MODEL_ERROR)
+    scen = excite(tmp_path, "lag", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
+    base = ek.load_rig(BASE)
+    counts = {name: [0, 0, 0] for name in RECOVER.split(",")}
+    fired = 0
+    for seed in seeds:
+        log = record(scen, rig, seed=200 + seed)
+        ident = identify([log], base, parse_params(RECOVER), search=False)
+        fired += not ident.adequacy.adequate
+        for r in ident.params:
+            true = getattr(rig.plant, r.name)
+            c = counts[r.name]
+            c[0] += r.identifiable and r.ci95_robust[0] <= true <= r.ci95_robust[1]
+            c[1] += r.identifiable and r.ci95[0] <= true <= r.ci95[1]
+            c[2] += r.identifiable
+    return counts, fired
+
+
+def test_robust_intervals_survive_a_missing_motor_lag(tmp_path):
+    """Three seeds of the slow test below: the adequacy check fires every time, the robust
+    intervals of every identifiable parameter hold the truth, and the noise-only ones
+    (the effect biases Ct, Dp by about 1 % and Ja by 2-3 %) mostly do not."""
+    counts, fired = coverage_under_model_error(tmp_path, range(3))
+    assert fired == 3
+    for name, (robust, _, identifiable) in counts.items():
+        assert robust == identifiable, (name, counts)
+    assert sum(c[1] for c in counts.values()) <= 3, counts  # of 12 noise-only intervals
+
+
+@pytest.mark.slow
+def test_robust_intervals_cover_under_model_error_20_seeds(tmp_path):
+    """20 seeded logs with a 2 ms motor lag the model does not fit: for each identifiable
+    parameter the robust 95 % intervals hold the truth at least 17 times, and the adequacy
+    check fires on every log."""
+    counts, fired = coverage_under_model_error(tmp_path, range(20))
+    print(f"coverage under a 2 ms motor lag: {counts} (robust, noise-only, identifiable); "
+          f"adequacy fired {fired}/20")  # fmt: skip
+    assert fired == 20, counts
+    for name, (robust, _, identifiable) in counts.items():
+        assert identifiable >= 17 and robust >= 17, (name, counts)
 
 
 @pytest.mark.slow
@@ -220,7 +303,8 @@ def test_interval_widths_match_the_scatter(recovered, tmp_path):
     scen = excite(tmp_path, "scatter", "--duration", "12", "--f-min", "0.17", "--f-max", "1.5")
     base = ek.load_rig(BASE)
     runs = [ident] + [
-        identify([record(scen, rig, seed=seed)], base, parse_params(RECOVER)) for seed in (300, 301)
+        identify([record(scen, rig, seed=seed)], base, parse_params(RECOVER), search=False)
+        for seed in (300, 301)
     ]
     z = []
     for run in runs:
@@ -251,3 +335,59 @@ def test_angle_only_log(tmp_path):
     (dp,) = ident.params
     assert dp.identifiable and abs(dp.value / rig.plant.Dp - 1) < 0.10
     assert dp.ci95[0] <= rig.plant.Dp <= dp.ci95[1]
+
+
+def test_angle_only_from_a_start_100x_away_in_leakage(tmp_path):
+    """The paper's sensors (an encoder, nothing else) and a rig far from the start: the
+    truth has 100x table1-low-leak's leakage and twice its friction. From table1-low-leak
+    (global stage on): no error, every parameter reported identifiable is within 10 % of
+    the truth, every other one keeps its base value, and a fit that determines nothing
+    says the model does not explain the log.
+
+    The issue's aim, the leakage among the identifiable, is not met yet (xfail below):
+    measured in three runs on this log, Ct's estimate ends at 1.4e-11 (truth 1e-12) with an
+    interval of x/÷20.7, correlated with Af (-0.93), and is flagged; on a log of the same
+    design written by a script, the global stage landed in the friction-leakage basin
+    (Ct 3e-13, Ba 71, Af 59; angle residual 26x the noise), all three flagged and kept."""
+    base = ek.load_rig("table1-low-leak")
+    truth = base.with_overrides({"plant.Ct": 1e-12, "plant.Ba": 20.0, "plant.Af": 20.0})
+    scen = excite(tmp_path, "far", "--duration", "30", "--f-min", "0.1", "--rig",
+                  "table1-low-leak")  # fmt: skip
+    res = ek.simulate(ek.make_controller("pid"), scen, truth, seed=3)
+    log = Log("angle-only", res["t"], res["u"], res["y"])  # quantised angle, no pressures
+    ident = identify([log], base, parse_params("Ct,Ba,Af"))
+    found = {r.name: r for r in ident.params}
+    for r in ident.params:
+        if r.identifiable:
+            true = getattr(truth.plant, r.name)
+            assert abs(r.value / true - 1) < 0.10, (r.name, r.value, true)
+        else:
+            assert r.value == getattr(base.plant, r.name)  # kept at the base value
+    if not any(r.identifiable for r in ident.params):
+        assert not ident.adequacy.adequate and not ident.trustworthy
+    if not found["Ct"].identifiable:
+        pytest.xfail(f"angle-only leakage from 100x away not recovered: {found['Ct'].reason}")
+
+
+def test_a_search_cut_short_is_not_called_adequate(monkeypatch):
+    """A fit that stops at its iteration limit leaves residuals no model is judged by: the
+    adequacy check says so, the identification is not trustworthy (measured: the 60-s
+    benchmark from 100x away in leakage stopped at 25 + 15 iterations with values 7-40 %
+    off, residuals at 1.1x the noise)."""
+    from ehakit.ident.fit import Fitter
+
+    run = Fitter.run
+
+    def cut_short(self, *args, **kwargs):
+        return dataclasses.replace(run(self, *args, **kwargs), converged=False)
+
+    monkeypatch.setattr(Fitter, "run", cut_short)
+    rig = ek.load_rig(BASE).with_overrides(
+        {"plant.Dp": TRUTH["plant.Dp"], "sensor.noise_std": 3e-4}
+    )
+    ramp = Sine(amplitude_deg=60.0, frequency_hz=1 / 20, offset_deg=60.0)
+    scen = ek.Scenario(name="one-way", reference=ramp, duration=6.0, eval_window=6.0)
+    log = record(scen, rig, seed=4)
+    ident = identify([log], ek.load_rig(BASE), parse_params("Dp"), search=False)
+    assert not ident.adequacy.adequate and not ident.trustworthy
+    assert "iteration limit before converging" in ident.adequacy.message()

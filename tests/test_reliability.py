@@ -184,12 +184,52 @@ def workspace(tmp_path, monkeypatch, plugin_files):
     (tmp_path / "huge.toml").write_text(SPEC.replace("runs = 4", "runs = 1000000000"))
     (tmp_path / "bad.toml").write_text("[plant\nAf = \n")
     (tmp_path / "exits.py").write_text("import sys\nsys.exit(0)\n")  # a plug-in that exits
+    write_bad_logs(tmp_path)
+    _hostile_ensembles(tmp_path)
     # References above the controller's Nyquist frequency (1/(2 Ts) = 500 Hz), every kind.
     for name, ref in NYQUIST.items():
         (tmp_path / name).write_text(f"duration = 2.0\neval_window = 1.0\n[reference]\n{ref}")
     for plugin in plugin_files.iterdir():
         (tmp_path / plugin.name).symlink_to(plugin)
     return tmp_path
+
+
+def write_bad_logs(folder: Path) -> None:
+    """Logs ``identify`` must refuse (issue 20): 3 s of a moving shaft at 1 kHz, spoiled."""
+    t = np.arange(3000) * 1e-3
+    y = 0.6 + 0.1 * np.sin(2 * np.pi * 0.7 * t)
+    u = 0.1 * 2 * np.pi * 0.7 * np.cos(2 * np.pi * 0.7 * t) / 2.64e-3  # the flow that moves it
+
+    def write(name, cols, header="t,u,y", cut=None):
+        text = header + "\n" + "".join(",".join(f"{v:.9g}" for v in row) + "\n" for row in cols)
+        (folder / name).write_text(text if cut is None else text[:cut])
+
+    good = np.column_stack([t, u, y])
+    write("log-ms.csv", np.column_stack([t * 1e3, u, y]))  # time in ms: was 'internal error'
+    write("log-still.csv", np.column_stack([t, 0 * u, 0 * y + 0.6]))  # was Af = 71 'identifiable'
+    write("log-reversed.csv", np.column_stack([t, -u, y]))  # u's sign reversed
+    write("log-truncated.csv", good, cut=-7)  # the file ends inside its last row
+    nan = good.copy()
+    nan[1234, 2] = np.nan
+    write("log-nan.csv", nan)
+
+
+def _hostile_ensembles(folder: Path) -> None:
+    """Parquet files that are not usable ensembles: no ehakit metadata; a member with an
+    unknown rig key; one with a leakage outside its range; a base that is no preset."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ehakit.evidence import Ensemble, Member, save_ensemble
+
+    pq.write_table(pa.table({"member": ["a"], "weight": [1.0]}), folder / "plain.parquet")
+    for name, overrides, base in (
+        ("unknown-key", {"plant.nosuch": 1.0}, "table1"),
+        ("out-of-range", {"plant.Ct": -1.0}, "table1"),
+        ("bad-base", {"plant.Ct": 1e-13}, "nosuch-preset"),
+    ):
+        ens = Ensemble(members=(Member("m0", overrides),), base=base)
+        save_ensemble(ens, folder / f"{name}.parquet")
 
 
 BATTERY = {
@@ -204,6 +244,27 @@ BATTERY = {
     "reproduce-rig-bad-toml": ["reproduce", "--out", "new", "--rig", "bad.toml"],
     "reproduce-gains-binary": ["reproduce", "--out", "new", "--gains", "junk.toml"],
     "reproduce-bad-option": ["reproduce", "--out", "new", "--seed", "x"],
+    "reproduce-ensemble-missing": ["reproduce", "--out", "new", "--ensemble", "nosuch.parquet"],
+    "reproduce-ensemble-unknown-name": ["reproduce", "--out", "new", "--ensemble", "nosuch"],
+    "reproduce-ensemble-binary": ["reproduce", "--out", "new", "--ensemble", "junk.toml"],
+    "reproduce-ensemble-folder": ["reproduce", "--out", "new", "--ensemble", "dir.toml"],
+    "reproduce-ensemble-empty": ["reproduce", "--out", "new", "--ensemble", ""],
+    "reproduce-ensemble-no-metadata": ["reproduce", "--out", "new", "--ensemble", "plain.parquet"],
+    "reproduce-ensemble-unknown-key": [
+        "reproduce",
+        "--out",
+        "new",
+        "--ensemble",
+        "unknown-key.parquet",
+    ],
+    "reproduce-ensemble-out-of-range": [
+        "reproduce",
+        "--out",
+        "new",
+        "--ensemble",
+        "out-of-range.parquet",
+    ],
+    "reproduce-ensemble-bad-base": ["reproduce", "--out", "new", "--ensemble", "bad-base.parquet"],
     # simulate
     "simulate-memory": [*SIM, "--set", "scenario.duration=100000"],
     "simulate-rk4": [
@@ -285,6 +346,14 @@ BATTERY = {
     "run-rt-priority": [*RUN, "--out", "r", "--rt-priority", "1000"],  # created OUT first
     "run-pressure-limit-nan": [*RUN, "--out", "r", "--pressure-limit", "nan"],  # trip off
     "run-link-timeout-inf": [*RUN, "--out", "r", "--link-timeout-ms", "inf"],
+    # identify (issue 20): bad logs, named by file, column and row, before any work
+    "identify-time-in-ms": ["identify", "log-ms.csv", "--out", "new"],
+    "identify-no-excitation": ["identify", "log-still.csv", "--out", "new"],
+    "identify-reversed-command": ["identify", "log-reversed.csv", "--out", "new"],
+    "identify-truncated-file": ["identify", "log-truncated.csv", "--out", "new"],
+    "identify-nan-row": ["identify", "log-nan.csv", "--out", "new"],
+    "identify-time-unit": ["identify", "log-ms.csv", "--out", "new", "--time-unit", "min"],
+    "excite-for-unknown": ["excite", "--out", "e.toml", "--for", "Ct,mass"],
     # calibrate
     "calibrate-out-is-a-file": ["calibrate", "--out", "file.txt"],
     "calibrate-out-not-empty": ["calibrate", "--out", "user"],
@@ -600,7 +669,7 @@ def test_an_interrupted_reproduce_never_deletes_or_overwrites_the_users_files(
     """The issue's case: `reproduce --out rp7` stopped after writing its logs; the user
     then writes report.html, logs/my.txt and figures/a.png; the next reproduce (without
     and with --force) overwrote report.html and deleted the other two (exit 0)."""
-    from ehakit import report
+    from ehakit.comparison import report
 
     real = report.write_figures
 
@@ -833,8 +902,10 @@ def test_nyquist_refused_and_observer_warned(capsys):
 
 def test_an_unstable_observer_update_is_warned_before_the_run_for_a_monitor_too():
     """PID at Ts = 3.5 ms ended with NaN at 6.2 s (exit 1) and no word before: its ESMO
-    monitor's one Euler step a sample is unstable above 1.49 ms (L = 250 1/s)."""
-    rig = load_rig("default-rig").with_overrides({"timing.sample_time": 3.5e-3})
+    monitor's one Euler step a sample is unstable above 1.49 ms (L = 250 1/s). Measured on
+    table1-low-leak (on paper-evidence's stiffer chambers the plant's RK4 at 10 substeps is
+    refused first at this period)."""
+    rig = load_rig("table1-low-leak").with_overrides({"timing.sample_time": 3.5e-3})
     warns = check_run(ek.make_controller("pid"), load_scenario("fast-light"), rig)
     assert any("forward-Euler" in w and "substeps >= 3" in w and "monitor" in w for w in warns)
     esmo = ek.make_controller("pid").observer
@@ -859,6 +930,48 @@ def test_a_command_pinned_at_the_pump_limit_is_warned(capsys):
     doc = json.loads(out)
     assert doc["metrics"]["sat_frac"] >= 0.95
     assert any("pump limit" in w for w in doc["warnings"]) and "warning:" in err
+
+
+def test_a_command_at_the_limit_and_estimates_that_explain_nothing_are_warned(capsys):
+    """ESMOBC on the default rig: at the pump limit ~37 % of the window (more than 5 %),
+    and its x3 and disturbance estimates miss their targets by more than half their rms.
+    simulate --json shows the same warnings check_result gives reproduce."""
+    from ehakit.sim.preflight import check_result, run_estimate_ratios
+
+    short = ["--set", "scenario.duration=4", "--set", "scenario.eval_window=2"]
+    code, out, err = run_cli(capsys, "simulate", "-c", "esmobc", "-s", "fast-light", "--json",
+                             *short)  # fmt: skip
+    assert code == 0, err
+    doc = json.loads(out)
+    assert 0.05 < doc["metrics"]["sat_frac"] < 0.95
+    limit = [w for w in doc["warnings"] if "pump limit" in w]
+    assert len(limit) == 1 and f"{100 * doc['metrics']['sat_frac']:.0f} %" in limit[0]
+    missed = [w for w in doc["warnings"] if "estimate" in w]
+    assert any("xhe" in w for w in missed) and not any("xh2" in w for w in missed)
+    assert err.count("warning:") == len(doc["warnings"])
+    scen = load_scenario("fast-light").with_overrides({"duration": 4.0, "eval_window": 2.0})
+    result = ek.simulate(ek.make_controller("esmobc"), scen)
+    assert check_result(result) == doc["warnings"]
+    ratios = run_estimate_ratios(result)
+    assert ratios["xhe"] > 0.5 > ratios["xh2"]
+    # The matched rig (truth = ESMOBC's model): never at the limit, estimates follow: quiet.
+    matched = ek.simulate(ek.make_controller("esmobc"), scen, "table1")
+    assert matched.metrics()["sat_frac"] == 0
+    assert max(run_estimate_ratios(matched).values()) < 0.5
+    assert check_result(matched) == []
+    # A baseline has no ESMO to judge.
+    assert run_estimate_ratios(ek.simulate(ek.make_controller("pid"), scen)) == {}
+
+
+def test_the_limit_warning_starts_above_five_percent():
+    from ehakit.sim.preflight import estimate_warnings, limit_warning
+
+    assert limit_warning(0.05, 2000.0) == [] and limit_warning(None, 2000.0) == []
+    assert "6 %" in limit_warning(0.06, 2000.0)[0]
+    assert "not the controller" in limit_warning(0.97, 2000.0)[0]
+    assert estimate_warnings({"xh2": 0.5, "xh3": 0.2}) == []
+    (only,) = estimate_warnings({"xh2": 0.1, "xhe": 1.0})
+    assert "xhe" in only and "1.00 x" in only
 
 
 # --- margins: ehakit's against python-control's, decided by closed-loop eigenvalues ----------
@@ -908,7 +1021,7 @@ def test_margins_agree_with_python_control_and_the_perturbed_closed_loop():
 def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
     workspace, capsys, monkeypatch
 ):
-    from ehakit import report
+    from ehakit.comparison import report
 
     real = report.write_figures
 
@@ -916,14 +1029,15 @@ def test_ctrl_c_during_reproduce_leaves_a_folder_the_next_run_replaces(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(report, "write_figures", interrupted)
-    code, _, err = run_cli(capsys, "reproduce", "--out", "res")
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res", "--ensemble", "none")
     assert code == 130 and "replaces it without --force" in err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is False
     monkeypatch.setattr(report, "write_figures", real)
-    code, _, err = run_cli(capsys, "reproduce", "--out", "res")  # no --force needed
+    code, _, err = run_cli(capsys, "reproduce", "--out", "res", "--ensemble", "none")  # no --force
     assert code == 0, err
     assert json.loads((workspace / "res" / MANIFEST).read_text())["complete"] is True
-    assert json.loads((workspace / "res" / "results.json").read_text())["warnings"] == []
+    warned = json.loads((workspace / "res" / "results.json").read_text())["warnings"]
+    assert warned and all("esmobc" in w for w in warned)  # ESMOBC at the pump limit
 
 
 def test_analyze_on_a_controller_that_reads_the_truth_is_a_note_not_a_crash():

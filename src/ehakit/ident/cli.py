@@ -48,6 +48,9 @@ def identify_command(
     segment: Annotated[
         float, typer.Option("--segment", help="Multiple-shooting segment length [s].")
     ] = 0.2,
+    time_unit: Annotated[
+        str | None, typer.Option("--time-unit", help="s, ms or us (columns without a unit).")
+    ] = None,
     angle_unit: Annotated[
         str | None, typer.Option("--angle-unit", help="rad or deg (columns without a unit).")
     ] = None,
@@ -59,8 +62,15 @@ def identify_command(
         typer.Option("--pressure-unit", help="Pa, kPa, bar or MPa (absolute; 'bar g': gauge)."),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Threads for the Jacobian's replays.")
+        int | None, typer.Option("--workers", help="Threads for the replays (default: all cores).")
     ] = None,
+    search: Annotated[
+        bool,
+        typer.Option(
+            "--search/--no-search",
+            help="Global stage before the local search (off: start at the base rig).",
+        ),
+    ] = True,
     force: Annotated[
         bool, typer.Option("--force", help="Replace the files an earlier identify wrote in OUT.")
     ] = False,
@@ -69,37 +79,29 @@ def identify_command(
 
     Writes OUT/identified.toml (a rig file for --rig), OUT/identification.json,
     OUT/report.md and figures. Parameters the logs cannot determine are flagged and keep
-    the base rig's values.
+    the base rig's values; a model that does not explain the logs is warned about.
     """
     with error_exit():
         _identify(
-            logs,
-            out,
-            holdout or [],
-            params,
-            base,
-            load_mass,
-            segment,
-            angle_unit,
-            command_unit,
-            pressure_unit,
-            workers,
-            force,
-        )
+            logs, out, holdout or [], params, base, load_mass, segment, time_unit,
+            angle_unit, command_unit, pressure_unit, workers, search, force,
+        )  # fmt: skip
 
 
 def _identify(
-    logs, out, holdout, params, base, load_mass, segment, angle_unit, command_unit,
-    pressure_unit, workers, force,
+    logs, out, holdout, params, base, load_mass, segment, time_unit, angle_unit, command_unit,
+    pressure_unit, workers, search, force,
 ) -> None:  # fmt: skip
     from ehakit.ident import report
-    from ehakit.ident.logs import ANGLE_UNITS, COMMAND_UNITS, Units, check_plausible, read_log
+    from ehakit.ident.logs import ANGLE_UNITS, COMMAND_UNITS, TIME_UNITS, Units, read_log
     from ehakit.ident.pipeline import identify
     from ehakit.ident.space import parse_params
     from ehakit.outdir import check_output, output_folder
     from ehakit.params.presets import load_rig
     from ehakit.params.spec import ParameterError
 
+    if time_unit is not None and time_unit not in TIME_UNITS:
+        raise ParameterError(f"--time-unit {time_unit!r}: use s, ms or us")
     if angle_unit is not None and angle_unit not in ANGLE_UNITS:
         raise ParameterError(f"--angle-unit {angle_unit!r}: use {', '.join(ANGLE_UNITS)}")
     if command_unit is not None and command_unit not in COMMAND_UNITS:
@@ -113,16 +115,16 @@ def _identify(
     chosen = parse_params(params)
     check_output(out, "identify", force=force, planned=report.FILES)  # before any work
     rig = load_rig(base or DEFAULT_RIG)
-    units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit)
+    units = Units(angle=angle_unit, command=command_unit, pressure=pressure_unit, time=time_unit)
     fit_logs = [read_log(p, units) for p in logs]
     hold_logs = [read_log(p, units) for p in holdout]
-    for log in fit_logs + hold_logs:
-        check_plausible(log, rig)
 
     def say(text: str) -> None:
         print(text, file=sys.stderr)
 
-    ident = identify(fit_logs, rig, chosen, hold_logs, segment, load_mass, workers, say)
+    ident = identify(
+        fit_logs, rig, chosen, hold_logs, segment, load_mass, workers, say, search=search
+    )
     with output_folder(out, "identify", force=force, planned=report.FILES):
         report.write_all(ident, out)
     _print_summary(ident, out)
@@ -132,32 +134,47 @@ def _print_summary(ident, out: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    con = Console(highlight=False, width=None if sys.stdout.isatty() else 100)
+    from ehakit.ident.report import combination_text
+
+    con = Console(highlight=False, width=None if sys.stdout.isatty() else 110)
     table = Table(title=f"identified parameters ({ident.seconds:.1f} s)")
-    for col in ("parameter", "value", "95 % interval", "identifiable", "unit"):
+    for col in ("parameter", "value", "95 % (noise)", "95 % (robust)", "identifiable", "unit"):
         table.add_column(col)
     for r in ident.params:
         table.add_row(
-            r.name,
+            r.name + (" (of the log)" if r.where != "plant" else ""),
             f"{r.value:.4g}",
             f"[{r.ci95[0]:.3g}, {r.ci95[1]:.3g}]",
+            f"[{r.ci95_robust[0]:.3g}, {r.ci95_robust[1]:.3g}]",
             "yes" if r.identifiable else "NO (base value kept)",
             r.unit,
         )
     con.print(table)
+    for c in ident.combinations:
+        con.print(
+            f"determined although its factors are not: {combination_text(c)} = "
+            f"{c['value']:.4g} (base rig: {c['base']:.4g})"
+        )
     fit = ident.fit
     con.print(f"fit: angle RMSE {fit['rmse_deg']:.4f} deg, fit {fit['fit_percent']:.2f} %")
     if ident.holdout:
         h = ident.holdout
         con.print(f"hold-out: angle RMSE {h['rmse_deg']:.4f} deg, fit {h['fit_percent']:.2f} %")
+    if not ident.adequacy.adequate:
+        con.print(f"warning: {ident.adequacy.message()}")
     con.print(f"wrote {out}/identified.toml, identification.json, report.md and figures")
-    con.print(f"next: ehakit reproduce --rig {out}/identified.toml --out twin")
+    if ident.trustworthy:
+        con.print(f"next: ehakit reproduce --rig {out}/identified.toml --out twin")
+    elif not any(r.identifiable for r in ident.params):
+        con.print("the logs determine none of the parameters: identified.toml is the base rig")
 
 
 def excite_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Scenario TOML to write.")],
     kind: Annotated[str, typer.Option("--kind", help="multisine, chirp or prbs.")] = "multisine",
-    duration: Annotated[float, typer.Option("--duration", help="Length [s].")] = 60.0,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Length [s] (default 60).")
+    ] = None,
     amplitude: Annotated[
         float, typer.Option("--amplitude", help="Peak excursion about --center [deg].")
     ] = 15.0,
@@ -171,6 +188,22 @@ def excite_command(
     seed: Annotated[int, typer.Option("--seed", help="prbs: seed of the random sequence.")] = 0,
     load_mass: Annotated[float, typer.Option("--load-mass", help="Hanging load [kg].")] = 1.0,
     rig: RigOption = None,
+    for_params: Annotated[
+        str | None,
+        typer.Option(
+            "--for",
+            metavar="NAME,...",
+            help="Propose the shortest experiment (at most --duration, which then defaults "
+            "to 240 s) predicted to make these parameters identifiable on RIG (kind and "
+            "duration chosen; band, centre, load as given).",
+        ),
+    ] = None,
+    angle_only: Annotated[
+        bool, typer.Option("--angle-only", help="With --for: the rig logs the angle only.")
+    ] = False,
+    controller: Annotated[
+        str, typer.Option("--controller", "-c", help="With --for: the controller that runs it.")
+    ] = "pid",
     force: Annotated[
         bool, typer.Option("--force", help="Overwrite OUT if excite wrote it.")
     ] = False,
@@ -178,27 +211,18 @@ def excite_command(
     """Write an identification experiment as a scenario file (a reference for your controller).
 
     Run it with `ehakit simulate -c CONTROLLER -s OUT --csv log.csv` (or on the rig), then
-    `ehakit identify log.csv --out DIR`.
+    `ehakit identify log.csv --out DIR`. With --for, the experiment is chosen by the
+    intervals it is predicted to give on --rig (your best guess of your rig).
     """
     with error_exit():
         _excite(
-            out,
-            kind,
-            duration,
-            amplitude,
-            center,
-            f_min,
-            f_max,
-            tones,
-            seed,
-            load_mass,
-            rig,
-            force,
-        )
+            out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
+            for_params, angle_only, controller, force,
+        )  # fmt: skip
 
 
 def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass, rig,
-            force) -> None:  # fmt: skip
+            for_params, angle_only, controller, force) -> None:  # fmt: skip
     from ehakit.ident.excite import EXCITE_MARKER, Design, design, limits, scenario_toml
     from ehakit.outdir import check_output_file, write_text
     from ehakit.params.presets import load_rig
@@ -206,8 +230,14 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
     check_output_file(out, "--out", force=force, first_line=EXCITE_MARKER,
                       what="a scenario written by ehakit excite")  # fmt: skip
     the_rig = load_rig(rig or DEFAULT_RIG)
+    if duration is None:
+        duration = 240.0 if for_params is not None else 60.0
     d = Design(kind, duration, amplitude, center, f_min, f_max, tones, seed, load_mass)
     scen = design(d, the_rig)
+    if for_params is not None:
+        d = _proposal(d, the_rig, for_params, angle_only, controller)
+        kind, duration, amplitude = d.kind, d.duration, d.amplitude_deg
+        scen = design(d, the_rig)
     write_text(out, scenario_toml(scen))
     lo, hi, speed = limits(the_rig)
     print(
@@ -215,3 +245,37 @@ def _excite(out, kind, duration, amplitude, center, f_min, f_max, tones, seed, l
         f"deg (rig travel {lo:.0f}..{hi:.0f} deg, speed limit {speed:.0f} deg/s)\n"
         f"next: ehakit simulate -c pid -s {out} --csv log.csv   (or record it on the rig)"
     )
+
+
+def _proposal(d, rig, for_params: str, angle_only: bool, controller: str):
+    """The design ``excite --for`` proposes, or a CliError saying what no design can do."""
+    from ehakit.cli_common import CliError
+    from ehakit.control import make_controller
+    from ehakit.ident.excite import MARGIN, propose
+    from ehakit.ident.space import parse_params
+
+    params = parse_params(for_params)
+    if any(p.where != "plant" for p in params):
+        raise CliError("--for takes rig parameters (actuation_delay is a property of a log)")
+    ctrl = make_controller(controller)
+    sensors = "the angle only" if angle_only else "the angle and both chamber pressures"
+    print(f"predicting intervals on {rig.name} under {controller}, logging {sensors}:")
+    best, tried = propose(d, rig, params, ctrl, not angle_only, progress=print)
+    if best is None:
+        last = tried[-1] if tried else None
+        missing = [n for n, ok in last.ok.items() if not ok] if last else []
+        detail = (
+            f"; with the longest ({last.design.kind}, {last.design.duration:g} s): "
+            + ", ".join(f"{n} ×/÷{last.factors[n]:.3g}" for n in missing)
+            if last else ""
+        )  # fmt: skip
+        raise CliError(
+            f"no experiment tried makes {', '.join(missing) or for_params} identifiable "
+            f"from {sensors} (needs ×/÷1.2 with a {MARGIN:g}x margin){detail}; fit fewer "
+            "parameters" + (", or log the pressures" if angle_only else "")
+        )
+    print(
+        f"proposed: {best.design.kind}, {best.design.duration:g} s, ±{best.design.amplitude_deg:g} "
+        "deg: every parameter predicted within ×/÷1.2 with margin"
+    )
+    return best.design

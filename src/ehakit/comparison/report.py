@@ -19,6 +19,7 @@ import numpy as np
 from ehakit import __version__, jsonio
 from ehakit.metrics import INDEX_UNITS
 from ehakit.params.rig import Rig
+from ehakit.render import Cell, Document, Table, compact, number, save_png
 from ehakit.result import RunResult
 from ehakit.scenario import Scenario
 from ehakit.sim.run import SimulationError
@@ -80,6 +81,12 @@ def run_entry(outcome: Outcome) -> dict[str, Any]:
     paper = paper_values(outcome.scenario, outcome.controller)
     entry["paper"] = paper
     entry["ratio"] = cell_ratios(entry, paper)
+    if outcome.result is not None:
+        from ehakit.sim.preflight import run_estimate_ratios
+
+        ratios = run_estimate_ratios(outcome.result)
+        if ratios:
+            entry["estimate_ratios"] = ratios
     return entry
 
 
@@ -206,54 +213,44 @@ def verdict_line(scenario: str, verdict: Mapping[str, Any]) -> str:
 # ---------------------------------------------------------------------------------------
 
 
+def _sim_paper(e: Mapping[str, Any], key: str) -> str:
+    """A Markdown cell: the simulated value, and the paper's with the ratio in brackets."""
+    paper, ratio = e.get("paper") or {}, e.get("ratio") or {}
+    sim = number(e[key], ".3f")
+    return (
+        f"{sim} ({number(paper[key], '.3f')}, ×{number(ratio[key], '.2f')})"
+        if key in paper
+        else sim
+    )
+
+
 def results_markdown(document: Mapping[str, Any]) -> str:
     """Tables 2–4 as Markdown from a :func:`results_document`: simulated beside the paper."""
-    lines = [
+    table = Table(
+        ["scenario", "controller", "Me sim (paper)", "mu_e sim (paper)", "sigma_e sim (paper)",
+         "RMSE", "max abs u [rad/s]", "u_tv"],
+        align=["left"] * 5 + ["right"] * 3,
+    )  # fmt: skip
+    for scenario, entries in document["scenarios"].items():
+        for controller, e in entries.items():
+            if e.get("diverged"):
+                cells = [f"diverged at {number(e.get('diverged_at_s', 0), '.2f')} s"] * 3
+                cells += ["", "", ""]
+            else:
+                cells = [_sim_paper(e, k) for k in ("Me_deg", "mu_deg", "sigma_deg")]
+                cells += [number(e["rmse_deg"], ".3f"), number(e["u_max"], ".0f"),
+                          number(e["u_tv"], ".3g")]  # fmt: skip
+            table.add(scenario, controller, *cells)
+    doc = Document("")
+    doc.paragraph(
         f"Rig `{document['plant']['name']}`, ehakit {document['version']}. Me / mu_e / sigma_e "
         "in degrees over the last reference period: simulated, then (in brackets) the paper's "
         "measurement on the real rig and the ratio sim/paper. u_tv: total variation of u "
-        "[rad/s].",
-        "",
-        "| scenario | controller | Me sim (paper) | mu_e sim (paper) | sigma_e sim (paper) "
-        "| RMSE | max abs u [rad/s] | u_tv |",
-        "|---|---|---|---|---|---:|---:|---:|",
-    ]
-    for scenario, entries in document["scenarios"].items():
-        for controller, e in entries.items():
-            paper = e.get("paper") or {}
-            if e.get("diverged"):
-                cells = [f"diverged at {e.get('diverged_at_s', 0):.2f} s"] * 3 + ["", "", ""]
-            else:
-                ratio = e.get("ratio") or {}
-                cells = [
-                    f"{e[k]:.3f} ({paper[k]:.3f}, ×{ratio[k]:.2f})" if k in paper else f"{e[k]:.3f}"
-                    for k in ("Me_deg", "mu_deg", "sigma_deg")
-                ] + [f"{e['rmse_deg']:.3f}", f"{e['u_max']:.0f}", f"{e['u_tv']:.3g}"]
-            lines.append(f"| {scenario} | {controller} | " + " | ".join(cells) + " |")
-    verdict = document.get("verdicts") or {}
-    if verdict:
-        lines += ["", *(f"- {verdict_line(s, v)}" for s, v in verdict.items())]
-    return "\n".join(lines) + "\n"
-
-
-def _fmt(value: float | None, digits: int = 4) -> str:
-    """Compact number: ``digits`` significant figures, ``1.09e6`` style above 1e5."""
-    if value is None:
-        return "-"
-    text = f"{value:.{digits}g}"
-    if "e" in text:
-        mantissa, exponent = text.split("e")
-        text = f"{mantissa}e{int(exponent)}"
-    return text
-
-
-def _paper(value: float | None) -> str:
-    """A paper value with the four decimals the paper prints."""
-    return "-" if value is None else f"{value:.4f}"
-
-
-def _ratio(value: float | None) -> str:
-    return "-" if value is None else f"{value:.2f}"
+        "[rad/s]."
+    )
+    doc.table(table)
+    doc.bullets([verdict_line(s, v) for s, v in (document.get("verdicts") or {}).items()])
+    return doc.to_markdown()
 
 
 def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: str = ""):
@@ -263,71 +260,60 @@ def comparison_table(scenario: Scenario, outcomes: Iterable[Outcome], rig_name: 
     bold where it is within ±:data:`MATCH_BAND`), max|u| and total variation of u [rad/s]
     (RMSE is in results.json); a diverged run shows the time it diverged. Fits 80 columns.
     """
-    from rich import box
-    from rich.table import Table
-
-    number = scenario.paper_table
-    title = f"Table {number} · {scenario.name}" if number else scenario.name
-    on = f" on rig {rig_name}" if rig_name else ""
-    table = Table(
-        title=f"{title}: {scenario.description}",
-        caption=f"sim = this simulation{on}; paper = measured on the real rig; ×: sim/paper. "
-        f"Me, mu, sigma in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
-        box=box.SIMPLE_HEAD,
-        padding=0,  # the box puts one space between columns: 75 characters wide
-        pad_edge=False,
+    title = (
+        f"Table {scenario.paper_table} · {scenario.name}" if scenario.paper_table else scenario.name
     )
-    outcomes = list(outcomes)
-    names = [oc.controller for oc in outcomes]
-    table.add_column("", no_wrap=True, min_width=max([6, *map(len, names)]))
+    on = f" on rig {rig_name}" if rig_name else ""
+    columns, styles = [""], [""]
     for name in ("Me", "mu", "sigma"):
-        table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
-        table.add_column(f"{name}\npaper", justify="right", no_wrap=True, style="dim")
-        table.add_column("\n×", justify="right", no_wrap=True)
-    for name in ("u_max", "u_tv"):
-        table.add_column(f"{name}\nsim", justify="right", no_wrap=True)
+        columns += [f"{name}\nsim", f"{name}\npaper", "\n×"]
+        styles += ["", "dim", ""]
+    columns += ["u_max\nsim", "u_tv\nsim"]
+    table = Table(
+        columns,
+        align=["left"] + ["right"] * (len(columns) - 1),
+        styles=[*styles, "", ""],
+        caption=f"{title}: {scenario.description}",
+        note=f"sim = this simulation{on}; paper = measured on the real rig; ×: sim/paper. "
+        f"Me, mu, sigma in deg over the last {scenario.eval_window:g} s; u_max, u_tv in rad/s.",
+    )
     for oc in outcomes:
         paper = paper_values(scenario, oc.controller) or {}
-        cells = []
         if oc.failure is not None:
             sim = {"Me_deg": "diverged", "mu_deg": f"t={oc.failure.time:.3g}s"}
+            cells = [oc.controller]
             for key in ("Me_deg", "mu_deg", "sigma_deg"):
-                cells += [sim.get(key, ""), _paper(paper.get(key)), ""]
-            table.add_row(oc.controller, *cells, "", "", style="red")
+                cells += [sim.get(key, ""), number(paper.get(key), ".4f", "-"), ""]
+            table.add(*(Cell(c, style="red") for c in [*cells, "", ""]))
             continue
         m = oc.metrics()
         ratios = cell_ratios(m, paper) or {}
+        cells: list[Any] = [oc.controller]
         for key in ("Me_deg", "mu_deg", "sigma_deg"):
             r = ratios.get(key)
-            text = _ratio(r)
-            if r is not None and abs(r - 1) <= MATCH_BAND:
-                text = f"[bold]{text}[/bold]"
-            cells += [_fmt(m[key], 3), _paper(paper.get(key)), text]
-        cells += [_fmt(m["u_max"]), _fmt(m["u_tv"], 3)]
-        table.add_row(oc.controller, *cells)
-    return table
+            within = r is not None and abs(r - 1) <= MATCH_BAND
+            ratio = Cell(number(r, ".2f", "-"), style="bold" if within else "")
+            cells += [compact(m[key], 3), number(paper.get(key), ".4f", "-"), ratio]
+        table.add(*cells, compact(m["u_max"]), compact(m["u_tv"], 3))
+    return table.to_rich(compact=True)
 
 
 def metrics_table(result: RunResult, rig_name: str = ""):
     """A two-column :class:`rich.table.Table` of one run's indexes, with the paper's beside."""
-    from rich import box
-    from rich.table import Table
-
     paper = paper_values(result.scenario, result.controller.name) or {}
     on = f" on rig {rig_name}" if rig_name else ""
     table = Table(
-        title=f"{result.controller.name} · {result.scenario.name}{on}",
-        caption=f"indexes over the last {result.scenario.eval_window:g} s; "
+        ["index", "sim", "paper", "unit"],
+        align=["left", "right", "right", "left"],
+        styles=["", "", "dim", ""],
+        caption=f"{result.controller.name} · {result.scenario.name}{on}",
+        note=f"indexes over the last {result.scenario.eval_window:g} s; "
         "paper = measured on the real rig",
-        box=box.SIMPLE_HEAD,
     )
-    table.add_column("index")
-    table.add_column("sim", justify="right")
-    table.add_column("paper", justify="right", style="dim")
-    table.add_column("unit")
     for key, value in result.metrics().items():
-        table.add_row(key, _fmt(value, 6), _paper(paper.get(key)), INDEX_UNITS.get(key, ""))
-    return table
+        table.add(key, compact(value, 6), number(paper.get(key), ".4f", "-"),
+                  INDEX_UNITS.get(key, ""))  # fmt: skip
+    return table.to_rich()
 
 
 # ---------------------------------------------------------------------------------------
@@ -409,6 +395,13 @@ def _span(t: np.ndarray, lo: float, hi: float) -> slice:
     return slice(int(i0), int(max(i1, i0 + 1)))
 
 
+def _panels(whole, zoom, t: np.ndarray, lo: float, hi: float):
+    """``(panel, samples)`` pairs: the whole run, and the zoom's window plus one sample
+    either side (a zoom panel draws only what it shows: the figures save 1.5x faster)."""
+    i0, i1 = np.searchsorted(t, [lo, hi])
+    return ((whole, slice(None)), (zoom, slice(max(int(i0) - 1, 0), int(i1) + 1)))
+
+
 def _shade_window(ax, result: RunResult) -> None:
     t = result.time
     ax.axvspan(t[result.eval_start], t[-1], color="0.92", zorder=0, lw=0)
@@ -444,8 +437,8 @@ def fig_tracking(grid: Grid, scenario: str, controllers: list[str]):
         first = runs[0]
         lo, hi = _reversal_window(first)
         cut = _span(first.time, lo, hi)
-        for target in (ax, zoom):
-            target.plot(first.time, np.degrees(first["ref"]), color="0.7", lw=4.0,
+        for target, part in _panels(ax, zoom, first.time, lo, hi):
+            target.plot(first.time[part], np.degrees(first["ref"][part]), color="0.7", lw=4.0,
                         solid_capstyle="butt", label="reference x1d", zorder=1)  # fmt: skip
         values = [np.degrees(first["ref"][cut])]
         for i, name in enumerate(controllers):
@@ -455,9 +448,9 @@ def fig_tracking(grid: Grid, scenario: str, controllers: list[str]):
             r = oc.result
             color, dash = _style(name, i)
             me = r.metrics()["Me_deg"]
-            for target in (ax, zoom):
-                target.plot(r.time, np.degrees(r["theta"]), color=color, ls=dash, lw=1.2,
-                            label=f"{name} (Me {me:.3g}{DEG})", zorder=2 + i)  # fmt: skip
+            for target, part in _panels(ax, zoom, r.time, lo, hi):
+                target.plot(r.time[part], np.degrees(r["theta"][part]), color=color, ls=dash,
+                            lw=1.2, label=f"{name} (Me {me:.3g}{DEG})", zorder=2 + i)  # fmt: skip
             values.append(np.degrees(r["theta"][_span(r.time, lo, hi)]))
         y = np.concatenate(values)
         pad = 0.08 * max(float(np.ptp(y)), 1e-3)
@@ -497,8 +490,8 @@ def fig_errors(grid: Grid, scenario: str, controllers: list[str], number: int):
         e = np.degrees(r.error)
         (lo, hi), zoom_label = _zoom_window(r)
         _shade_window(ax, r)
-        for target in (ax, zoom):
-            target.plot(r.time, e, color=color, lw=0.7)
+        for target, part in _panels(ax, zoom, r.time, lo, hi):
+            target.plot(r.time[part], e[part], color=color, lw=0.7)
             target.axhline(0.0, color="k", lw=0.5)
         zoom.set_xlim(lo, hi)
         if i == 0:
@@ -525,56 +518,8 @@ def fig_errors(grid: Grid, scenario: str, controllers: list[str], number: int):
     return fig
 
 
-def fig_velocity(oc: Outcome | None):
-    """Figure 8: ESMO velocity estimate x^2 against the true velocity [rad/s]."""
-    fig, axes = _new_figure(rows=2, height=2.4)
-    if oc is None or oc.result is None:
-        _missing(axes[0], oc, "esmobc")
-    else:
-        r = oc.result
-        axes[0].plot(r.time, r["omega"], "k", lw=1.2, label="true velocity x2")
-        axes[0].plot(r.time, r["xh2"], "C1--", lw=0.9, label="ESMO estimate x̂2")
-        axes[0].legend(loc="best", fontsize="small")
-        axes[1].plot(r.time, r["xh2"] - r["omega"], "C3", lw=0.8)
-    axes[0].set(
-        ylabel="velocity [rad/s]", title="Velocity estimate, fast-light, ESMOBC (cf. Fig. 8)"
-    )
-    axes[1].set(ylabel="x̂2 - x2 [rad/s]", xlabel="time [s]")
-    return fig
-
-
-def fig_pressure_term(oc: Outcome | None):
-    """Figure 9: x^3 against x3 + d1 (what it converges to) and the true x3 = Da·PL/Ja.
-
-    The ESMO has no state for the mismatched disturbance d1, so in sliding mode x^3 settles
-    on x3 + d1 (equations.md §4), not on x3.
-    """
-    fig, axes = _new_figure(rows=2, height=2.4)
-    if oc is None or oc.result is None:
-        _missing(axes[0], oc, "esmobc")
-    else:
-        r = oc.result
-        target = r["x3"] + r["d1"]
-        axes[0].plot(r.time, r["x3"], color="0.6", lw=1.2, label="true x3 = Da·PL/Ja")
-        axes[0].plot(r.time, target, "k", lw=1.2, label="x3 + d1 (what x̂3 estimates)")
-        axes[0].plot(r.time, r["xh3"], "C1--", lw=0.9, label="ESMO estimate x̂3")
-        axes[0].legend(loc="best", fontsize="small")
-        axes[1].plot(r.time, r["xh3"] - target, "C3", lw=0.8)
-    axes[0].set(ylabel="[rad/s²]", title="Pressure-term estimate, fast-light, ESMOBC (cf. Fig. 9)")
-    axes[1].set(ylabel="x̂3 - (x3 + d1)", xlabel="time [s]")
-    return fig
-
-
-def xhe_target(result: RunResult) -> np.ndarray:
-    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + Kb·Ct·d1 [rad/s³]
-    (:func:`ehakit.estimation.estimate_targets`)."""
-    from ehakit.estimation import estimate_targets
-
-    return estimate_targets(result, result.controller.model, result.rig.timing.sample_time)["xhe"]
-
-
-#: Moving-average window of Fig. 10's error panel [s]: about one observer time constant
-#: (1/w = 8.3 ms at w = 120 rad/s), to separate the estimate's bias from sample chatter.
+#: Moving-average window of the estimate figures [s]: about one observer time constant
+#: (1/w = 8.3 ms at w = 120 rad/s), to separate what the estimate follows from sample chatter.
 AVERAGE_WINDOW = 0.01
 
 
@@ -585,40 +530,107 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(x, kernel, mode="same")
 
 
-def fig_disturbance(oc: Outcome | None):
-    """Figure 10: ESMO disturbance estimate x^e against the true matched disturbance d2.
+def xhe_target(result: RunResult) -> np.ndarray:
+    """What x^e converges to when x^3 = x3 + d1: d2 + ḋ1 + Kb·Ct·d1 [rad/s³]
+    (:func:`ehakit.estimation.estimate_targets`)."""
+    from ehakit.estimation import estimate_targets
 
-    Because x^3 carries d1, x^e settles on d2 + ḋ1 + f2(x3) - f2(x3 + d1) (see
-    :func:`xhe_target`), drawn too. The lower panel is the estimation error against that
-    target, raw and averaged over :data:`AVERAGE_WINDOW` (the part the observer can follow).
+    return estimate_targets(result, result.controller.model, result.rig.timing.sample_time)["xhe"]
+
+
+#: Per ESMO estimate: the figure's title, the estimate's symbol, the unit, and extra truth
+#: curves drawn beside the target (log column, label).
+ESTIMATE_FIGURES = {
+    "xh2": ("Velocity estimate", "x̂2", "rad/s", ()),
+    "xh3": ("Pressure-term estimate", "x̂3", "rad/s²", (("x3", "true x3 = Da·PL/Ja"),)),
+    "xhe": ("Disturbance estimate", "x̂e", "rad/s³", (("d2", "true d2 (matched)"),)),
+}
+
+
+def _limits(*arrays: np.ndarray, pad: float = 0.12) -> tuple[float, float]:
+    y = np.concatenate([np.asarray(a, float).ravel() for a in arrays])
+    y = y[np.isfinite(y)]
+    if y.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(y.min()), float(y.max())
+    margin = pad * max(hi - lo, 1e-9 * max(abs(lo), abs(hi), 1.0))
+    return lo - margin, hi + margin
+
+
+def fig_estimate(oc: Outcome | None, name: str):
+    """Figures 8-10: one ESMO estimate (``xh2``, ``xh3``, ``xhe``) against what it converges
+    to (:func:`ehakit.estimation.estimate_targets`), the whole run (left) and a zoom on the
+    top reversal as in Fig. 4 (right).
+
+    Upper panels: the estimate (orange) with its target drawn on top (black), on the
+    target's y-scale, so the truth stays visible however much the estimate chatters (a
+    clipped estimate is said in the panel). Lower panels: the estimation error, per sample
+    and averaged over :data:`AVERAGE_WINDOW` (the part that persists beyond sample
+    chatter). The error panel's title gives the error ratio rms(error) / rms(target) over
+    the index window (0 perfect, 1 what an estimate of 0 scores), per sample and averaged.
     """
-    fig, axes = _new_figure(rows=2, height=2.7)
-    ax, err = axes
+    from ehakit.estimation import PAPER_FIGURES, TARGET_LABELS, error_ratio, estimate_targets
+
+    title, symbol, unit, extras = ESTIMATE_FIGURES[name]
+    number = PAPER_FIGURES[name]
+    fig, axes = _two_columns(2, 2.5, sharey=False)
+    (ax, zoom), (err, err_zoom) = axes
+    where = "fast-light, ESMOBC"
     if oc is None or oc.result is None:
         _missing(ax, oc, "esmobc")
     else:
         r = oc.result
-        target = xhe_target(r)
-        ax.plot(r.time, target, "k", lw=0.4, alpha=0.35,
-                label="d2 + ḋ1 + Kb·Ct·d1 (what x̂e estimates)")  # fmt: skip
-        ax.plot(r.time, r["d2"], color="C0", lw=0.8, alpha=0.8, label="true d2 (matched)")
-        ax.plot(r.time, r["xhe"], "C1", lw=1.2, label="ESMO estimate x̂e")
-        ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
-        miss = r["xhe"] - target
+        where = f"{r.scenario.name}, {r.controller.name.upper()}"
+        target = estimate_targets(r, r.controller.model, r.rig.timing.sample_time)[name]
+        estimate = r[name]
         n = max(1, round(AVERAGE_WINDOW / r.rig.timing.sample_time))
-        smooth = _moving_average(miss, n)
-        err.plot(r.time, miss, color="C3", lw=0.4, alpha=0.35, label="per sample")
-        err.plot(r.time, smooth, color="C3", lw=1.2, label=f"{AVERAGE_WINDOW * 1e3:g} ms average")
-        err.axhline(0.0, color="k", lw=0.5)
+        miss = estimate - target
+        miss_s = _moving_average(miss, n)
         w = slice(r.eval_start, None)
-        rms = float(np.sqrt(np.mean(miss[w] ** 2)))
-        rms_s = float(np.sqrt(np.mean(smooth[w] ** 2)))
-        scale = float(np.sqrt(np.mean(target[w] ** 2)))
-        err.set_title(f"index window rms: error {rms:.3g} per sample, {rms_s:.3g} averaged; "
-                      f"target {scale:.3g} [rad/s³]", fontsize="small")  # fmt: skip
-        err.legend(loc="upper right", fontsize="small", framealpha=0.9)
-    ax.set(ylabel="[rad/s³]", title="Disturbance estimate, fast-light, ESMOBC (cf. Fig. 10)")
-    err.set(ylabel="x̂e - target [rad/s³]", xlabel="time [s]")
+        ratio = float(error_ratio(estimate[w], target[w]))
+        ratio_s = float(error_ratio(target[w] + miss_s[w], target[w]))
+        lo, hi = _reversal_window(r)
+        cut = _span(r.time, lo, hi)
+        avg = f"{AVERAGE_WINDOW * 1e3:g} ms average"
+        for panel, part in _panels(ax, zoom, r.time, lo, hi):
+            t = r.time[part]
+            panel.plot(t, estimate[part], color="C1", lw=0.7, label=f"ESMO {symbol}", zorder=1)
+            for column, label in extras:
+                panel.plot(t, r[column][part], color="C0", ls="--", lw=0.9, label=label, zorder=3)
+            what = f"{TARGET_LABELS[name]} (what {symbol} estimates)"
+            panel.plot(t, target[part], color="k", lw=0.9, label=what, zorder=4)
+        for panel, part in _panels(err, err_zoom, r.time, lo, hi):
+            t = r.time[part]
+            panel.plot(t, miss[part], color="C3", lw=0.4, alpha=0.35, label="per sample")
+            panel.plot(t, miss_s[part], color="C3", lw=1.1, label=avg)
+            panel.axhline(0.0, color="k", lw=0.5)
+        extra_cols = [r[c] for c, _ in extras]
+        ax.set_ylim(*_limits(target, *extra_cols))
+        zoom.set_ylim(*_limits(target[cut], *(x[cut] for x in extra_cols)))
+        zoom.set_xlim(lo, hi)
+        err_zoom.set_xlim(lo, hi)
+        bound = float(np.percentile(np.abs(miss[w]), 99.5)) if miss[w].size else 1.0
+        err.set_ylim(-1.15 * bound, 1.15 * bound)
+        err_zoom.set_ylim(*_limits(miss[cut]))
+        shown = ax.get_ylim()
+        if estimate[w].min() < shown[0] or estimate[w].max() > shown[1]:
+            ax.text(0.995, 0.03, f"per-sample {symbol} clipped: range {estimate[w].min():.3g} "
+                    f"to {estimate[w].max():.3g}", transform=ax.transAxes, ha="right",
+                    fontsize="x-small", color="0.3")  # fmt: skip
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.02), ncols=4, fontsize="x-small",
+                  frameon=False)  # fmt: skip
+        err.legend(loc="upper right", fontsize="x-small", framealpha=0.85)
+        err.set_title(f"error rms / target rms over the index window: {ratio:.2f} per sample, "
+                      f"{ratio_s:.2f} for the {avg} of the error (0 perfect, 1 explains "
+                      "nothing)", fontsize="small")  # fmt: skip
+        zoom.set_title(f"zoom: top reversal, t = {lo:.3g}-{hi:.3g} s", fontsize="medium")
+        _shade_window(ax, r)
+        _shade_window(err, r)
+    ax.set_ylabel(f"[{unit}]")
+    err.set_ylabel(f"{symbol} - target [{unit}]")
+    err.set_xlabel("time [s]")
+    err_zoom.set_xlabel("time [s]")
+    fig.suptitle(f"{title}, {where} (cf. Fig. {number})")
     return fig
 
 
@@ -641,8 +653,8 @@ def fig_control_input(grid: Grid, scenario: str, controllers: list[str]):
         r = oc.result
         color, _ = _style(name, i)
         (lo, hi), zoom_label = _zoom_window(r)
-        for target in (ax, zoom):
-            target.plot(r.time, r["u"], color=color, lw=0.6)
+        for target, part in _panels(ax, zoom, r.time, lo, hi):
+            target.plot(r.time[part], r["u"][part], color=color, lw=0.6)
             if math.isfinite(r.u_limit) and r.u_limit <= 1.5 * top:
                 for sign in (1, -1):
                     target.axhline(sign * r.u_limit, color="r", lw=0.6, ls=":")
@@ -671,11 +683,13 @@ FIGURES: dict[str, Callable[[Grid, list[str]], Any]] = {
     "fig5_errors_slow-light": lambda g, c: fig_errors(g, "slow-light", c, 5),
     "fig6_errors_slow-heavy": lambda g, c: fig_errors(g, "slow-heavy", c, 6),
     "fig7_errors_fast-light": lambda g, c: fig_errors(g, "fast-light", c, 7),
-    "fig8_velocity_fast-light": lambda g, c: fig_velocity(g.get(("fast-light", "esmobc"))),
-    "fig9_pressure_term_fast-light": lambda g, c: fig_pressure_term(
-        g.get(("fast-light", "esmobc"))
+    "fig8_velocity_fast-light": lambda g, c: fig_estimate(g.get(("fast-light", "esmobc")), "xh2"),
+    "fig9_pressure_term_fast-light": lambda g, c: fig_estimate(
+        g.get(("fast-light", "esmobc")), "xh3"
     ),
-    "fig10_disturbance_fast-light": lambda g, c: fig_disturbance(g.get(("fast-light", "esmobc"))),
+    "fig10_disturbance_fast-light": lambda g, c: fig_estimate(
+        g.get(("fast-light", "esmobc")), "xhe"
+    ),
     "fig11_control_input_fast-light": lambda g, c: fig_control_input(g, "fast-light", c),
 }
 """The paper's Figures 4-11 (Fig. 4 for every scenario), by file stem."""
@@ -688,13 +702,44 @@ FIGURE_CAPTIONS = {
     "fig5_errors_slow-light": "Fig. 5: tracking errors, slow-light, every panel on one scale.",
     "fig6_errors_slow-heavy": "Fig. 6: tracking errors, slow-heavy, every panel on one scale.",
     "fig7_errors_fast-light": "Fig. 7: tracking errors, fast-light, every panel on one scale.",
-    "fig8_velocity_fast-light": "Fig. 8: ESMO velocity estimate against the true velocity.",
-    "fig9_pressure_term_fast-light": "Fig. 9: ESMO pressure-term estimate against x3 + d1.",
-    "fig10_disturbance_fast-light": "Fig. 10: ESMO disturbance estimate and its error.",
+    "fig8_velocity_fast-light": "Fig. 8: ESMO velocity estimate x̂2 against the true velocity "
+    "x2 (black, on top), whole run and a zoom on the top reversal; below, the error.",
+    "fig9_pressure_term_fast-light": "Fig. 9: ESMO pressure-term estimate x̂3 against x3 + d1, "
+    "what it converges to (black, on top), and the true x3; below, the error.",
+    "fig10_disturbance_fast-light": "Fig. 10: ESMO disturbance estimate x̂e against "
+    "d2 + ḋ1 + Kb·Ct·d1, what it converges to (black, on top), and the true d2; below, the "
+    "error.",
     "fig11_control_input_fast-light": "Fig. 11: the pump-speed command of every controller "
     "(the paper shows ESMOBC only), one scale.",
 }
 """A caption per figure of :data:`FIGURES` (for report.html)."""
+
+#: The estimate each of Figs. 8-10 shows, and the run it comes from.
+FIGURE_ESTIMATES = {
+    "fig8_velocity_fast-light": "xh2",
+    "fig9_pressure_term_fast-light": "xh3",
+    "fig10_disturbance_fast-light": "xhe",
+}
+
+
+def figure_caption(stem: str, document: Mapping[str, Any]) -> str:
+    """:data:`FIGURE_CAPTIONS` ``[stem]``, with the error ratio of Figs. 8-10's estimate
+    (rms(error) / rms(target) over the index window, from ``document``) appended."""
+    caption = FIGURE_CAPTIONS.get(stem, stem)
+    name = FIGURE_ESTIMATES.get(stem)
+    if name is None:
+        return caption
+    entry = document.get("scenarios", {}).get("fast-light", {}).get("esmobc") or {}
+    ratio = (entry.get("estimate_ratios") or {}).get(name)
+    if ratio is None:
+        return caption + " (run not finished: no error ratio)"
+    from ehakit.estimation import EXPLAINS_NOTHING
+
+    verdict = "explains little of its target" if ratio > EXPLAINS_NOTHING else "follows its target"
+    return (
+        f"{caption} Error rms / target rms over the index window: {ratio:.2f} (0 perfect, "
+        f"1 what an estimate of 0 scores): the estimate {verdict} on this rig."
+    )
 
 
 def write_figures(
@@ -713,10 +758,9 @@ def write_figures(
     out_dir = Path(out_dir)
     paths = []
     for stem, draw in FIGURES.items():
-        fig = draw(grid, controllers)
         path = out_dir / f"{stem}.png"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=120)
+        with atomic_path(path) as tmp:  # recorded by the output folder, then renamed
+            save_png(draw(grid, controllers), tmp)
         paths.append(path)
         if on_figure is not None:
             on_figure(stem)
