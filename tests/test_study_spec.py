@@ -86,7 +86,7 @@ def test_distribution_reaching_outside_the_field_range_is_rejected(tmp_path):
 
 def test_untruncated_normal_on_a_positive_parameter_is_rejected(tmp_path):
     # mean: the default rig's Af, std 6: the default 4-sigma truncation reaches Af - 24 N·m
-    # (-14 on table1-low-leak, -16.5 on paper-evidence, Af = 7.5): below 0.
+    # (-14 on table1-low-leak, -16.4 on paper-evidence, Af = 7.58): below 0.
     import ehakit as ek
 
     low = ek.load_rig().plant.Af - 4 * 6.0
