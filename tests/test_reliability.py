@@ -933,14 +933,15 @@ def test_a_command_pinned_at_the_pump_limit_is_warned(capsys):
 
 
 def test_a_command_at_the_limit_and_estimates_that_explain_nothing_are_warned(capsys):
-    """ESMOBC on the default rig: at the pump limit ~37 % of the window (more than 5 %),
-    and its x3 and disturbance estimates miss their targets by more than half their rms.
-    simulate --json shows the same warnings check_result gives reproduce."""
+    """ESMOBC on ``table1-low-leak`` (the default rig of issue 15; on the default rig of
+    the second calibration round it is never at the limit): at the pump limit ~37 % of the
+    window (more than 5 %), and its disturbance estimate misses its target by more than
+    half its rms. simulate --json shows the same warnings check_result gives reproduce."""
     from ehakit.sim.preflight import check_result, run_estimate_ratios
 
     short = ["--set", "scenario.duration=4", "--set", "scenario.eval_window=2"]
     code, out, err = run_cli(capsys, "simulate", "-c", "esmobc", "-s", "fast-light", "--json",
-                             *short)  # fmt: skip
+                             "--rig", "table1-low-leak", *short)  # fmt: skip
     assert code == 0, err
     doc = json.loads(out)
     assert 0.05 < doc["metrics"]["sat_frac"] < 0.95
@@ -950,7 +951,7 @@ def test_a_command_at_the_limit_and_estimates_that_explain_nothing_are_warned(ca
     assert any("xhe" in w for w in missed) and not any("xh2" in w for w in missed)
     assert err.count("warning:") == len(doc["warnings"])
     scen = load_scenario("fast-light").with_overrides({"duration": 4.0, "eval_window": 2.0})
-    result = ek.simulate(ek.make_controller("esmobc"), scen)
+    result = ek.simulate(ek.make_controller("esmobc"), scen, "table1-low-leak")
     assert check_result(result) == doc["warnings"]
     ratios = run_estimate_ratios(result)
     assert ratios["xhe"] > 0.5 > ratios["xh2"]
