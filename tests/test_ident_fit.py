@@ -209,6 +209,13 @@ def test_cli_writes_a_rig_every_command_accepts(tmp_path):
     assert twin.plant.Af == ek.load_rig(BASE).plant.Af  # not identified: kept
     for f in ("report.md", "fit.png", "residuals.png", "correlations.png"):
         assert (out / f).is_file()
+    md = (out / "report.md").read_text()
+    assert md.startswith("# Identification report\n\nLogs: `") and "**Warning" not in md
+    assert "| parameter | value used | 95 % interval (noise) |" in md
+    dp = doc["parameters"]["Dp"]
+    assert f"| Dp | {dp['value']:.5g} | [{dp['ci95'][0]:.5g}, {dp['ci95'][1]:.5g}] |" in md
+    assert "\n| angle | " in md and "\n![fit.png](fit.png)\n" in md
+    assert "identified parameters" in result.output and "Dp" in result.output
     result = runner.invoke(app, ["simulate", "-c", "pid", "-s", "fast-light", "--rig",
                                  str(out / "identified.toml")])  # fmt: skip
     assert result.exit_code == 0, result.output

@@ -113,3 +113,20 @@ def test_document_blocks_carry_ids_classes_and_folded_details():
     md = doc.to_markdown()
     assert md.startswith("## Warnings\n\n- pump limit")  # no title: part of a larger file
     assert '**Settings**\n\n```\n{"k1": 91.2} <raw>\n```\n\n| a |' in md
+
+
+def test_a_strong_cell_is_bold_in_markdown_html_and_the_terminal():
+    t = Table(["parameter", "identifiable"], [["tau1", Cell("no", strong=True)], ["Dp", "yes"]])
+    t.add("Ct", Cell("", strong=True))  # nothing to emphasise: no empty ** **
+    assert t.to_markdown().splitlines()[2:] == [
+        "| tau1 | **no** |",
+        "| Dp | yes |",
+        "| Ct |  |",
+    ]
+    assert "<td><strong>no</strong></td>" in t.to_html() and "<td>yes</td>" in t.to_html()
+    from rich.console import Console
+
+    console = Console(width=60, record=True, force_terminal=True, color_system="standard")
+    console.print(t.to_rich())
+    assert "\x1b[1mno" in console.export_text(styles=True)  # bold
+    assert "\x1b[1myes" not in console.export_text(styles=True)

@@ -132,24 +132,25 @@ def _identify(
 
 def _print_summary(ident, out: Path) -> None:
     from rich.console import Console
-    from rich.table import Table
 
-    from ehakit.ident.report import combination_text
+    from ehakit.ident.report import combination_text, interval_text
+    from ehakit.render import Table, number
 
     con = Console(highlight=False, width=None if sys.stdout.isatty() else 110)
-    table = Table(title=f"identified parameters ({ident.seconds:.1f} s)")
-    for col in ("parameter", "value", "95 % (noise)", "95 % (robust)", "identifiable", "unit"):
-        table.add_column(col)
+    table = Table(
+        ["parameter", "value", "95 % (noise)", "95 % (robust)", "identifiable", "unit"],
+        caption=f"identified parameters ({ident.seconds:.1f} s)",
+    )
     for r in ident.params:
-        table.add_row(
+        table.add(
             r.name + (" (of the log)" if r.where != "plant" else ""),
-            f"{r.value:.4g}",
-            f"[{r.ci95[0]:.3g}, {r.ci95[1]:.3g}]",
-            f"[{r.ci95_robust[0]:.3g}, {r.ci95_robust[1]:.3g}]",
+            number(r.value),
+            interval_text(r.ci95, ".3g"),
+            interval_text(r.ci95_robust, ".3g"),
             "yes" if r.identifiable else "NO (base value kept)",
             r.unit,
         )
-    con.print(table)
+    con.print(table.to_rich())
     for c in ident.combinations:
         con.print(
             f"determined although its factors are not: {combination_text(c)} = "

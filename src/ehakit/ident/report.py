@@ -17,6 +17,7 @@ from ehakit.ident.pipeline import Identification, pressure_scores
 from ehakit.jsonio import write_json
 from ehakit.outdir import atomic_path, write_text
 from ehakit.params.rig import SECTIONS
+from ehakit.render import Cell, Document, Table, number, save_png
 
 FILES = (
     "identified.toml",
@@ -112,12 +113,17 @@ def identification_json(ident: Identification) -> dict:
     }
 
 
+def _ci95_factor(c: dict) -> float:
+    """The ×/÷ factor of a combination's 95 % interval."""
+    return math.exp(1.959963984540054 * c["sigma_ln"])
+
+
 def _combination(c: dict) -> dict:
     return {
         "exponents": c["weights"],
         "value": c["value"],
         "base": c["base"],
-        "ci95_factor": math.exp(1.959963984540054 * c["sigma_ln"]),
+        "ci95_factor": _ci95_factor(c),
     }
 
 
@@ -148,6 +154,13 @@ def _traces(prob, st):
         out.append((log.source, log.t, prob.meas[sl], st.out[sl], prob.mask[sl]))
         offset += log.n
     return out
+
+
+def _save(fig, path: Path) -> Path:
+    """One figure to ``path``, recorded by the output folder (closed after saving)."""
+    with atomic_path(path) as tmp:
+        save_png(fig, tmp)
+    return path
 
 
 def write_figures(ident: Identification, out: Path) -> list[Path]:
@@ -185,10 +198,7 @@ def write_figures(ident: Identification, out: Path) -> list[Path]:
                 ax.set_ylabel("pressure [MPa abs]")
             axes[-1, j].set_xlabel("time [s]")
         fig.tight_layout()
-        with atomic_path(out / name) as tmp:
-            fig.savefig(tmp, dpi=110)
-        plt.close(fig)
-        paths.append(out / name)
+        paths.append(_save(fig, out / name))
 
     traces = _traces(ident.problem, ident.state)
     chans = [c for c in range(3) if ident.problem.mask[:, c].any()]
@@ -203,10 +213,7 @@ def write_figures(ident: Identification, out: Path) -> list[Path]:
     axes[0, 0].set_title("residuals: simulated - measured")
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
-    with atomic_path(out / "residuals.png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    paths.append(out / "residuals.png")
+    paths.append(_save(fig, out / "residuals.png"))
 
     unc = ident.uncertainty
     n = len(unc.names)
@@ -220,118 +227,123 @@ def write_figures(ident: Identification, out: Path) -> list[Path]:
     fig.colorbar(im, ax=ax, shrink=0.8)
     ax.set_title("parameter correlations (ln values)", fontsize=9)
     fig.tight_layout()
-    with atomic_path(out / "correlations.png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    paths.append(out / "correlations.png")
+    paths.append(_save(fig, out / "correlations.png"))
     return paths
 
 
-def markdown(ident: Identification, figures: list[str]) -> str:
-    """report.md: the parameters, the fit, what the log could not determine, the figures."""
+def interval_text(ci: tuple[float, float], spec: str = ".5g") -> str:
+    """``[lo, hi]`` of an interval, each end formatted with ``spec``."""
+    return f"[{number(ci[0], spec)}, {number(ci[1], spec)}]"
+
+
+def document(ident: Identification, figures: list[str]) -> Document:
+    """report.md as a :class:`~ehakit.render.Document`: the parameters, the fit, what the
+    log could not determine, whether the model explains the log, and the figures (file
+    names in the report's folder; only the ``.png`` ones are shown)."""
     prob = ident.problem
-    lines = [
-        "# Identification report",
-        "",
+    adq, unc, fit = ident.adequacy, ident.uncertainty, ident.fit
+    segment_s = prob.segment_samples * prob.sample_time
+    doc = Document("Identification report")
+    if not adq.adequate:
+        doc.paragraph(f"**Warning: {adq.message()}.**")
+    doc.paragraph(
         f"Logs: {', '.join(f'`{log.source}`' for log in prob.logs)} "
         f"({sum(log.duration for log in prob.logs):.1f} s at Ts = {prob.sample_time:g} s, "
         f"pressures {'measured' if prob.mask[:, 1].any() else 'not measured'}). "
-        f"Multiple shooting over {prob.n_segments} segments of "
-        f"{prob.segment_samples * prob.sample_time:g} s; {ident.iterations} iterations, "
-        f"{ident.evaluations:.0f} replays of the logs, {ident.seconds:.1f} s.",
-        "",
-        "| parameter | value used | 95 % interval (noise) | 95 % interval (robust) | "
-        "identifiable | estimate | base | unit |",
-        "|---|---:|---|---|---|---:|---:|---|",
-    ]
-    if not ident.adequacy.adequate:
-        lines[1:1] = ["", f"**Warning: {ident.adequacy.message()}.**"]
+        f"Multiple shooting over {prob.n_segments} segments of {segment_s:g} s; "
+        f"{ident.iterations} iterations, {ident.evaluations:.0f} replays of the logs, "
+        f"{ident.seconds:.1f} s."
+    )
+    params = Table(
+        ["parameter", "value used", "95 % interval (noise)", "95 % interval (robust)",
+         "identifiable", "estimate", "base", "unit"],
+        align=["left", "right", "left", "left", "left", "right", "right", "left"],
+    )  # fmt: skip
     for r in ident.params:
-        lines.append(
-            f"| {r.name} | {r.value:.5g} | [{r.ci95[0]:.5g}, {r.ci95[1]:.5g}] | "
-            f"[{r.ci95_robust[0]:.5g}, {r.ci95_robust[1]:.5g}] | "
-            f"{'yes' if r.identifiable else '**no**'} | {r.estimate:.4g} | {r.base:.4g} | "
-            f"{r.unit} |"
-        )
-    lines += ["", "## Fit", ""]
-    fit = ident.fit
-    lines.append(
+        params.add(
+            r.name, number(r.value, ".5g"), interval_text(r.ci95),
+            interval_text(r.ci95_robust), "yes" if r.identifiable else Cell("no", strong=True),
+            number(r.estimate), number(r.base), r.unit,
+        )  # fmt: skip
+    doc.table(params)
+
+    doc.heading("Fit")
+    pressures = pressure_scores(prob, ident.state)
+    said = [
         f"Identification logs: angle RMSE {fit['rmse_deg']:.4f} deg, fit "
         f"{fit['fit_percent']:.2f} %"
-        + "".join(f", {k} fit {v:.2f} %" for k, v in pressure_scores(prob, ident.state).items())
+        + "".join(f", {k} fit {v:.2f} %" for k, v in pressures.items())
         + "."
-    )
+    ]
     if ident.holdout:
         h = ident.holdout
-        lines.append(
+        said.append(
             f"Hold-out logs (identified rig, segment states fitted, parameters held): angle "
             f"RMSE {h['rmse_deg']:.4f} deg, fit {h['fit_percent']:.2f} %."
         )
-    lines.append(
+    said.append(
         "The fit percent is 100·(1 − ‖y − ŷ‖/‖y − mean y‖) over all samples; ŷ is the "
-        f"replay of each {prob.segment_samples * prob.sample_time:g}-s segment from its "
-        "fitted initial state, not one free run."
+        f"replay of each {segment_s:g}-s segment from its fitted initial state, not one free run."
     )
-    unc = ident.uncertainty
-    lines += [
-        "",
-        "## What the log could not determine",
-        "",
-    ]
+    doc.paragraph(" ".join(said))
+
+    doc.heading("What the log could not determine")
     missing = [r for r in ident.params if not r.identifiable]
     if not missing:
-        lines.append("Every requested parameter is determined to within ±20 % (95 %).")
-    for r in missing:
-        lines.append(
-            f"- **{r.name}**: {r.reason}. The identified rig keeps the base value "
-            f"{r.base:.4g} {r.unit}; stage 1 ended at {r.estimate:.4g}."
-        )
+        doc.paragraph("Every requested parameter is determined to within ±20 % (95 %).")
+    doc.bullets([
+        f"**{r.name}**: {r.reason}. The identified rig keeps the base value {r.base:.4g} "
+        f"{r.unit}; stage 1 ended at {r.estimate:.4g}."
+        for r in missing
+    ])  # fmt: skip
     if ident.combinations:
-        lines += ["", "Combinations of those the log does determine (95 %):", ""]
-        for c in ident.combinations:
-            lines.append(
-                f"- {combination_text(c)} = {c['value']:.4g} ×/÷ "
-                f"{math.exp(1.959963984540054 * c['sigma_ln']):.3g} (the base rig's: "
-                f"{c['base']:.4g}); fix all but one of them from data sheets to determine it"
-            )
+        doc.paragraph("Combinations of those the log does determine (95 %):")
+        doc.bullets([
+            f"{combination_text(c)} = {c['value']:.4g} ×/÷ {_ci95_factor(c):.3g} "
+            f"(the base rig's: {c['base']:.4g}); fix all but one of them from data sheets to "
+            "determine it"
+            for c in ident.combinations
+        ])  # fmt: skip
     if unc.flat_directions:
-        lines += ["", "Flat directions of the information (combinations of ln values the "
-                  "log hardly constrains):", ""]  # fmt: skip
-        for d in unc.flat_directions[:6]:
-            combo = " ".join(f"{w:+.2f}·ln {n}" for n, w in d["weights"].items())
-            lines.append(f"- {combo} (σ ≈ {d['sigma_ln']:.3g} in ln units)")
-    adq = ident.adequacy
-    lines += [
-        "",
-        "## Does the model explain the log?",
-        "",
-        adq.message()[0].upper() + adq.message()[1:] + ".",
-        "",
-        "| channel | residual RMS / sensor noise | 10-sample mean / white noise's | samples |",
-        "|---|---:|---:|---:|",
-    ]
+        doc.paragraph("Flat directions of the information (combinations of ln values the log "
+                      "hardly constrains):")  # fmt: skip
+        doc.bullets([
+            " ".join(f"{w:+.2f}·ln {n}" for n, w in d["weights"].items())
+            + f" (σ ≈ {d['sigma_ln']:.3g} in ln units)"
+            for d in unc.flat_directions[:6]
+        ])  # fmt: skip
+
+    doc.heading("Does the model explain the log?")
+    doc.paragraph(adq.message()[0].upper() + adq.message()[1:] + ".")
+    channels = Table(
+        ["channel", "residual RMS / sensor noise", "10-sample mean / white noise's", "samples"],
+        align=["left", "right", "right", "right"],
+    )
     for name, c in adq.channels.items():
-        smooth = "n/a (quantised)" if c["smooth"] is None else f"{c['smooth']:.3g}"
-        lines.append(f"| {name} | {c['level']:.3g} | {smooth} | {c['samples']} |")
+        smooth = "n/a (quantised)" if c["smooth"] is None else number(c["smooth"], ".3g")
+        channels.add(name, number(c["level"], ".3g"), smooth, str(c["samples"]))
+    doc.table(channels)
     if adq.signature:
-        lines += [
-            "",
+        doc.paragraph(
             "Correlation of the angle residual with: "
             + ", ".join(f"{n} {rho:+.2f}" for n, rho in adq.signature)
-            + f"; correlated over {adq.correlation_ms:.3g} ms.",
-        ]
-    lines += [
-        "",
+            + f"; correlated over {adq.correlation_ms:.3g} ms."
+        )
+    doc.paragraph(
         f"Intervals: noise-only, the Gauss-Newton covariance with the segment states "
         f"eliminated, residual variance factor {unc.s2:.3g}, times the residuals' "
         f"autocorrelation time {unc.tau:.3g} samples; robust, the sandwich covariance "
         "from the segments' scores (what each segment pulls). A parameter is identifiable "
-        "when the wider is within ×/÷1.2.",
-        "",
-        "## Figures",
-        "",
-    ]
+        "when the wider is within ×/÷1.2."
+    )
+
+    doc.heading("Figures")
     for f in figures:
         if f.endswith(".png"):
-            lines.append(f"![{f}]({f})")
-    return "\n".join(lines) + "\n"
+            doc.figure(f, f)
+    return doc
+
+
+def markdown(ident: Identification, figures: list[str]) -> str:
+    """report.md: :func:`document` as Markdown."""
+    return document(ident, figures).to_markdown()

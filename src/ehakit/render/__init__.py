@@ -22,7 +22,8 @@ Example::
     doc.bullets(["held-out Me halved: yes"])
     text, page = doc.to_markdown(), doc.to_html()
 
-Reports on it: ``ehakit.analysis.report``, ``ehakit.tuning.report``.
+Reports on it: ``ehakit.analysis.report``, ``ehakit.tuning.report``, ``ehakit.ident.report``,
+``ehakit.comparison``.
 """
 
 from ehakit.render.document import Document

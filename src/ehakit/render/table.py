@@ -34,7 +34,9 @@ class Cell:
     """A cell with more than its text: ``css`` an HTML class (e.g. a ratio's ``match``),
     ``style`` a terminal style (rich: ``"bold"``, ``"red"``), ``header`` a row header
     (``<th scope="row">``), ``span`` / ``rowspan`` the columns / rows it covers in HTML
-    (Markdown and the terminal repeat nothing: the covered cells are blank there)."""
+    (Markdown and the terminal repeat nothing: the covered cells are blank there);
+    ``strong`` emphasises it in every format (Markdown ``**text**``, HTML ``<strong>``,
+    bold in the terminal), e.g. a "no" the reader must not miss."""
 
     text: str
     css: str = ""
@@ -42,6 +44,7 @@ class Cell:
     header: bool = False
     span: int = 1
     rowspan: int = 1
+    strong: bool = False
 
 
 #: A position a spanning cell covers (in a row's layout).
@@ -52,6 +55,18 @@ def _text(cell: Any) -> str:
     if isinstance(cell, Cell):
         return cell.text
     return cell if isinstance(cell, str) else number(cell)
+
+
+def _markdown(cell: Any) -> str:
+    text = _text(cell)
+    return f"**{text}**" if isinstance(cell, Cell) and cell.strong and text else text
+
+
+def _style(cell: Any) -> str:
+    """A cell's terminal style (rich), ``bold`` added for a strong cell."""
+    if not isinstance(cell, Cell):
+        return ""
+    return " ".join(s for s in (cell.style, "bold" if cell.strong else "") if s)
 
 
 @dataclass
@@ -120,7 +135,7 @@ class Table:
         """GitHub-flavoured Markdown, one line per row (no trailing newline)."""
         rule = ["---:" if a == "right" else "---" for a in self._aligns()]
         lines = ["| " + " | ".join(self.columns) + " |", "|" + "|".join(rule) + "|"]
-        lines += ["| " + " | ".join(_text(c) for c in r) + " |" for r in self._grid()]
+        lines += ["| " + " | ".join(_markdown(c) for c in r) + " |" for r in self._grid()]
         return "\n".join(lines)
 
     def to_html(self) -> str:
@@ -144,7 +159,10 @@ class Table:
                     attrs += f' rowspan="{cell.rowspan}"'
                 tag = "th" if cell.header else "td"
                 scope = ' scope="row"' if cell.header else ""
-                cells.append(f"<{tag}{scope}{attrs}>{html.escape(cell.text)}</{tag}>")
+                text = html.escape(cell.text)
+                if cell.strong:
+                    text = f"<strong>{text}</strong>"
+                cells.append(f"<{tag}{scope}{attrs}>{text}</{tag}>")
             body.append("<tr>" + "".join(cells) + "</tr>")
         text = " ".join(t for t in (self.caption, self.note) if t)
         caption = f"<caption>{html.escape(text)}</caption>" if text else ""
@@ -176,7 +194,7 @@ class Table:
             out.add_column(name, justify="right" if a == "right" else "left", style=s or None,
                            no_wrap=compact)  # fmt: skip
         for i, r in enumerate(self._grid()):
-            out.add_row(*(Text(_text(c), style=c.style if isinstance(c, Cell) else "") for c in r))
+            out.add_row(*(Text(_text(c), style=_style(c)) for c in r))
             if i in self.sections and i < len(self.rows) - 1:
                 out.add_section()
         return out
