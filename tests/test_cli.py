@@ -166,7 +166,7 @@ def test_reproduce_over_an_ensemble_reports_bands_probabilities_and_every_member
     leaky = rows["leaky"]["scenarios"]["slow-light"]["pid"]["Me_deg"]
     assert leaky != doc["scenarios"]["slow-light"]["pid"]["Me_deg"]
     # terminal: the evidence first, then the ensemble's tables, the verdicts ensemble first
-    text = result.stdout
+    text = " ".join(result.stdout.split())  # the terminal wraps at its width (80 here)
     assert text.index("What the evidence allows") < text.index("over the ensemble")
     assert section["summary"][0] in text
     assert text.index("slow-light, over 2 rigs") < text.index("default rig, slow-light")
