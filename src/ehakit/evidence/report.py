@@ -33,7 +33,7 @@ TABLES_QUANTILE = 0.95
 #: both: "strong" on Jeffreys' scale) reads as a tension between the two evidences.
 LOG_R_CONFLICT = 3.0
 #: Members of a shipped ensemble.
-MEMBERS = 64
+MEMBERS = 32
 #: The evidence names as sentences.
 WORDS = {"tables": "the baseline cells alone", "text": "the qualitative terms alone",
          "both": "the cells and the terms together"}  # fmt: skip
