@@ -215,93 +215,94 @@ def _load_range(values: Sequence[float]) -> str:
 
 
 def report_markdown(doc: Mapping) -> str:
-    """The report page: summary, diagnostics, per-term pass rates, intervals, prediction."""
+    """The report page: summary, diagnostics, per-term pass rates, intervals, prediction
+    (content here; the format is :mod:`ehakit.render`'s)."""
+    from ehakit.render import Document, Table, number
+
     a = doc["analysis"]
-    lines = [
-        "# Posterior calibration against the paper's evidence",
-        "",
+    out = Document("Posterior calibration against the paper's evidence")
+    out.paragraph(
         f"`{doc['command']}` (budget {doc['budget']}, seed {doc['seed']}; "
-        f"{time.strftime('%Y-%m-%d %H:%M')}). Definitions: docs/evidence.md.",
-        "",
-        "## What the evidence allows",
-        "",
-        *[f"- {s}" for s in a["summary"]],
-        "",
-        "## Diagnostics",
-        "",
-        "| evidence | log Z | particles | stages | evaluations | runs | wall | load | "
-        "ESS min | moved min | distinct |",
-        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
-    ]
+        f"{time.strftime('%Y-%m-%d %H:%M')}). Definitions: docs/evidence.md."
+    )
+    out.heading("What the evidence allows").bullets(list(a["summary"]))
+    out.heading("Diagnostics")
+    right = ["left", *["right"] * 6, "left", *["right"] * 3]
+    diagnostics = Table(
+        ["evidence", "log Z", "particles", "stages", "evaluations", "runs", "wall", "load",
+         "ESS min", "moved min", "distinct"],
+        align=right,
+    )  # fmt: skip
     for name, d in doc["diagnostics"].items():
-        lines.append(
-            f"| {name} | {d['log_evidence']:.2f} | {d['particles']} | {d['stages']} | "
-            f"{d['evaluations']} | {d['runs_simulated']} | {d['wall_time_s']:.0f} s | "
-            f"{d['load_average']} | {d['ess_min']:.2f} | {d['moved_min']:.2f} | "
-            f"{d['distinct_final']} |"
-        )
-    if "log_R" in a:
-        lines += ["", f"log R = log Z_both - log Z_tables - log Z_text = {a['log_R']:.2f} nats."]
-    lines += [
-        "",
-        "Tempering schedule (exponent φ per stage; ESS of the reweighted cloud as a share "
-        "of the particles; share of particles the Metropolis steps moved):",
-        "",
-    ]
-    for name, d in doc["diagnostics"].items():
-        lines.append(
-            f"- {name}: " + ", ".join(
-                f"φ {p:.3g} (ESS {e:.2f}, moved {m:.2f})"
-                for p, e, m in zip(d["phi"], d["ess"], d["moved"], strict=True)
-            )
+        diagnostics.add(
+            name, number(d["log_evidence"], ".2f"), str(d["particles"]), str(d["stages"]),
+            str(d["evaluations"]), str(d["runs_simulated"]), f"{d['wall_time_s']:.0f} s",
+            str(d["load_average"]), number(d["ess_min"], ".2f"), number(d["moved_min"], ".2f"),
+            str(d["distinct_final"]),
         )  # fmt: skip
-    lines += [
-        "",
-        "## Each qualitative term: share of each posterior that passes it",
-        "",
-        "| term | " + " | ".join(a["posteriors"]) + " | statement |",
-        "|---|" + "---:|" * len(a["posteriors"]) + "---|",
-    ]
-    for t in doc["terms"]:
-        rates = " | ".join(
-            f"{100 * p['term_pass_rate'][t['name']]:.0f} %" for p in a["posteriors"].values()
+    out.table(diagnostics)
+    if "log_R" in a:
+        out.paragraph(
+            f"log R = log Z_both - log Z_tables - log Z_text = {number(a['log_R'], '.2f')} nats."
         )
-        lines.append(f'| {t["name"]} | {rates} | {t["source"]}: "{t["quote"][:80]}..." |')
-    lines += ["", "## Parameters: median and 90 % interval", ""]
-    names = list(a["posteriors"])
-    lines += ["| parameter | " + " | ".join(names) + " | overlap tables/text |",
-              "|---|" + "---|" * len(names) + "---:|"]  # fmt: skip
+    out.paragraph(
+        "Tempering schedule (exponent φ per stage; ESS of the reweighted cloud as a share "
+        "of the particles; share of particles the Metropolis steps moved):"
+    )
+    out.bullets([
+        f"{name}: " + ", ".join(
+            f"φ {p:.3g} (ESS {e:.2f}, moved {m:.2f})"
+            for p, e, m in zip(d["phi"], d["ess"], d["moved"], strict=True)
+        )
+        for name, d in doc["diagnostics"].items()
+    ])  # fmt: skip
+    out.heading("Each qualitative term: share of each posterior that passes it")
+    posteriors = a["posteriors"]
+    terms = Table(
+        ["term", *posteriors, "statement"], align=["left", *["right"] * len(posteriors), "left"]
+    )
+    for t in doc["terms"]:
+        rates = [f"{100 * p['term_pass_rate'][t['name']]:.0f} %" for p in posteriors.values()]
+        terms.add(t["name"], *rates, f'{t["source"]}: "{t["quote"][:80]}..."')
+    out.table(terms)
+    out.heading("Parameters: median and 90 % interval")
+    names = list(posteriors)
+    intervals = Table(
+        ["parameter", *names, "overlap tables/text"],
+        align=["left", *["left"] * len(names), "right"],
+    )
     for p in doc["prior"]:
-        if p["key"] not in a["posteriors"][names[0]]["intervals"]:
+        if p["key"] not in posteriors[names[0]]["intervals"]:
             continue
         cells = []
         for n in names:
-            lo, mid, hi = a["posteriors"][n]["intervals"][p["key"]]
+            lo, mid, hi = posteriors[n]["intervals"][p["key"]]
             cells.append(f"{mid:.3g} [{lo:.3g}, {hi:.3g}]")
         ov = a["overlap_tables_text"].get(p["key"], math.nan)
-        lines.append(f"| {p['key']} | " + " | ".join(cells) + f" | {ov:.2f} |")
-    lines += ["", "Gain readings (posterior probability):", ""]
-    for n in names:
-        for ctrl, shares in a["posteriors"][n]["readings"].items():
-            text = ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items())
-            lines.append(f"- {n}, {ctrl}: {text}")
-    lines += ["", "## ESMOBC, held out: predicted 5-95 % band against the paper", ""]
+        intervals.add(p["key"], *cells, number(ov, ".2f", "nan"))
+    out.table(intervals)
+    out.paragraph("Gain readings (posterior probability):")
+    out.bullets([
+        f"{n}, {ctrl}: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items())
+        for n in names
+        for ctrl, shares in posteriors[n]["readings"].items()
+    ])  # fmt: skip
+    out.heading("ESMOBC, held out: predicted 5-95 % band against the paper")
     for n, rows in doc["prediction"].items():
-        lines += [
-            f"**{n}** ensemble:",
-            "",
-            "| scenario | index | paper | 5 % | 50 % | 95 % | inside | members below paper |",
-            "|---|---|---:|---:|---:|---:|---|---:|",
-        ]
+        out.paragraph(f"**{n}** ensemble:")
+        band = Table(
+            ["scenario", "index", "paper", "5 %", "50 %", "95 %", "inside", "members below paper"],
+            align=["left", "left", "right", "right", "right", "right", "left", "right"],
+        )
         for r in rows:
-            lines.append(
-                f"| {r['scenario']} | {r['index']} | {r['paper']:.3f} | {r['q05']:.3f} | "
-                f"{r['q50']:.3f} | {r['q95']:.3f} | {'yes' if r['inside'] else 'no'} | "
-                f"{100 * r['members_below_paper']:.0f} % |"
-            )
-        lines.append("")
-    lines += ["![corner plot](corner.png)", ""]
-    return "\n".join(lines)
+            band.add(
+                r["scenario"], r["index"], number(r["paper"], ".3f"), number(r["q05"], ".3f"),
+                number(r["q50"], ".3f"), number(r["q95"], ".3f"), "yes" if r["inside"] else "no",
+                f"{100 * r['members_below_paper']:.0f} %",
+            )  # fmt: skip
+        out.table(band)
+    out.paragraph("![corner plot](corner.png)")
+    return out.to_markdown()
 
 
 __all__ = ["CALIBRATE_OUTPUTS", "NAMES", "calibrate", "predict_esmobc", "report_markdown"]

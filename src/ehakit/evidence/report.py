@@ -390,10 +390,10 @@ def corner_plot(posteriors: Mapping[str, Posterior], path, keys: Sequence[str] |
                for n in posteriors]  # fmt: skip
     fig.legend(handles=handles, loc="upper right", fontsize=12)
     from ehakit.outdir import atomic_path
+    from ehakit.render import save_png
 
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=60)
-    plt.close(fig)
+        save_png(fig, tmp, dpi=60)  # closes the figure
     return path
 
 
