@@ -566,3 +566,17 @@ def test_json_safe_writes_nan_as_null_and_infinity_as_text():
     expected = {"a": None, "b": ["inf", 1.5, "-inf"], "c": 3}
     assert report.json_safe(data) == expected
     assert strict_json(report.dump_json(data)) == expected
+
+
+def test_a_finished_invocation_forgets_its_command_line(capsys):
+    """The resume hint of a later command in the same process (a notebook, a test) must not
+    name an earlier invocation's arguments: under xdist a calibrate's hint said
+    'ehakit simulate -c esmobc ... --resume'."""
+    from ehakit.cli import main
+    from ehakit.cli_common import resume_command
+
+    with pytest.raises(SystemExit) as done:
+        main(["list"])
+    assert done.value.code == 0
+    fallback = "ehakit calibrate --out X --resume"
+    assert resume_command(fallback) == fallback

@@ -650,10 +650,19 @@ def main(argv: list[str] | None = None) -> None:
 
     Usage errors (unknown option, missing argument) also end as one ``error: ...`` line.
     """
-    from ehakit.cli_common import EXIT_INTERRUPTED, fail, record_command_line
+    from ehakit.cli_common import record_command_line
 
     args = sys.argv[1:] if argv is None else list(argv)
     record_command_line(args)
+    try:
+        _main(args, argv)
+    finally:  # a later invocation in the same process (a notebook, a test) starts clean
+        record_command_line(None)
+
+
+def _main(args: list[str], argv: list[str] | None) -> None:
+    from ehakit.cli_common import EXIT_INTERRUPTED, fail
+
     if args and not {"-h", "--help", "--version"} & set(args):
         # A command that computes: load numpy and numba here, at a shallow call depth.
         # Imported inside the command, ~40 frames deep in typer, CPython 3.11 allocated and

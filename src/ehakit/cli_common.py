@@ -74,10 +74,11 @@ def set_interrupt_hint(text: str | Callable[[], str | None] | None) -> None:
 _ARGV: list[str] | None = None  # the arguments of this `ehakit` invocation (set by main)
 
 
-def record_command_line(argv: list[str]) -> None:
-    """Remember the arguments ``ehakit`` was started with (for :func:`resume_command`)."""
+def record_command_line(argv: list[str] | None) -> None:
+    """Remember the arguments ``ehakit`` was started with (for :func:`resume_command`);
+    ``None`` forgets them when the invocation ends."""
     global _ARGV
-    _ARGV = list(argv)
+    _ARGV = None if argv is None else list(argv)
 
 
 def resume_command(fallback: str, replace: dict[str, str] | None = None) -> str:
