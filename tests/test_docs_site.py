@@ -232,19 +232,10 @@ def test_readme_examples_run(tmp_path, monkeypatch):
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert len(blocks) >= 2
     namespace: dict = {}
-    # Snapshot the registry with the installed plug-ins in it: the README's code loads them,
-    # and a snapshot taken before would drop them for every later test.
-    from ehakit.control.registry import load_entry_points
-
-    load_entry_points()
-    before = dict(ehakit.CONTROLLERS)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the plug-in's step is compiled without the cache
-            for code in blocks:
-                exec(compile(code, "README.md", "exec"), namespace)
-        assert len(namespace["table"]) == 3 and not namespace["table"]["diverged"].any()
-        assert "pff" in ehakit.CONTROLLERS
-    finally:  # the README's plug-in leaves the registry as it found it
-        ehakit.CONTROLLERS.clear()
-        ehakit.CONTROLLERS.update(before)
+    # The README's plug-in leaves the registry as it found it: tests/conftest.py restores it.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the plug-in's step is compiled without the cache
+        for code in blocks:
+            exec(compile(code, "README.md", "exec"), namespace)
+    assert len(namespace["table"]) == 3 and not namespace["table"]["diverged"].any()
+    assert "pff" in ehakit.CONTROLLERS

@@ -227,11 +227,11 @@ def report_markdown(doc: Mapping) -> str:
     )
     out.heading("What the evidence allows").bullets(list(a["summary"]))
     out.heading("Diagnostics")
-    right = ["left", *["right"] * 6, "left", *["right"] * 3]
+    align = ["left", *["right"] * 6, "left", *["right"] * 3]
     diagnostics = Table(
         ["evidence", "log Z", "particles", "stages", "evaluations", "runs", "wall", "load",
          "ESS min", "moved min", "distinct"],
-        align=right,
+        align=align,
     )  # fmt: skip
     for name, d in doc["diagnostics"].items():
         diagnostics.add(
